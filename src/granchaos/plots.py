@@ -1,0 +1,161 @@
+"""Figures 2-5 of Maghsoodi & Luijten (2016), drawn with matplotlib's Agg canvas.
+
+These functions only draw: every number they show comes from the caller or from
+`granchaos.analysis`.  They build `matplotlib.figure.Figure` objects directly (no pyplot, so no
+global state and no GUI backend), label every axis with its SI unit and return the Figure.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.collections import EllipseCollection
+from matplotlib.colors import Normalize
+from matplotlib.figure import Figure
+
+from . import analysis
+
+SPEED_CMAP = "coolwarm"
+"""Blue (slow) to red (fast), as in Fig. 2."""
+
+WALL_COLOR = "0.6"
+
+
+def _new_figure(ncols: int = 1, width_in: float = 6.4, height_in: float = 4.8):
+    fig = Figure(figsize=(width_in, height_in), layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig, fig.subplots(1, ncols, squeeze=False)[0]
+
+
+def plot_snapshot(ax, positions, diameters, speeds, is_wall, title=None, speed_range=None) -> Figure:
+    """Disks of one configuration at true size, coloured by speed (Fig. 2).
+
+    ax: Axes to draw into, or None for a new Figure.  positions (M, 2) [m], diameters (M,) [m],
+    speeds (M,) [m/s], is_wall (M,) bool: wall disks are grey, the others coloured blue (slow)
+    to red (fast) with a colorbar in m/s.  speed_range: (vmin, vmax) [m/s] of the colour scale,
+    by default (0, largest non-wall speed).  Returns the Figure.
+    """
+    if ax is None:
+        _, (ax,) = _new_figure()
+    positions = np.asarray(positions, dtype=float)
+    diameters = np.asarray(diameters, dtype=float)
+    speeds = np.asarray(speeds, dtype=float)
+    is_wall = np.asarray(is_wall, dtype=bool)
+    mobile = ~is_wall
+    if speed_range is None:
+        speed_range = (0.0, float(speeds[mobile].max()) if mobile.any() else 1.0)
+    vmin, vmax = speed_range
+    norm = Normalize(vmin=vmin, vmax=vmax if vmax > vmin else vmin + 1.0)
+
+    def disks(mask, **style):
+        return EllipseCollection(diameters[mask], diameters[mask], np.zeros(np.count_nonzero(mask)),
+                                 units="xy", offsets=positions[mask], offset_transform=ax.transData,
+                                 edgecolors="k", linewidths=0.2, **style)
+
+    ax.add_collection(disks(is_wall, facecolors=WALL_COLOR))
+    moving = disks(mobile, cmap=SPEED_CMAP, norm=norm)
+    moving.set_array(speeds[mobile])
+    ax.add_collection(moving)
+    ax.figure.colorbar(moving, ax=ax, label="speed |v| [m/s]", shrink=0.8)
+    r = 0.5 * diameters.max()
+    ax.set_xlim(positions[:, 0].min() - r, positions[:, 0].max() + r)
+    ax.set_ylim(positions[:, 1].min() - r, positions[:, 1].max() + r)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    if title:
+        ax.set_title(title)
+    return ax.figure
+
+
+def plot_fig2(snap_a: dict, snap_b: dict) -> Figure:
+    """Fig. 2: (a) the settled pile and (b) an avalanche, side by side on one speed scale.
+
+    Each snapshot is a dict with positions (M, 2) [m], diameters (M,) [m], velocities (M, 2) [m/s]
+    and is_wall (M,) bool.
+    """
+    fig, axes = _new_figure(ncols=2, width_in=11.0, height_in=5.0)
+    speeds = [analysis.disk_speeds(s["velocities"]) for s in (snap_a, snap_b)]
+    vmax = max(float(v[~np.asarray(s["is_wall"], dtype=bool)].max(initial=0.0))
+               for v, s in zip(speeds, (snap_a, snap_b)))
+    for ax, snap, v, title in zip(axes, (snap_a, snap_b), speeds, ("(a) before onset", "(b) avalanche")):
+        plot_snapshot(ax, snap["positions"], snap["diameters"], v, snap["is_wall"], title=title,
+                      speed_range=(0.0, vmax))
+    return fig
+
+
+def plot_lambda_and_speed(t, lam, lam_avg, lam_lowpass, fit, fit_window, t_V, V, title=None) -> Figure:
+    """Figs. 3 and 4: lambda(t), its moving average and low-pass, the linear fit, and V(t).
+
+    t (n,) [s]; lam, lam_avg (Eq. 2), lam_lowpass (n,) [1/s] (lam_avg and lam_lowpass may be None);
+    fit: analysis.ZeroCrossing or None, drawn over fit_window = (t0, t1) [s] with its zero
+    crossing marked (1-sigma horizontal error bar); t_V (m,) [s] and V (m,) [m/s] on a twin axis.
+    """
+    fig, (ax,) = _new_figure(width_in=7.5, height_in=4.8)
+    ax.plot(t, lam, ".", color="tab:blue", markersize=1.5, alpha=0.4, rasterized=True, label=r"$\lambda(t)$")
+    if lam_avg is not None:
+        ax.plot(t, lam_avg, "--", color="lightskyblue", linewidth=2,
+                label=r"moving average $\bar\lambda(t)$")
+    if lam_lowpass is not None:
+        ax.plot(t, lam_lowpass, "-", color="navy", linewidth=0.8, label="low-pass")
+    ax.axhline(0.0, color="k", linewidth=0.6)
+    if fit is not None:
+        t_seg = np.asarray(fit_window, dtype=float)
+        ax.plot(t_seg, fit.evaluate(t_seg), "-", color="tab:orange", linewidth=2.5,
+                label=f"linear fit {t_seg[0]:g}-{t_seg[1]:g} s")
+        ax.errorbar([fit.t_star], [0.0], xerr=[fit.t_star_err], fmt="o", color="tab:orange",
+                    markeredgecolor="k", capsize=3, zorder=5,
+                    label=rf"$t^*$ = {fit.t_star:.4g} $\pm$ {fit.t_star_err:.2g} s")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(r"$\lambda$ [1/s]")
+    ax_v = ax.twinx()
+    ax_v.plot(t_V, V, "-.", color="tab:red", linewidth=1.5, label="V(t)")
+    ax_v.set_ylabel("V [m/s]", color="tab:red")
+    handles, labels = ax.get_legend_handles_labels()
+    handles_v, labels_v = ax_v.get_legend_handles_labels()
+    legend = ax.legend(handles + handles_v, labels + labels_v, loc="best", fontsize="small")
+    legend.legend_handles[0].set_markersize(6)  # the lambda(t) dots, legible in the legend
+    if title:
+        ax.set_title(title)
+    return fig
+
+
+def _time_arrows(ax, x, y, color, n_arrows: int = 3):
+    """Arrows along the finite part of the curve (x, y), pointing forward in sample order."""
+    keep = np.isfinite(x) & np.isfinite(y)
+    x, y = np.asarray(x)[keep], np.asarray(y)[keep]
+    if x.size < 2:
+        return
+    step = max(1, x.size // 40)
+    for frac in np.linspace(0.2, 0.8, n_arrows):
+        i = min(int(frac * (x.size - 1)), x.size - 1 - step)
+        ax.annotate("", xy=(x[i + step], y[i + step]), xytext=(x[i], y[i]),
+                    arrowprops=dict(arrowstyle="-|>", color=color, lw=1.5, mutation_scale=15))
+
+
+def plot_lambda_vs_speed(V_onset, lam_onset, V_decay, lam_decay) -> Figure:
+    """Fig. 5: moving-average lambda-bar [1/s] against V [m/s], onset red, decay blue.
+
+    The four (n,) arrays are time-ordered; arrows show the direction of time along each curve.
+    """
+    fig, (ax,) = _new_figure()
+    ax.plot(V_onset, lam_onset, "-", color="tab:red", label="avalanche onset")
+    ax.plot(V_decay, lam_decay, "-", color="tab:blue", label="avalanche decay")
+    _time_arrows(ax, np.asarray(V_onset, dtype=float), np.asarray(lam_onset, dtype=float), "tab:red")
+    _time_arrows(ax, np.asarray(V_decay, dtype=float), np.asarray(lam_decay, dtype=float), "tab:blue")
+    ax.axhline(0.0, color="k", linewidth=0.6)
+    ax.set_xlabel("V [m/s]")
+    ax.set_ylabel(r"$\bar\lambda$ [1/s]")
+    ax.legend(loc="best")
+    return fig
+
+
+def save_figure(fig: Figure, path_stem) -> tuple[Path, Path]:
+    """Write fig to <path_stem>.png (200 dpi) and <path_stem>.pdf; returns both paths."""
+    stem = Path(path_stem)
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    paths = (stem.with_name(stem.name + ".png"), stem.with_name(stem.name + ".pdf"))
+    for path in paths:
+        fig.savefig(path, dpi=200)
+    return paths
