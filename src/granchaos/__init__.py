@@ -1,0 +1,11 @@
+"""granchaos: chaotic dynamics of granular flows in a slowly rotating drum.
+
+Discrete-element simulation of the frictional disks of Maghsoodi & Luijten (2016), with the
+linearised (tangent-space) dynamics integrated alongside, and the local Lyapunov exponent lambda(t).
+"""
+from importlib.metadata import PackageNotFoundError, version as _version
+
+try:
+    __version__ = _version("granchaos")
+except PackageNotFoundError:  # running from a source tree without installation
+    __version__ = "0.1.0+source"

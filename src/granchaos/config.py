@@ -1,0 +1,276 @@
+"""Typed, validated parameters in SI units with Table 1 of the paper as defaults.
+
+A TOML file may override any field, grouped in the tables ``[model]``, ``[settle]`` and
+``[protocol]`` (and ``[cluster]`` for Slurm runs).  Every field is in SI units; its unit is given in
+the field's comment below and in :data:`FIELD_UNITS`.  The resolved configuration is serialised in
+canonical JSON (sorted keys) and stored with every result.
+
+Validation raises :class:`~granchaos.errors.ConfigError` with a one-line message that names the
+field, e.g. ``model.dt = 5e-05 s exceeds tau/40 = 8.456e-05 s ...``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .errors import ConfigError
+from .units import STANDARD_GRAVITY
+
+
+@dataclass(frozen=True)
+class ModelParams:
+    """Physical model of Section II.1 and Table 1 (all SI)."""
+
+    n_mobile: int = 736  # N, number of non-wall disks (1:1 small:large)
+    n_wall: int = 150  # n, number of wall disks on the regular n-gon
+    d_small: float = 1.2000e-2  # m, small disk diameter d_s
+    d_large: float = 1.4000e-2  # m, large disk diameter d_l
+    d_wall: float = 1.6615e-2  # m, wall disk diameter d_w (= polygon side)
+    height: float = 6.3500e-3  # m, disk height h
+    density: float = 1060.0  # kg/m^3, mass density rho
+    k_n: float = 352.1  # N/m, normal elastic coefficient
+    gamma_n: float = 0.19  # kg/s, normal viscous coefficient
+    gamma_t: float = 0.15  # kg/s, tangential viscous coefficient
+    mu: float = 0.44  # 1, coefficient of friction
+    period: float = 900.0  # s, drum rotation period T
+    sense: str = "clockwise"  # rotation sense: "clockwise" (Fig. 2) or "counterclockwise"
+    dt: float = 4.0e-5  # s, time step
+    g: float = STANDARD_GRAVITY  # m/s^2, gravitational acceleration (along -y)
+    skin: float = 2.4e-3  # m, Verlet-list skin (0.2 d_s)
+    drum_diameter: float = 0.0  # m, circumscribed diameter; 0 = derived from n and d_w (Table 1)
+
+
+@dataclass(frozen=True)
+class SettleParams:
+    """When a freshly filled drum counts as settled: V below `speed` for `hold` seconds."""
+
+    speed: float = 1.0e-3  # m/s, threshold on the global speed V = sqrt(sum_i |v_i|^2)
+    hold: float = 0.5  # s, time V must stay below the threshold
+    max_time: float = 40.0  # s, give up (error) if not settled by then
+    fill_fraction_max: float = 0.45  # 1, largest area fraction the random fill accepts
+
+
+@dataclass(frozen=True)
+class ProtocolParams:
+    """Durations of the onset and decay protocols (Section II.2), all in seconds or degrees."""
+
+    equilibration_angle: float = 1.0  # deg, rotation before recording onset (t = 0)
+    onset_duration: float = 25.0  # s, length of the onset record
+    decay_rotating: float = 5.0  # s, decay record while the drum still turns
+    decay_total: float = 15.0  # s, total length of the decay record (stop at decay_rotating)
+    decay_spinup: float = -1.0  # s, rotation before a decay-only record; <0 = as in a pair run
+    block: float = 0.1  # s, width of the per-run block averages stored for bootstraps
+    perturbation_fraction: float = 0.1  # 1, probability that a tangent component is non-zero
+
+
+@dataclass(frozen=True)
+class Config:
+    """A complete, validated run configuration (SI units)."""
+
+    model: ModelParams = field(default_factory=ModelParams)
+    settle: SettleParams = field(default_factory=SettleParams)
+    protocol: ProtocolParams = field(default_factory=ProtocolParams)
+
+    def __post_init__(self):
+        validate(self)
+
+    def to_dict(self) -> dict[str, dict[str, Any]]:
+        """The configuration as nested plain dicts (SI units)."""
+        return dataclasses.asdict(self)
+
+    def to_json(self) -> str:
+        """Canonical JSON (sorted keys) of the resolved configuration, as stored in outputs."""
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "Config":
+        """Build from nested dicts such as a parsed TOML file; unknown keys are errors."""
+        sections = {"model": ModelParams, "settle": SettleParams, "protocol": ProtocolParams}
+        kwargs = {}
+        for name, values in data.items():
+            if name == "cluster":
+                continue  # read by the Slurm launcher, not part of the physics
+            if name not in sections:
+                raise ConfigError(f"unknown config table [{name}]; expected one of {sorted(sections)}")
+            if not isinstance(values, dict):
+                raise ConfigError(f"[{name}] must be a table of key = value pairs")
+            kwargs[name] = _build_section(name, sections[name], values)
+        return cls(**kwargs)
+
+    @classmethod
+    def from_json(cls, text: str) -> "Config":
+        """Inverse of :meth:`to_json`."""
+        return cls.from_dict(json.loads(text))
+
+    def replace(self, **sections) -> "Config":
+        """A copy with whole sections replaced, e.g. ``cfg.replace(model=...)``."""
+        return dataclasses.replace(self, **sections)
+
+
+FIELD_UNITS = {
+    "model": {"n_mobile": "1", "n_wall": "1", "d_small": "m", "d_large": "m", "d_wall": "m",
+              "height": "m", "density": "kg/m^3", "k_n": "N/m", "gamma_n": "kg/s",
+              "gamma_t": "kg/s", "mu": "1", "period": "s", "sense": "", "dt": "s",
+              "g": "m/s^2", "skin": "m", "drum_diameter": "m"},
+    "settle": {"speed": "m/s", "hold": "s", "max_time": "s", "fill_fraction_max": "1"},
+    "protocol": {"equilibration_angle": "deg", "onset_duration": "s", "decay_rotating": "s",
+                 "decay_total": "s", "decay_spinup": "s", "block": "s",
+                 "perturbation_fraction": "1"},
+}
+
+
+def _build_section(name: str, cls, values: dict[str, Any]):
+    known = {f.name: f for f in dataclasses.fields(cls)}
+    out = {}
+    for key, value in values.items():
+        if key not in known:
+            raise ConfigError(f"unknown field {name}.{key}; known: {', '.join(known)}")
+        default = known[key].default
+        out[key] = _coerce(f"{name}.{key}", value, type(default))
+    return cls(**out)
+
+
+def _coerce(label: str, value: Any, kind: type):
+    if kind is bool or isinstance(value, bool):
+        raise ConfigError(f"{label} = {value!r} is not a valid value")
+    if kind is int:
+        if isinstance(value, float) and value.is_integer():
+            value = int(value)
+        if not isinstance(value, int):
+            raise ConfigError(f"{label} = {value!r} must be an integer")
+        return value
+    if kind is float:
+        if not isinstance(value, (int, float)):
+            raise ConfigError(f"{label} = {value!r} must be a number")
+        return float(value)
+    if not isinstance(value, str):
+        raise ConfigError(f"{label} = {value!r} must be a string")
+    return value
+
+
+def load_config(path: str | Path | None) -> Config:
+    """Read a TOML file of SI overrides on top of the Table 1 defaults (None: defaults)."""
+    if path is None:
+        return Config()
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"config file {path} does not exist") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"config file {path} is not valid TOML: {exc}") from None
+    return Config.from_dict(data)
+
+
+def mass_of_disk(diameter: float, model: ModelParams) -> float:
+    """Mass [kg] of a disk of `diameter` [m]: rho * pi * (d/2)^2 * h."""
+    return model.density * math.pi * (0.5 * diameter) ** 2 * model.height
+
+
+def effective_mass(m_i: float, m_j: float) -> float:
+    """Reduced mass m_ij = m_i m_j / (m_i + m_j) of a contact (any mass unit)."""
+    return m_i * m_j / (m_i + m_j)
+
+
+def contact_frequency(k_n: float, gamma_n: float, m_ij: float) -> float:
+    """Damped normal-contact angular frequency omega = sqrt(k_n/m_ij - gamma_n^2/(4 m_ij^2)).
+
+    Section II.2.  Units follow the inputs (SI: rad/s).  Returns NaN for an overdamped contact.
+    """
+    arg = k_n / m_ij - gamma_n**2 / (4.0 * m_ij**2)
+    return math.sqrt(arg) if arg > 0 else math.nan
+
+
+def small_pair_contact_time(model: ModelParams) -> float:
+    """Contact time tau = pi/omega [s] of two small disks, the shortest of all pairs (Section II.2)."""
+    m_s = mass_of_disk(model.d_small, model)
+    return math.pi / contact_frequency(model.k_n, model.gamma_n, effective_mass(m_s, m_s))
+
+
+def circumradius(model: ModelParams) -> float:
+    """Radius [m] of the circle through the wall-disk centres.
+
+    The regular n-gon of side d_w has circumradius d_w / (2 sin(pi/n)) (Section II.2); an explicit
+    ``drum_diameter`` overrides it.
+    """
+    if model.drum_diameter > 0:
+        return 0.5 * model.drum_diameter
+    return model.d_wall / (2.0 * math.sin(math.pi / model.n_wall))
+
+
+def angular_velocity(model: ModelParams) -> float:
+    """Signed drum angular velocity [rad/s]: 2 pi / T, negative for clockwise rotation."""
+    sign = -1.0 if model.sense == "clockwise" else 1.0
+    return sign * 2.0 * math.pi / model.period
+
+
+def fill_fraction(model: ModelParams) -> float:
+    """Area fraction of the mobile disks in the free interior of the drum (radius R - d_w/2)."""
+    n_small = model.n_mobile - model.n_mobile // 2
+    n_large = model.n_mobile // 2
+    area = math.pi / 4 * (n_small * model.d_small**2 + n_large * model.d_large**2)
+    inner = circumradius(model) - 0.5 * model.d_wall
+    return area / (math.pi * inner**2)
+
+
+def validate(cfg: Config) -> None:
+    """Check every field; raise ConfigError naming the first bad one."""
+    m = cfg.model
+    positive = ["d_small", "d_large", "d_wall", "height", "density", "k_n", "gamma_n", "gamma_t",
+                "mu", "period", "dt", "g", "skin"]
+    for key in positive:
+        value = getattr(m, key)
+        if not (math.isfinite(value) and value > 0):
+            raise ConfigError(f"model.{key} = {value!r} {FIELD_UNITS['model'][key]} must be positive")
+    if m.n_mobile < 1:
+        raise ConfigError(f"model.n_mobile = {m.n_mobile} must be at least 1")
+    if m.n_wall < 3:
+        raise ConfigError(f"model.n_wall = {m.n_wall}: a wall polygon needs at least 3 disks")
+    if m.sense not in ("clockwise", "counterclockwise"):
+        raise ConfigError(f"model.sense = {m.sense!r} must be 'clockwise' or 'counterclockwise'")
+    if m.drum_diameter < 0 or not math.isfinite(m.drum_diameter):
+        raise ConfigError(f"model.drum_diameter = {m.drum_diameter!r} m must be positive (or 0 = derived)")
+    side = 2.0 * circumradius(m) * math.sin(math.pi / m.n_wall)
+    if side - m.d_wall >= m.d_small:
+        raise ConfigError(
+            f"model.drum_diameter = {2 * circumradius(m):.6g} m: the wall polygon does not close "
+            f"(gap {side - m.d_wall:.4g} m between wall disks >= d_small = {m.d_small:.4g} m)")
+    tau = small_pair_contact_time(m)
+    if not math.isfinite(tau):
+        raise ConfigError(
+            f"model.gamma_n = {m.gamma_n} kg/s overdamps a small-small contact (no contact time)")
+    if m.dt > tau / 40.0:
+        raise ConfigError(
+            f"model.dt = {m.dt:.6g} s exceeds tau/40 = {tau / 40:.6g} s "
+            f"(tau = {tau:.6g} s, the small-small contact time)")
+    inner_diameter = 2.0 * circumradius(m) - m.d_wall
+    if max(m.d_small, m.d_large) >= inner_diameter:
+        raise ConfigError(f"model.d_large = {m.d_large} m: disks cannot fit inside the drum "
+                          f"(free interior diameter {inner_diameter:.4g} m)")
+    s = cfg.settle
+    for key in ("speed", "hold", "max_time", "fill_fraction_max"):
+        value = getattr(s, key)
+        if not (math.isfinite(value) and value > 0):
+            raise ConfigError(f"settle.{key} = {value!r} {FIELD_UNITS['settle'][key]} must be positive")
+    phi = fill_fraction(m)
+    if phi > s.fill_fraction_max:
+        raise ConfigError(
+            f"model.n_mobile = {m.n_mobile}: disks cannot fit for a random fill (area fraction "
+            f"{phi:.3f} of the drum interior > settle.fill_fraction_max = {s.fill_fraction_max})")
+    p = cfg.protocol
+    for key in ("equilibration_angle", "onset_duration", "decay_rotating", "decay_total", "block"):
+        value = getattr(p, key)
+        if not (math.isfinite(value) and value >= 0):
+            raise ConfigError(f"protocol.{key} = {value!r} {FIELD_UNITS['protocol'][key]} must be >= 0")
+    if p.decay_total < p.decay_rotating:
+        raise ConfigError(f"protocol.decay_total = {p.decay_total} s is shorter than "
+                          f"protocol.decay_rotating = {p.decay_rotating} s")
+    if not (p.block >= m.dt):
+        raise ConfigError(f"protocol.block = {p.block} s must be at least model.dt = {m.dt} s")
+    if not (0 < p.perturbation_fraction <= 1):
+        raise ConfigError(f"protocol.perturbation_fraction = {p.perturbation_fraction} must lie in (0, 1]")

@@ -1,0 +1,209 @@
+"""The state of a drum and the wrapper around the compiled run loop (Section II.2).
+
+:class:`State` holds every array the kernel needs in reduced units (mobile disks first, then the
+walls); :func:`advance` runs K steps at a constant drum angular velocity in one compiled call and
+returns the per-step observables.  Rotation is started or stopped abruptly between two calls by
+passing a different ``omega``.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import SimulationError
+from .kernels import integrate as _k
+from .kernels.contact import accumulate_forces
+from .kernels.neighbors import build_pairs
+from .units import ReducedModel
+from . import drum
+
+
+@dataclass
+class Tangent:
+    """Tangent vector of the engine's state, reduced units, shapes (M, 2) (wall rows stay zero).
+
+    dpos, dvel are the perturbation du = ({dr_i}, {dv_i}) of Section II.3 (mobile rows); dforce is
+    the perturbation of the stored contact forces, which the velocity-Verlet map carries.
+    """
+
+    dpos: np.ndarray
+    dvel: np.ndarray
+    dforce: np.ndarray
+
+    def copy(self) -> "Tangent":
+        return Tangent(self.dpos.copy(), self.dvel.copy(), self.dforce.copy())
+
+
+@dataclass
+class State:
+    """Everything the compiled loop advances, reduced units.
+
+    pos, vel, force: (M, 2) positions [d_s], velocities [sqrt(g d_s)], contact forces [m_s g];
+    diam (M,) [d_s]; inv_mass (M,) [1/m_s] (0 for walls); is_wall (M,) uint8; walls are rows
+    n_mobile..M-1.  theta [rad] is the drum angle, omega [rad per sqrt(d_s/g)] its angular
+    velocity, time [sqrt(d_s/g)] and step count the clock.
+    """
+
+    pos: np.ndarray
+    vel: np.ndarray
+    force: np.ndarray
+    diam: np.ndarray
+    inv_mass: np.ndarray
+    is_wall: np.ndarray
+    n_mobile: int
+    wall_radius: np.ndarray
+    wall_phase: np.ndarray
+    center: np.ndarray
+    theta: float = 0.0
+    omega: float = 0.0
+    step: int = 0
+    segment_theta: float = 0.0
+    segment_step: int = 0
+    pairs: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 2), np.int64))
+    npairs: int = 0
+    pos_at_build: np.ndarray | None = None
+    ncontact: np.ndarray | None = None
+    n_rebuilds: int = 0
+
+    @property
+    def n_disks(self) -> int:
+        return self.pos.shape[0]
+
+    def copy(self) -> "State":
+        out = dataclasses.replace(self)
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, np.ndarray):
+                setattr(out, f.name, value.copy())
+        return out
+
+
+@dataclass
+class StepRecord:
+    """Per-step observables of one :func:`advance` call, reduced units, shapes (K,).
+
+    speed: V = sqrt(sum_i |v_i|^2) over mobile disks [sqrt(g d_s)]; contacts: number of touching
+    pairs; lam: local Lyapunov exponent [1/sqrt(d_s/g)] (NaN without tangent); rattlers: mobile
+    disks with 0 or 1 contacts.
+    """
+
+    speed: np.ndarray
+    contacts: np.ndarray
+    lam: np.ndarray
+    rattlers: np.ndarray
+
+
+def new_state(model: ReducedModel, mobile_pos: np.ndarray, mobile_diam: np.ndarray,
+              mobile_vel: np.ndarray | None = None, theta: float = 0.0) -> State:
+    """A drum at angle theta [rad], at rest, holding the given mobile disks (reduced units)."""
+    n = mobile_pos.shape[0]
+    n_wall = model.n_wall
+    m = n + n_wall
+    pos = np.zeros((m, 2))
+    vel = np.zeros((m, 2))
+    pos[:n] = mobile_pos
+    if mobile_vel is not None:
+        vel[:n] = mobile_vel
+    diam = np.concatenate([np.asarray(mobile_diam, float), np.full(n_wall, model.d_wall)])
+    inv_mass = np.zeros(m)
+    inv_mass[:n] = 1.0 / diam[:n] ** 2  # mass = (d/d_s)^2 m_s: disks of equal height and density
+    is_wall = np.zeros(m, np.uint8)
+    is_wall[n:] = 1
+    state = State(pos=pos, vel=vel, force=np.zeros((m, 2)), diam=diam, inv_mass=inv_mass,
+                  is_wall=is_wall, n_mobile=n, wall_radius=np.full(n_wall, model.radius),
+                  wall_phase=drum.wall_phases(n_wall), center=np.zeros(2), theta=theta,
+                  segment_theta=theta)
+    _k.place_walls(state.pos, state.vel, n, state.wall_radius, state.wall_phase, state.center,
+                   theta, 0.0)
+    refresh_forces(state, model)
+    return state
+
+
+OVERLAP_LIMIT = 0.1
+"""Blow-up threshold: an overlap beyond 10 % of the smaller diameter of a pair stops a run."""
+
+SETTLE_OVERLAP_LIMIT = 0.5
+"""Threshold while the random fill falls: with the paper's soft k_n a disk dropped across the drum
+(~4 m/s) overlaps ~35 % of d_s on impact, which is physical and transient; 50 % still catches a
+real blow-up long before two disks could pass through each other."""
+
+
+def packed_params(model: ReducedModel, overlap_limit: float = OVERLAP_LIMIT,
+                  renormalize: bool = True) -> np.ndarray:
+    """The kernel's parameter vector (k_n, gamma_n, gamma_t, mu, dt, g, skin, overlap limit,
+    renormalise flag), reduced units."""
+    prm = np.empty(_k.N_PARAMS)
+    prm[_k.P_KN], prm[_k.P_GN], prm[_k.P_GT], prm[_k.P_MU] = model.contact_params
+    prm[_k.P_DT] = model.dt
+    prm[_k.P_G] = model.gravity
+    prm[_k.P_SKIN] = model.skin
+    prm[_k.P_OVERLAP] = overlap_limit
+    prm[_k.P_RENORM] = 1.0 if renormalize else 0.0
+    return prm
+
+
+def refresh_forces(state: State, model: ReducedModel) -> None:
+    """Rebuild the pair list and recompute the stored contact forces from pos and vel."""
+    state.pairs, state.npairs = build_pairs(state.pos, state.diam, state.is_wall, model.skin,
+                                            np.zeros((8 * state.n_disks, 2), np.int64))
+    state.pos_at_build = state.pos.copy()
+    state.ncontact = np.zeros(state.n_disks, np.int64)
+    kn, gn, gt, mu = model.contact_params
+    accumulate_forces(state.pos, state.vel, state.diam, state.pairs, state.npairs, kn, gn, gt, mu,
+                      state.force, state.ncontact)
+
+
+def zero_tangent(state: State) -> Tangent:
+    """A tangent vector of zeros shaped like the state."""
+    shape = state.pos.shape
+    return Tangent(np.zeros(shape), np.zeros(shape), np.zeros(shape))
+
+
+def advance(state: State, model: ReducedModel, nsteps: int, omega: float,
+            tangent: Tangent | None = None, overlap_limit: float = OVERLAP_LIMIT,
+            renormalize: bool = True) -> StepRecord:
+    """Advance the drum by nsteps at drum angular velocity omega [rad per sqrt(d_s/g)].
+
+    The state (and the tangent, if given) is updated in place.  Changing omega relative to the
+    previous call starts or stops the rotation abruptly at this step.  Raises SimulationError on a
+    blow-up (NaN, or an overlap beyond overlap_limit times the smaller diameter of a pair),
+    naming the step and disk.  The tangent is renormalised to unit norm after every step unless
+    renormalize is False (exact Jacobian products, for verification).
+    """
+    nsteps = int(nsteps)
+    if nsteps < 0:
+        raise ValueError(f"nsteps = {nsteps} must be >= 0")
+    if omega != state.omega:
+        state.segment_theta = state.theta
+        state.segment_step = 0
+        state.omega = float(omega)
+    out = StepRecord(np.empty(nsteps), np.empty(nsteps, np.int64), np.empty(nsteps),
+                     np.empty(nsteps, np.int64))
+    tangent_on = tangent is not None
+    t = tangent if tangent_on else _DUMMY
+    status, done, bad, other, state.pairs, state.npairs, rebuilds = _k.run_steps(
+        state.pos, state.vel, state.force, t.dpos, t.dvel, t.dforce, state.diam, state.is_wall,
+        state.inv_mass, state.n_mobile, state.wall_radius, state.wall_phase, state.center,
+        state.segment_theta, state.omega, state.segment_step,
+        packed_params(model, overlap_limit, renormalize),
+        state.pairs, state.npairs, state.pos_at_build, nsteps, tangent_on,
+        out.speed, out.contacts, out.lam, out.rattlers, state.ncontact)
+    state.n_rebuilds += rebuilds
+    state.segment_step += done
+    state.step += done
+    state.theta = state.segment_theta + state.omega * model.dt * state.segment_step
+    if status != _k.STATUS_OK:
+        when = state.step - 1
+        seconds = model.units.to_si(when * model.dt, "time")
+        if status == _k.STATUS_NAN:
+            raise SimulationError(f"blow-up at step {when} (t = {seconds:.6g} s): disk {bad} "
+                                  "has a non-finite position or velocity")
+        raise SimulationError(
+            f"blow-up at step {when} (t = {seconds:.6g} s): disks {bad} and {other} overlap by more "
+            f"than {100 * overlap_limit:.0f} % of a diameter")
+    return out
+
+
+_DUMMY = Tangent(np.zeros((1, 2)), np.zeros((1, 2)), np.zeros((1, 2)))

@@ -1,0 +1,170 @@
+"""Eq. (1) of the paper for one pair of disks, and its tangent map; compiled with Numba.
+
+All quantities are in reduced units.  In two dimensions the unit normal n = r_ij/|r_ij| and the unit
+tangent t = (-n_y, n_x) span the plane, so Eq. (1) reads, with v = v_i - v_j, v_n = v.n, v_t = v.t:
+
+    f_n = -k_n delta - gamma_n v_n                          (signed normal force, n direction)
+    f_t = -gamma_t v_t             if gamma_t |v_t| <= mu |f_n|   (viscous branch)
+    f_t = -mu |f_n| sign(v_t)      otherwise                      (Coulomb branch)
+    f_ij = f_n n + f_t t    for delta = |r_ij| - (d_i + d_j)/2 <= 0, else 0.
+
+|f_n| is the magnitude of the whole normal force (elastic + viscous, not clamped), and f_t = 0 at
+v_t = 0, as Eq. (1) demands.  The tangent map uses dn = a t, dt = -a n with a = (t.dr)/|r|:
+
+    d f_ij = (d f_n - a f_t) n + (d f_t + a f_n) t,
+    d f_n = -k_n (n.dr) - gamma_n (n.dv + a v_t),      d v_t = t.dv - a v_n,
+    d f_t = -gamma_t d v_t  (viscous),   -mu sign(f_n) sign(v_t) d f_n  (Coulomb).
+"""
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+VISCOUS = 1
+COULOMB = 2
+
+
+@njit(cache=True, inline="always")
+def pair_force(rx, ry, vx, vy, contact_distance, kn, gamma_n, gamma_t, mu):
+    """Force (fx, fy) of Eq. (1) on disk i from disk j, the overlap delta and the branch.
+
+    rx, ry = r_i - r_j; vx, vy = v_i - v_j; contact_distance = (d_i + d_j)/2.  Returns
+    (fx, fy, delta, branch) with branch 0 (no contact), VISCOUS or COULOMB.
+    """
+    dist = math.sqrt(rx * rx + ry * ry)
+    delta = dist - contact_distance
+    if delta > 0.0:
+        return 0.0, 0.0, delta, 0
+    nx = rx / dist
+    ny = ry / dist
+    vn = vx * nx + vy * ny
+    vt = -vx * ny + vy * nx
+    fn = -kn * delta - gamma_n * vn
+    cap = mu * abs(fn)
+    if gamma_t * abs(vt) <= cap:
+        ft = -gamma_t * vt
+        branch = VISCOUS
+    else:
+        ft = -cap if vt > 0.0 else cap
+        branch = COULOMB
+    return fn * nx - ft * ny, fn * ny + ft * nx, delta, branch
+
+
+@njit(cache=True, inline="always")
+def pair_force_jvp(rx, ry, vx, vy, drx, dry, dvx, dvy, contact_distance, kn, gamma_n, gamma_t, mu):
+    """Eq. (1) force on i and its directional derivative along (dr_ij, dv_ij).
+
+    Returns (fx, fy, dfx, dfy, delta, branch); see the module docstring for the formulae.
+    """
+    dist = math.sqrt(rx * rx + ry * ry)
+    delta = dist - contact_distance
+    if delta > 0.0:
+        return 0.0, 0.0, 0.0, 0.0, delta, 0
+    nx = rx / dist
+    ny = ry / dist
+    vn = vx * nx + vy * ny
+    vt = -vx * ny + vy * nx
+    a = (-drx * ny + dry * nx) / dist
+    d_delta = drx * nx + dry * ny
+    d_vn = dvx * nx + dvy * ny + a * vt
+    d_vt = -dvx * ny + dvy * nx - a * vn
+    fn = -kn * delta - gamma_n * vn
+    d_fn = -kn * d_delta - gamma_n * d_vn
+    cap = mu * abs(fn)
+    if gamma_t * abs(vt) <= cap:
+        ft = -gamma_t * vt
+        d_ft = -gamma_t * d_vt
+        branch = VISCOUS
+    else:
+        sign_vt = 1.0 if vt > 0.0 else -1.0
+        sign_fn = 1.0 if fn > 0.0 else -1.0
+        ft = -cap * sign_vt
+        d_ft = -mu * sign_fn * sign_vt * d_fn
+        branch = COULOMB
+    d_normal = d_fn - a * ft
+    d_tangent = d_ft + a * fn
+    fx = fn * nx - ft * ny
+    fy = fn * ny + ft * nx
+    dfx = d_normal * nx - d_tangent * ny
+    dfy = d_normal * ny + d_tangent * nx
+    return fx, fy, dfx, dfy, delta, branch
+
+
+@njit(cache=True)
+def accumulate_forces(pos, vel, diam, pairs, npairs, kn, gamma_n, gamma_t, mu, force, ncontact):
+    """Sum Eq. (1) over the pair list into force (M, 2) and per-disk contact counts ncontact (M,).
+
+    Each pair is computed once and applied to both disks (Newton's third law).  Arrays are
+    overwritten.  Returns (largest overlap -delta/min(d_i, d_j), its disk i, its disk j).
+    """
+    force[:, :] = 0.0
+    ncontact[:] = 0
+    worst = 0.0
+    wi = -1
+    wj = -1
+    for k in range(npairs):
+        i = pairs[k, 0]
+        j = pairs[k, 1]
+        fx, fy, delta, branch = pair_force(
+            pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1],
+            vel[i, 0] - vel[j, 0], vel[i, 1] - vel[j, 1],
+            0.5 * (diam[i] + diam[j]), kn, gamma_n, gamma_t, mu)
+        if branch == 0:
+            continue
+        force[i, 0] += fx
+        force[i, 1] += fy
+        force[j, 0] -= fx
+        force[j, 1] -= fy
+        ncontact[i] += 1
+        ncontact[j] += 1
+        overlap = -delta / min(diam[i], diam[j])
+        if overlap > worst:
+            worst = overlap
+            wi = i
+            wj = j
+    return worst, wi, wj
+
+
+@njit(cache=True)
+def accumulate_forces_jvp(pos, vel, dpos, dvel, diam, pairs, npairs, kn, gamma_n, gamma_t, mu,
+                          force, dforce, ncontact, branch_count):
+    """As :func:`accumulate_forces`, plus the tangent force dforce (M, 2) along (dpos, dvel).
+
+    branch_count (3,) receives the number of pairs out of contact, viscous and Coulomb.
+    """
+    force[:, :] = 0.0
+    dforce[:, :] = 0.0
+    ncontact[:] = 0
+    branch_count[:] = 0
+    worst = 0.0
+    wi = -1
+    wj = -1
+    for k in range(npairs):
+        i = pairs[k, 0]
+        j = pairs[k, 1]
+        fx, fy, dfx, dfy, delta, branch = pair_force_jvp(
+            pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1],
+            vel[i, 0] - vel[j, 0], vel[i, 1] - vel[j, 1],
+            dpos[i, 0] - dpos[j, 0], dpos[i, 1] - dpos[j, 1],
+            dvel[i, 0] - dvel[j, 0], dvel[i, 1] - dvel[j, 1],
+            0.5 * (diam[i] + diam[j]), kn, gamma_n, gamma_t, mu)
+        branch_count[branch] += 1
+        if branch == 0:
+            continue
+        force[i, 0] += fx
+        force[i, 1] += fy
+        force[j, 0] -= fx
+        force[j, 1] -= fy
+        dforce[i, 0] += dfx
+        dforce[i, 1] += dfy
+        dforce[j, 0] -= dfx
+        dforce[j, 1] -= dfy
+        ncontact[i] += 1
+        ncontact[j] += 1
+        overlap = -delta / min(diam[i], diam[j])
+        if overlap > worst:
+            worst = overlap
+            wi = i
+            wj = j
+    return worst, wi, wj

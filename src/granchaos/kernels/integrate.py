@@ -1,0 +1,190 @@
+"""The compiled run loop: velocity Verlet of the state and of its tangent vector (Section II.2-II.3).
+
+One step, in the form of LAMMPS's ``fix nve`` (F_n are the contact forces stored from the previous
+step, a = F/m - g e_y for mobile disks):
+
+    v' = v + (dt/2) a(F_n)        half kick
+    r' = r + dt v'                drift
+    walls placed exactly at their rigid-rotation position and velocity for t + dt
+    F_{n+1} = F(r', v')           Eq. (1) from new positions and half-kicked velocities
+    v'' = v' + (dt/2) a(F_{n+1})  half kick
+
+The tangent vector (dr, dv, dF) is advanced by the Jacobian of exactly this map, with wall
+perturbations zero: dv' = dv + (dt/2) dF/m, dr' = dr + dt dv', dF' = J_r dr' + J_v dv' (the JVP of
+Eq. (1) evaluated in the same pair loop as the forces), dv'' = dv' + (dt/2) dF'/m.
+
+Local growth rate (Section II.3): lambda = (1/dt) ln(|du(t)| / |du(t - dt)|), both norms over the
+(dr, dv) components of mobile disks that are not rattlers at step t (rattler: 0 or 1 contacts,
+wall contacts included); the whole tangent vector is then renormalised to unit norm.
+
+Everything is in reduced units.  Disk layout: mobile disks 0..n_mobile-1, walls n_mobile..M-1.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .contact import accumulate_forces, accumulate_forces_jvp
+from .neighbors import build_pairs, needs_rebuild
+
+# Indices into the packed parameter vector `prm`.
+P_KN, P_GN, P_GT, P_MU, P_DT, P_G, P_SKIN, P_OVERLAP, P_RENORM = 0, 1, 2, 3, 4, 5, 6, 7, 8
+N_PARAMS = 9
+
+STATUS_OK = 0
+STATUS_NAN = 1
+STATUS_OVERLAP = 2
+
+
+@njit(cache=True)
+def place_walls(pos, vel, n_mobile, wall_radius, wall_phase, center, theta, omega):
+    """Rigid rotation: wall k at center + R_k (cos(phi_k + theta), sin(phi_k + theta)).
+
+    Velocities omega x r (omega > 0 counterclockwise, rad per reduced time).
+    """
+    for k in range(wall_radius.shape[0]):
+        ang = wall_phase[k] + theta
+        c = math.cos(ang)
+        s = math.sin(ang)
+        i = n_mobile + k
+        pos[i, 0] = center[0] + wall_radius[k] * c
+        pos[i, 1] = center[1] + wall_radius[k] * s
+        vel[i, 0] = -omega * wall_radius[k] * s
+        vel[i, 1] = omega * wall_radius[k] * c
+
+
+@njit(cache=True)
+def first_bad_disk(pos, vel, n_mobile):
+    """Index of the first mobile disk with a non-finite position or velocity (-1 if none)."""
+    for i in range(n_mobile):
+        if not (math.isfinite(pos[i, 0]) and math.isfinite(pos[i, 1])
+                and math.isfinite(vel[i, 0]) and math.isfinite(vel[i, 1])):
+            return i
+    return -1
+
+
+@njit(cache=True)
+def compute_forces(pos, vel, dpos, dvel, diam, pairs, npairs, prm, force, dforce, ncontact,
+                   branch_count, tangent_on):
+    """Contact forces (and tangent forces when tangent_on) from the pair list."""
+    if tangent_on:
+        return accumulate_forces_jvp(pos, vel, dpos, dvel, diam, pairs, npairs, prm[P_KN],
+                                     prm[P_GN], prm[P_GT], prm[P_MU], force, dforce, ncontact,
+                                     branch_count)
+    return accumulate_forces(pos, vel, diam, pairs, npairs, prm[P_KN], prm[P_GN], prm[P_GT],
+                             prm[P_MU], force, ncontact)
+
+
+@njit(cache=True)
+def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mobile,
+              wall_radius, wall_phase, center, theta_start, omega, segment_step, prm,
+              pairs, npairs, pos_at_build, nsteps, tangent_on,
+              out_speed, out_contacts, out_lambda, out_rattlers, ncontact):
+    """Advance state (and tangent when tangent_on) by nsteps; record per-step observables.
+
+    Arrays (M = all disks): pos, vel, force, dpos, dvel, dforce (M, 2) float64, updated in place;
+    diam, inv_mass (M,) (inv_mass = 0 for walls); is_wall (M,) uint8; wall_radius, wall_phase
+    (M - n_mobile,); center (2,).  The drum angle at the end of this call's step k is
+    theta_start + omega * dt * (segment_step + k + 1), with omega constant over the call.
+    Outputs (nsteps,): global speed V = sqrt(sum |v_i|^2) over mobile disks, number of contacts,
+    lambda (NaN when the tangent is off or no non-rattler carries perturbation), rattler count;
+    ncontact (M,) int64 holds the last step's per-disk contact counts.  The run stops early on a
+    non-finite speed or an overlap beyond prm[P_OVERLAP] times the smaller diameter of a pair.
+
+    Returns (status, steps_done, bad_disk, other_disk, pairs, npairs, n_rebuilds).
+    """
+    dt = prm[P_DT]
+    g = prm[P_G]
+    skin = prm[P_SKIN]
+    half = 0.5 * dt
+    m = pos.shape[0]
+    before = np.zeros(n_mobile)
+    branch_count = np.zeros(3, dtype=np.int64)
+    n_rebuilds = 0
+    for k in range(nsteps):
+        for i in range(n_mobile):
+            w = half * inv_mass[i]
+            vel[i, 0] += w * force[i, 0]
+            vel[i, 1] += w * force[i, 1] - half * g
+            pos[i, 0] += dt * vel[i, 0]
+            pos[i, 1] += dt * vel[i, 1]
+        if tangent_on:
+            for i in range(n_mobile):
+                before[i] = (dpos[i, 0] ** 2 + dpos[i, 1] ** 2
+                             + dvel[i, 0] ** 2 + dvel[i, 1] ** 2)
+                w = half * inv_mass[i]
+                dvel[i, 0] += w * dforce[i, 0]
+                dvel[i, 1] += w * dforce[i, 1]
+                dpos[i, 0] += dt * dvel[i, 0]
+                dpos[i, 1] += dt * dvel[i, 1]
+        theta = theta_start + omega * dt * (segment_step + k + 1)
+        place_walls(pos, vel, n_mobile, wall_radius, wall_phase, center, theta, omega)
+        if needs_rebuild(pos, pos_at_build, skin):
+            pairs, npairs = build_pairs(pos, diam, is_wall, skin, pairs)
+            pos_at_build[:, :] = pos
+            n_rebuilds += 1
+        worst, wi, wj = compute_forces(pos, vel, dpos, dvel, diam, pairs, npairs, prm, force,
+                                       dforce, ncontact, branch_count, tangent_on)
+        v2 = 0.0
+        for i in range(n_mobile):
+            w = half * inv_mass[i]
+            vel[i, 0] += w * force[i, 0]
+            vel[i, 1] += w * force[i, 1] - half * g
+            v2 += vel[i, 0] ** 2 + vel[i, 1] ** 2
+        out_speed[k] = math.sqrt(v2)
+        contacts = 0
+        for i in range(m):
+            contacts += ncontact[i]
+        out_contacts[k] = contacts // 2
+        rattlers = 0
+        for i in range(n_mobile):
+            if ncontact[i] <= 1:
+                rattlers += 1
+        out_rattlers[k] = rattlers
+        if not math.isfinite(v2):
+            return STATUS_NAN, k, first_bad_disk(pos, vel, n_mobile), -1, pairs, npairs, n_rebuilds
+        if worst > prm[P_OVERLAP]:
+            return STATUS_OVERLAP, k, wi, wj, pairs, npairs, n_rebuilds
+        if tangent_on:
+            out_lambda[k] = advance_growth_rate(dpos, dvel, dforce, inv_mass, before, ncontact,
+                                                n_mobile, half, dt, prm[P_RENORM] != 0.0)
+        else:
+            out_lambda[k] = math.nan
+    return STATUS_OK, nsteps, -1, -1, pairs, npairs, n_rebuilds
+
+
+@njit(cache=True)
+def advance_growth_rate(dpos, dvel, dforce, inv_mass, before, ncontact, n_mobile, half, dt,
+                        renormalize):
+    """Second tangent half kick, growth rate over non-rattlers, renormalisation to unit norm
+    (skipped when renormalize is False, for exact Jacobian checks).
+
+    Returns lambda in reduced units (1 / time unit); NaN if the non-rattler norm before the step
+    was zero.
+    """
+    num = 0.0
+    den = 0.0
+    total = 0.0
+    for i in range(n_mobile):
+        w = half * inv_mass[i]
+        dvel[i, 0] += w * dforce[i, 0]
+        dvel[i, 1] += w * dforce[i, 1]
+        s = dpos[i, 0] ** 2 + dpos[i, 1] ** 2 + dvel[i, 0] ** 2 + dvel[i, 1] ** 2
+        total += s
+        if ncontact[i] > 1:
+            num += s
+            den += before[i]
+    if renormalize and total > 0.0:
+        scale = 1.0 / math.sqrt(total)
+        for i in range(n_mobile):
+            dpos[i, 0] *= scale
+            dpos[i, 1] *= scale
+            dvel[i, 0] *= scale
+            dvel[i, 1] *= scale
+            dforce[i, 0] *= scale
+            dforce[i, 1] *= scale
+    if den > 0.0 and num > 0.0:
+        return 0.5 * math.log(num / den) / dt
+    return math.nan

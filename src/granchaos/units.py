@@ -1,0 +1,156 @@
+"""The paper's reduced unit system and every SI <-> reduced conversion.
+
+Table 1 of Maghsoodi & Luijten (2016): the unit of length is the small-disk diameter d_s, the unit
+of mass is the small-disk mass m_s = rho * pi * (d_s/2)^2 * h, and the unit of energy is m_s * g * d_s
+(the potential energy gained by lifting a small disk by one diameter).  Hence g = 1 in reduced
+units, the unit of time is sqrt(d_s / g) and the unit of velocity is sqrt(g * d_s).
+
+With Table 1 (d_s = 1.2e-2 m, rho = 1060 kg/m^3, h = 6.35e-3 m) and standard gravity
+g = 9.80665 m/s^2 this gives the reduced values printed in Table 1 (k_n = 565.97, gamma_n = 8.7308,
+gamma_t = 6.8927); g = 9.81 m/s^2 would not (k_n = 565.78).
+
+No other module converts units: kernels work in reduced units only, the public API speaks SI.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+STANDARD_GRAVITY = 9.80665
+"""Standard gravity [m/s^2]; reproduces the reduced values of Table 1."""
+
+# SI unit of each physical kind, as stored in output attributes.
+SI_UNITS = {
+    "length": "m",
+    "mass": "kg",
+    "time": "s",
+    "velocity": "m/s",
+    "acceleration": "m/s^2",
+    "force": "N",
+    "energy": "J",
+    "stiffness": "N/m",
+    "damping": "kg/s",
+    "rate": "1/s",
+    "density": "kg/m^3",
+    "angular_velocity": "rad/s",
+    "dimensionless": "1",
+}
+
+
+@dataclass(frozen=True)
+class UnitSystem:
+    """Reduced units built from the small-disk diameter, the small-disk mass and gravity.
+
+    Attributes:
+        length: unit of length d_s [m].
+        mass: unit of mass m_s [kg].
+        g: gravitational acceleration [m/s^2] (equal to 1 in reduced units).
+    """
+
+    length: float
+    mass: float
+    g: float
+
+    @classmethod
+    def from_small_disk(cls, diameter: float, height: float, density: float, g: float) -> "UnitSystem":
+        """Unit system of a small disk of `diameter` [m], `height` [m] and `density` [kg/m^3]."""
+        mass = density * math.pi * (0.5 * diameter) ** 2 * height
+        return cls(length=diameter, mass=mass, g=g)
+
+    @property
+    def time(self) -> float:
+        """Unit of time sqrt(d_s/g) [s]."""
+        return math.sqrt(self.length / self.g)
+
+    def scale(self, kind: str) -> float:
+        """SI value [SI_UNITS[kind]] of one reduced unit of the given physical kind."""
+        L, M, T = self.length, self.mass, self.time
+        scales = {
+            "length": L,
+            "mass": M,
+            "time": T,
+            "velocity": L / T,
+            "acceleration": L / T**2,
+            "force": M * L / T**2,
+            "energy": M * L**2 / T**2,
+            "stiffness": M / T**2,
+            "damping": M / T,
+            "rate": 1.0 / T,
+            "density": M / L**3,
+            "angular_velocity": 1.0 / T,
+            "dimensionless": 1.0,
+        }
+        try:
+            return scales[kind]
+        except KeyError:
+            raise ValueError(f"unknown physical kind {kind!r}; known: {', '.join(scales)}") from None
+
+    def to_reduced(self, value, kind: str):
+        """Convert an SI value (scalar or array) of the given kind to reduced units."""
+        return value / self.scale(kind)
+
+    def to_si(self, value, kind: str):
+        """Convert a reduced value (scalar or array) of the given kind to SI units."""
+        return value * self.scale(kind)
+
+
+@dataclass(frozen=True)
+class ReducedModel:
+    """The model of :class:`granchaos.config.ModelParams` in reduced units (what kernels see).
+
+    Lengths in d_s, masses in m_s, times in sqrt(d_s/g), g = 1 along -y.
+    """
+
+    units: UnitSystem
+    n_mobile: int
+    n_wall: int
+    d_small: float
+    d_large: float
+    d_wall: float
+    m_small: float
+    m_large: float
+    kn: float
+    gamma_n: float
+    gamma_t: float
+    mu: float
+    dt: float
+    gravity: float
+    skin: float
+    radius: float  # circumradius of the wall polygon
+    omega: float  # signed angular velocity of the drum (negative = clockwise)
+
+    def steps(self, seconds: float) -> int:
+        """Number of time steps [1] closest to a duration given in seconds."""
+        return int(round(self.units.to_reduced(seconds, "time") / self.dt))
+
+    @property
+    def contact_params(self) -> tuple[float, float, float, float]:
+        """(k_n, gamma_n, gamma_t, mu) of Eq. (1) in reduced units."""
+        return (self.kn, self.gamma_n, self.gamma_t, self.mu)
+
+
+def reduce_model(model) -> ReducedModel:
+    """Convert a :class:`granchaos.config.ModelParams` (SI) to reduced units."""
+    from .config import angular_velocity, circumradius
+
+    u = UnitSystem.from_small_disk(model.d_small, model.height, model.density, model.g)
+    L = u.length
+    return ReducedModel(
+        units=u,
+        n_mobile=model.n_mobile,
+        n_wall=model.n_wall,
+        d_small=1.0,
+        d_large=model.d_large / L,
+        d_wall=model.d_wall / L,
+        m_small=1.0,
+        m_large=(model.d_large / L) ** 2,
+        kn=u.to_reduced(model.k_n, "stiffness"),
+        gamma_n=u.to_reduced(model.gamma_n, "damping"),
+        gamma_t=u.to_reduced(model.gamma_t, "damping"),
+        mu=model.mu,
+        dt=u.to_reduced(model.dt, "time"),
+        gravity=1.0,
+        skin=model.skin / L,
+        radius=circumradius(model) / L,
+        omega=u.to_reduced(angular_velocity(model), "angular_velocity"),
+    )
