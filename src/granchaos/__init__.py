@@ -9,3 +9,12 @@ try:
     __version__ = _version("granchaos")
 except PackageNotFoundError:  # running from a source tree without installation
     __version__ = "0.1.0+source"
+
+from .config import Config, load_config  # noqa: E402
+from .contact import ContactParams, contact_force_jvp, contact_forces  # noqa: E402
+from .errors import ConfigError, GranchaosError, SimulationError  # noqa: E402
+from .simulation import Recording, Simulation  # noqa: E402
+
+__all__ = ["Config", "load_config", "ContactParams", "contact_forces", "contact_force_jvp",
+           "ConfigError", "GranchaosError", "SimulationError", "Recording", "Simulation",
+           "__version__"]

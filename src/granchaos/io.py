@@ -1,0 +1,185 @@
+"""HDF5 layout of granchaos outputs (one place), with units as attributes and provenance.
+
+Single run file (``granchaos run``)::
+
+    /                attrs: format="granchaos-run/1", config (canonical JSON, SI), seed,
+                     package_version, git_commit, created, tau_s, tau_over_dt
+    /record/{t, V, lambda, rattlers, contacts}   per step, attr "units" (s, m/s, 1/s, 1, 1)
+    /snapshots/NNNN/{positions, velocities, diameters, is_wall}   attrs time (s), angle_deg (deg)
+    /state/...       the final state (reduced units, attr units="reduced"), reloadable
+
+A saved state (``save_state``) holds the reduced-unit arrays of :class:`granchaos.integrate.State`
+plus its scalar clocks, and the config it belongs to.
+"""
+from __future__ import annotations
+
+import datetime as _dt
+import os
+import subprocess
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from . import __version__
+from .errors import GranchaosError
+
+RUN_FORMAT = "granchaos-run/1"
+STATE_FORMAT = "granchaos-state/1"
+_STATE_ARRAYS = ("pos", "vel", "force", "diam", "inv_mass", "is_wall", "wall_radius",
+                 "wall_phase", "center")
+_STATE_SCALARS = ("n_mobile", "theta", "omega", "step", "segment_theta", "segment_step")
+_RECORD_NAMES = {"t": "t", "V": "V", "lam": "lambda", "rattlers": "rattlers",
+                 "contacts": "contacts"}
+
+
+def git_commit() -> str:
+    """The git commit of the source tree granchaos runs from, or "unknown"."""
+    here = Path(__file__).resolve().parent
+    try:
+        out = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True,
+                             text=True, timeout=5, check=True)
+        dirty = subprocess.run(["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=5).stdout.strip()
+        return out.stdout.strip() + ("+dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def provenance() -> dict[str, str]:
+    """Package version, git commit and creation time (UTC, ISO 8601) for output attributes."""
+    return {"package_version": __version__, "git_commit": git_commit(),
+            "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")}
+
+
+def atomic_path(path: str | os.PathLike) -> Path:
+    """Temporary sibling of `path` to write into before an atomic os.replace."""
+    path = Path(path)
+    return path.with_name(f".{path.name}.tmp-{os.getpid()}")
+
+
+def write_state(group: h5py.Group, state, config_json: str) -> None:
+    """Store a State (reduced units) into an HDF5 group."""
+    group.attrs["format"] = STATE_FORMAT
+    group.attrs["units"] = "reduced (length d_s, mass m_s, time sqrt(d_s/g))"
+    group.attrs["config"] = config_json
+    for name in _STATE_ARRAYS:
+        group.create_dataset(name, data=getattr(state, name))
+    for name in _STATE_SCALARS:
+        group.attrs[name] = getattr(state, name)
+
+
+def read_state(group: h5py.Group, model):
+    """Rebuild a State from :func:`write_state`'s group; pair list and forces are recomputed."""
+    from .integrate import State, refresh_forces
+
+    if group.attrs.get("format") != STATE_FORMAT:
+        raise GranchaosError(f"{group.file.filename}:{group.name} is not a granchaos state")
+    arrays = {name: group[name][()] for name in _STATE_ARRAYS}
+    scalars = {name: group.attrs[name].item() for name in _STATE_SCALARS}
+    force = arrays.pop("force")
+    state = State(**arrays, **scalars)
+    refresh_forces(state, model)
+    # The stored force is F(r_n, v_{n-1/2}) from the last step; keep it so a reloaded run
+    # continues exactly as the original.
+    state.force = force
+    return state
+
+
+def save_state(path, sim) -> None:
+    """Save a Simulation's state and config to `path` (HDF5), atomically."""
+    tmp = atomic_path(path)
+    with h5py.File(tmp, "w") as f:
+        f.attrs.update(provenance())
+        write_state(f.create_group("state"), sim.state, sim.config.to_json())
+        if sim.seed is not None:
+            f.attrs["seed_entropy"] = str(sim.seed.entropy)
+            f.attrs["seed_spawn_key"] = np.asarray(sim.seed.spawn_key, np.int64)
+    os.replace(tmp, path)
+
+
+def load_state(path):
+    """Load a Simulation saved by :func:`save_state` (or the final state of a run file)."""
+    from .config import Config
+    from .simulation import Simulation
+    from .units import reduce_model
+
+    try:
+        f = h5py.File(path, "r")
+    except (FileNotFoundError, OSError) as exc:
+        raise GranchaosError(f"cannot open state file {path}: {exc}") from None
+    with f:
+        if "state" not in f:
+            raise GranchaosError(f"{path} holds no saved state")
+        config = Config.from_json(f["state"].attrs["config"])
+        state = read_state(f["state"], reduce_model(config.model))
+        seed = None
+        if "seed_entropy" in f.attrs:
+            seed = np.random.SeedSequence(int(f.attrs["seed_entropy"]),
+                                          spawn_key=tuple(int(k) for k in f.attrs["seed_spawn_key"]))
+    return Simulation(config, state, seed)
+
+
+def write_run(path, sim, record, seed, extra_attrs: dict | None = None) -> None:
+    """Write a single-run file: config, seed, provenance, per-step record, snapshots, final state."""
+    tau, ratio = sim.contact_time()
+    tmp = atomic_path(path)
+    with h5py.File(tmp, "w") as f:
+        f.attrs["format"] = RUN_FORMAT
+        f.attrs["config"] = sim.config.to_json()
+        f.attrs["seed"] = str(seed)
+        f.attrs["tau_s"] = tau
+        f.attrs["tau_over_dt"] = ratio
+        f.attrs.update(provenance())
+        for key, value in (extra_attrs or {}).items():
+            f.attrs[key] = value
+        g = f.create_group("record")
+        for attr, name in _RECORD_NAMES.items():
+            d = g.create_dataset(name, data=getattr(record, attr), compression="gzip")
+            d.attrs["units"] = record.UNITS[attr]
+        snaps = f.create_group("snapshots")
+        for k, snap in enumerate(record.snapshots):
+            write_snapshot(snaps.create_group(f"{k:04d}"), snap)
+        write_state(f.create_group("state"), sim.state, sim.config.to_json())
+    os.replace(tmp, path)
+
+
+def write_snapshot(group: h5py.Group, snap: dict) -> None:
+    """Store one snapshot dict (SI) with unit attributes."""
+    units = {"positions": "m", "velocities": "m/s", "diameters": "m", "is_wall": "1"}
+    for name, unit in units.items():
+        group.create_dataset(name, data=snap[name]).attrs["units"] = unit
+    group.attrs["time"] = snap["time"]
+    group.attrs["time_units"] = "s"
+    group.attrs["angle_deg"] = snap["angle_deg"]
+
+
+def read_snapshots(path) -> list[dict]:
+    """All snapshots of a run file, in order, as dicts of SI arrays."""
+    try:
+        f = h5py.File(path, "r")
+    except (FileNotFoundError, OSError) as exc:
+        raise GranchaosError(f"cannot open {path}: {exc}") from None
+    with f:
+        if "snapshots" not in f or len(f["snapshots"]) == 0:
+            raise GranchaosError(f"{path} contains no snapshots")
+        out = []
+        for key in sorted(f["snapshots"]):
+            g = f["snapshots"][key]
+            snap = {name: g[name][()] for name in ("positions", "velocities", "diameters", "is_wall")}
+            snap["time"] = float(g.attrs["time"])
+            snap["angle_deg"] = float(g.attrs["angle_deg"])
+            out.append(snap)
+        return out
+
+
+def read_record(path) -> dict[str, np.ndarray]:
+    """The per-step record of a run file: t [s], V [m/s], lambda [1/s], rattlers, contacts."""
+    try:
+        f = h5py.File(path, "r")
+    except (FileNotFoundError, OSError) as exc:
+        raise GranchaosError(f"cannot open {path}: {exc}") from None
+    with f:
+        if f.attrs.get("format") != RUN_FORMAT:
+            raise GranchaosError(f"{path} is not a granchaos run file")
+        return {name: f["record"][name][()] for name in _RECORD_NAMES.values()}

@@ -1,0 +1,244 @@
+"""One drum, assembled from explicit operations: fill, settle, perturb, run (the Python API).
+
+Example (SI in, SI out)::
+
+    from granchaos import Config, Simulation
+    sim = Simulation.from_seed(Config(), seed=1)     # random fill of Table 1's drum
+    sim.settle()                                     # drum at rest until the pile is at rest
+    sim.init_perturbation()                          # the paper's random tangent vector
+    rec = sim.run(duration=2.0, rotating=True)       # 2 s of rotation: rec.V [m/s], rec.lam [1/s]
+
+Everything random comes from one ``numpy.random.SeedSequence`` per run: child 0 draws the fill,
+child 1 the perturbation, so a run is reproducible bit for bit from its seed.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from . import drum
+from .config import Config, small_pair_contact_time
+from .errors import SimulationError
+from .integrate import SETTLE_OVERLAP_LIMIT, State, Tangent, advance, new_state
+from .lyapunov import random_perturbation
+from .units import reduce_model
+
+CHUNK_STEPS = 10_000
+"""Steps per compiled call in long runs (progress-bar granularity; not a per-step loop)."""
+
+
+def child_seed(seq: np.random.SeedSequence, k: int) -> np.random.SeedSequence:
+    """Child k of a SeedSequence, computed without mutating it (same result on every call)."""
+    return np.random.SeedSequence(seq.entropy, spawn_key=tuple(seq.spawn_key) + (k,),
+                                  pool_size=seq.pool_size)
+
+
+def as_seed_sequence(seed) -> np.random.SeedSequence:
+    """Accept an int seed or a SeedSequence."""
+    if isinstance(seed, np.random.SeedSequence):
+        return seed
+    if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool) and seed >= 0:
+        return np.random.SeedSequence(int(seed))
+    raise ValueError(f"seed = {seed!r} must be a non-negative integer or a numpy SeedSequence")
+
+
+@dataclass
+class Recording:
+    """Per-step observables of a run, SI units, shapes (K,).
+
+    t [s] (time since the start of this recording, at the end of each step), V [m/s] the global
+    speed sqrt(sum_i |v_i|^2), lam [1/s] the local Lyapunov exponent (NaN without perturbation),
+    rattlers [1] mobile disks with 0 or 1 contacts, contacts [1] touching pairs; snapshots: list of
+    dicts from :meth:`Simulation.snapshot`.
+    """
+
+    t: np.ndarray
+    V: np.ndarray
+    lam: np.ndarray
+    rattlers: np.ndarray
+    contacts: np.ndarray
+    snapshots: list = field(default_factory=list)
+
+    UNITS = {"t": "s", "V": "m/s", "lam": "1/s", "rattlers": "1", "contacts": "1"}
+
+    @classmethod
+    def empty(cls, n: int) -> "Recording":
+        return cls(np.empty(n), np.empty(n), np.empty(n), np.empty(n, np.int64),
+                   np.empty(n, np.int64))
+
+    @classmethod
+    def concatenate(cls, parts: list["Recording"]) -> "Recording":
+        """Join consecutive recordings, times continuing from the end of the previous part."""
+        out = cls.empty(0)
+        offset = 0.0
+        snaps = []
+        for p in parts:
+            out.t = np.concatenate([out.t, p.t + offset])
+            for name in ("V", "lam", "rattlers", "contacts"):
+                setattr(out, name, np.concatenate([getattr(out, name), getattr(p, name)]))
+            snaps += p.snapshots
+            if len(p.t):
+                offset += p.t[-1]
+        out.snapshots = snaps
+        return out
+
+
+@dataclass
+class SettleResult:
+    """How settling went: simulated time [s], steps [1] and the final global speed V [m/s]."""
+
+    time: float
+    steps: int
+    V: float
+
+
+class Simulation:
+    """A drum of the paper (Section II): state, optional tangent vector and the config that made it.
+
+    All public inputs and outputs are SI; the state itself is kept in reduced units
+    (:class:`granchaos.integrate.State`).
+    """
+
+    def __init__(self, config: Config, state: State, seed=None):
+        self.config = config
+        self.model = reduce_model(config.model)
+        self.state = state
+        self.tangent: Tangent | None = None
+        self.seed = None if seed is None else as_seed_sequence(seed)
+
+    # -- construction -------------------------------------------------------------------------
+    @classmethod
+    def from_seed(cls, config: Config | None = None, seed=0) -> "Simulation":
+        """A freshly filled drum at rest: N disks at random, without overlap (child 0 of seed)."""
+        config = config or Config()
+        seq = as_seed_sequence(seed)
+        model = reduce_model(config.model)
+        rng = np.random.default_rng(child_seed(seq, 0))
+        pos, diam = drum.random_fill(model, rng)
+        return cls(config, new_state(model, pos, diam), seq)
+
+    # -- clocks -------------------------------------------------------------------------------
+    @property
+    def time(self) -> float:
+        """Simulated time since the fill [s]."""
+        return self.model.units.to_si(self.state.step * self.model.dt, "time")
+
+    @property
+    def angle_deg(self) -> float:
+        """Drum angle [deg] (negative when turned clockwise)."""
+        return math.degrees(self.state.theta)
+
+    @property
+    def omega_si(self) -> float:
+        """Signed angular velocity of the drum when rotating [rad/s]."""
+        return self.model.units.to_si(self.model.omega, "angular_velocity")
+
+    def steps_for(self, seconds: float) -> int:
+        """Number of time steps in a duration [s]."""
+        if not (math.isfinite(seconds) and seconds >= 0):
+            raise ValueError(f"duration = {seconds!r} s must be a non-negative number")
+        return self.model.steps(seconds)
+
+    def contact_time(self) -> tuple[float, float]:
+        """(tau [s], tau/dt [1]) for the stiffest pair, two small disks (Section II.2)."""
+        tau = small_pair_contact_time(self.config.model)
+        return tau, tau / self.config.model.dt
+
+    # -- operations ---------------------------------------------------------------------------
+    def settle(self, progress: bool = False) -> SettleResult:
+        """Let the pile fall and come to rest with the drum at rest.
+
+        Criterion: the global speed V stays below ``settle.speed`` [m/s] for ``settle.hold`` [s];
+        a SimulationError is raised if this does not happen within ``settle.max_time`` [s].
+        While the random fill falls, the blow-up check allows overlaps up to 50 % of a diameter
+        (see :data:`granchaos.integrate.SETTLE_OVERLAP_LIMIT`).
+        """
+        s = self.config.settle
+        u = self.model.units
+        threshold = u.to_reduced(s.speed, "velocity")
+        hold = max(1, self.steps_for(s.hold))
+        limit = self.steps_for(s.max_time)
+        chunk = max(hold // 4, 1)
+        calm = 0
+        done = 0
+        bar = tqdm(total=limit, desc="settle", unit="step", disable=not progress, leave=False)
+        try:
+            while calm < hold:
+                if done >= limit:
+                    raise SimulationError(
+                        f"the pile did not settle within settle.max_time = {s.max_time} s "
+                        f"(V = {u.to_si(rec.speed[-1], 'velocity'):.3g} m/s > settle.speed = "
+                        f"{s.speed} m/s)")
+                rec = advance(self.state, self.model, min(chunk, limit - done), 0.0,
+                              overlap_limit=SETTLE_OVERLAP_LIMIT)
+                done += len(rec.speed)
+                above = np.nonzero(rec.speed >= threshold)[0]
+                calm = calm + len(rec.speed) if len(above) == 0 else len(rec.speed) - 1 - above[-1]
+                bar.update(len(rec.speed))
+        finally:
+            bar.close()
+        return SettleResult(u.to_si(done * self.model.dt, "time"), done,
+                            u.to_si(float(rec.speed[-1]), "velocity"))
+
+    def init_perturbation(self, fraction: float | None = None) -> Tangent:
+        """Start the tangent vector as in Section II.3 (child 1 of the run's seed)."""
+        if self.seed is None:
+            raise ValueError("this simulation has no seed; pass one to Simulation(..., seed=)")
+        frac = self.config.protocol.perturbation_fraction if fraction is None else fraction
+        rng = np.random.default_rng(child_seed(self.seed, 1))
+        self.tangent = random_perturbation(self.state, rng, frac)
+        return self.tangent
+
+    def run(self, duration: float | None = None, *, steps: int | None = None,
+            rotating: bool = True, progress: bool = False, snapshot_every: float | None = None,
+            desc: str = "run") -> Recording:
+        """Advance by `duration` seconds (or `steps`), the drum turning or at rest.
+
+        Starting or stopping the rotation relative to the previous call is abrupt, at this step.
+        With a perturbation initialised, lambda(t) is computed every step.  snapshot_every [s]
+        stores snapshots along the way (and at the end).  Returns the per-step Recording (SI).
+        """
+        if (duration is None) == (steps is None):
+            raise ValueError("give exactly one of duration (s) or steps")
+        n = self.steps_for(duration) if steps is None else int(steps)
+        if n < 0:
+            raise ValueError(f"steps = {n} must be >= 0")
+        omega = self.model.omega if rotating else 0.0
+        every = None if snapshot_every is None else max(1, self.steps_for(snapshot_every))
+        rec = Recording.empty(n)
+        u = self.model.units
+        done = 0
+        with tqdm(total=n, desc=desc, unit="step", disable=not progress, leave=False) as bar:
+            while done < n:
+                k = min(CHUNK_STEPS, n - done)
+                if every is not None:
+                    k = min(k, every - (done % every))
+                part = advance(self.state, self.model, k, omega, self.tangent)
+                sl = slice(done, done + k)
+                rec.V[sl] = u.to_si(part.speed, "velocity")
+                rec.lam[sl] = u.to_si(part.lam, "rate")
+                rec.rattlers[sl] = part.rattlers
+                rec.contacts[sl] = part.contacts
+                done += k
+                if every is not None and (done % every == 0 or done == n):
+                    rec.snapshots.append(self.snapshot())
+                bar.update(k)
+        rec.t[:] = u.to_si((np.arange(1, n + 1)) * self.model.dt, "time")
+        return rec
+
+    def snapshot(self) -> dict:
+        """Positions (M, 2) [m], velocities (M, 2) [m/s], diameters (M,) [m], is_wall (M,) and
+        the time [s] and drum angle [deg] of the current state."""
+        u = self.model.units
+        s = self.state
+        return {
+            "time": self.time,
+            "angle_deg": self.angle_deg,
+            "positions": u.to_si(s.pos.copy(), "length"),
+            "velocities": u.to_si(s.vel.copy(), "velocity"),
+            "diameters": u.to_si(s.diam.copy(), "length"),
+            "is_wall": s.is_wall.copy(),
+        }
