@@ -44,10 +44,19 @@ def place_walls(pos, vel, n_mobile, wall_radius, wall_phase, center, theta, omeg
 
     Velocities omega x r (omega > 0 counterclockwise, rad per reduced time).
     """
+    place_walls_rotated(pos, vel, n_mobile, wall_radius, np.cos(wall_phase), np.sin(wall_phase),
+                        center, theta, omega)
+
+
+@njit(cache=True, inline="always")
+def place_walls_rotated(pos, vel, n_mobile, wall_radius, cos_phase, sin_phase, center, theta,
+                        omega):
+    """As :func:`place_walls` with cos/sin of the wall phases precomputed (one sin/cos a step)."""
+    ct = math.cos(theta)
+    st = math.sin(theta)
     for k in range(wall_radius.shape[0]):
-        ang = wall_phase[k] + theta
-        c = math.cos(ang)
-        s = math.sin(ang)
+        c = cos_phase[k] * ct - sin_phase[k] * st
+        s = sin_phase[k] * ct + cos_phase[k] * st
         i = n_mobile + k
         pos[i, 0] = center[0] + wall_radius[k] * c
         pos[i, 1] = center[1] + wall_radius[k] * s
@@ -103,6 +112,8 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     before = np.zeros(n_mobile)
     branch_count = np.zeros(3, dtype=np.int64)
     n_rebuilds = 0
+    cos_phase = np.cos(wall_phase)
+    sin_phase = np.sin(wall_phase)
     for k in range(nsteps):
         for i in range(n_mobile):
             w = half * inv_mass[i]
@@ -120,7 +131,8 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
                 dpos[i, 0] += dt * dvel[i, 0]
                 dpos[i, 1] += dt * dvel[i, 1]
         theta = theta_start + omega * dt * (segment_step + k + 1)
-        place_walls(pos, vel, n_mobile, wall_radius, wall_phase, center, theta, omega)
+        place_walls_rotated(pos, vel, n_mobile, wall_radius, cos_phase, sin_phase, center, theta,
+                            omega)
         if needs_rebuild(pos, pos_at_build, skin):
             pairs, npairs = build_pairs(pos, diam, is_wall, skin, pairs)
             pos_at_build[:, :] = pos
