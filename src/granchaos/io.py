@@ -77,7 +77,7 @@ def read_state(group: h5py.Group, model):
         raise GranchaosError(f"{group.file.filename}:{group.name} is not a granchaos state")
     arrays = {name: group[name][()] for name in _STATE_ARRAYS}
     scalars = {name: group.attrs[name].item() for name in _STATE_SCALARS}
-    force = arrays.pop("force")
+    force = arrays["force"].copy()
     state = State(**arrays, **scalars)
     refresh_forces(state, model)
     # The stored force is F(r_n, v_{n-1/2}) from the last step; keep it so a reloaded run
