@@ -96,13 +96,15 @@ def accumulate_forces(pos, vel, diam, pairs, npairs, kn, gamma_n, gamma_t, mu, f
     """Sum Eq. (1) over the pair list into force (M, 2) and per-disk contact counts ncontact (M,).
 
     Each pair is computed once and applied to both disks (Newton's third law).  Arrays are
-    overwritten.  Returns (largest overlap -delta/min(d_i, d_j), its disk i, its disk j).
+    overwritten.  Returns (largest overlap -delta/min(d_i, d_j), its disk i, its disk j, number of
+    contacts).
     """
     force[:, :] = 0.0
     ncontact[:] = 0
     worst = 0.0
     wi = -1
     wj = -1
+    contacts = 0
     for k in range(npairs):
         i = pairs[k, 0]
         j = pairs[k, 1]
@@ -118,12 +120,13 @@ def accumulate_forces(pos, vel, diam, pairs, npairs, kn, gamma_n, gamma_t, mu, f
         force[j, 1] -= fy
         ncontact[i] += 1
         ncontact[j] += 1
+        contacts += 1
         overlap = -delta / min(diam[i], diam[j])
         if overlap > worst:
             worst = overlap
             wi = i
             wj = j
-    return worst, wi, wj
+    return worst, wi, wj, contacts
 
 
 @njit(cache=True)
@@ -140,6 +143,7 @@ def accumulate_forces_jvp(pos, vel, dpos, dvel, diam, pairs, npairs, kn, gamma_n
     worst = 0.0
     wi = -1
     wj = -1
+    contacts = 0
     for k in range(npairs):
         i = pairs[k, 0]
         j = pairs[k, 1]
@@ -162,9 +166,10 @@ def accumulate_forces_jvp(pos, vel, dpos, dvel, diam, pairs, npairs, kn, gamma_n
         dforce[j, 1] -= dfy
         ncontact[i] += 1
         ncontact[j] += 1
+        contacts += 1
         overlap = -delta / min(diam[i], diam[j])
         if overlap > worst:
             worst = overlap
             wi = i
             wj = j
-    return worst, wi, wj
+    return worst, wi, wj, contacts

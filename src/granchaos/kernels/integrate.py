@@ -107,13 +107,15 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     dt = prm[P_DT]
     g = prm[P_G]
     skin = prm[P_SKIN]
+    renormalize = prm[P_RENORM] != 0.0
     half = 0.5 * dt
-    m = pos.shape[0]
     before = np.zeros(n_mobile)
     branch_count = np.zeros(3, dtype=np.int64)
     n_rebuilds = 0
     cos_phase = np.cos(wall_phase)
     sin_phase = np.sin(wall_phase)
+    # Renormalisation is applied lazily, fused into the next step's first pass.
+    scale = 1.0
     for k in range(nsteps):
         for i in range(n_mobile):
             w = half * inv_mass[i]
@@ -121,15 +123,16 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
             vel[i, 1] += w * force[i, 1] - half * g
             pos[i, 0] += dt * vel[i, 0]
             pos[i, 1] += dt * vel[i, 1]
-        if tangent_on:
-            for i in range(n_mobile):
+            if tangent_on:
+                if scale != 1.0:
+                    scale_row(dpos, dvel, dforce, i, scale)
                 before[i] = (dpos[i, 0] ** 2 + dpos[i, 1] ** 2
                              + dvel[i, 0] ** 2 + dvel[i, 1] ** 2)
-                w = half * inv_mass[i]
                 dvel[i, 0] += w * dforce[i, 0]
                 dvel[i, 1] += w * dforce[i, 1]
                 dpos[i, 0] += dt * dvel[i, 0]
                 dpos[i, 1] += dt * dvel[i, 1]
+        scale = 1.0
         theta = theta_start + omega * dt * (segment_step + k + 1)
         place_walls_rotated(pos, vel, n_mobile, wall_radius, cos_phase, sin_phase, center, theta,
                             omega)
@@ -137,66 +140,67 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
             pairs, npairs = build_pairs(pos, diam, is_wall, skin, pairs)
             pos_at_build[:, :] = pos
             n_rebuilds += 1
-        worst, wi, wj = compute_forces(pos, vel, dpos, dvel, diam, pairs, npairs, prm, force,
-                                       dforce, ncontact, branch_count, tangent_on)
+        worst, wi, wj, contacts = compute_forces(pos, vel, dpos, dvel, diam, pairs, npairs, prm,
+                                                 force, dforce, ncontact, branch_count, tangent_on)
         v2 = 0.0
+        rattlers = 0
+        num = 0.0
+        den = 0.0
+        total = 0.0
         for i in range(n_mobile):
             w = half * inv_mass[i]
             vel[i, 0] += w * force[i, 0]
             vel[i, 1] += w * force[i, 1] - half * g
             v2 += vel[i, 0] ** 2 + vel[i, 1] ** 2
-        out_speed[k] = math.sqrt(v2)
-        contacts = 0
-        for i in range(m):
-            contacts += ncontact[i]
-        out_contacts[k] = contacts // 2
-        rattlers = 0
-        for i in range(n_mobile):
             if ncontact[i] <= 1:
                 rattlers += 1
+            if tangent_on:
+                dvel[i, 0] += w * dforce[i, 0]
+                dvel[i, 1] += w * dforce[i, 1]
+                sq = dpos[i, 0] ** 2 + dpos[i, 1] ** 2 + dvel[i, 0] ** 2 + dvel[i, 1] ** 2
+                total += sq
+                if ncontact[i] > 1:
+                    num += sq
+                    den += before[i]
+        out_speed[k] = math.sqrt(v2)
+        out_contacts[k] = contacts
         out_rattlers[k] = rattlers
+        out_lambda[k] = growth_rate(num, den, dt) if tangent_on else math.nan
+        if renormalize and total > 0.0:
+            scale = 1.0 / math.sqrt(total)
         if not math.isfinite(v2):
+            finish_scaling(dpos, dvel, dforce, n_mobile, scale, tangent_on)
             return STATUS_NAN, k, first_bad_disk(pos, vel, n_mobile), -1, pairs, npairs, n_rebuilds
         if worst > prm[P_OVERLAP]:
+            finish_scaling(dpos, dvel, dforce, n_mobile, scale, tangent_on)
             return STATUS_OVERLAP, k, wi, wj, pairs, npairs, n_rebuilds
-        if tangent_on:
-            out_lambda[k] = advance_growth_rate(dpos, dvel, dforce, inv_mass, before, ncontact,
-                                                n_mobile, half, dt, prm[P_RENORM] != 0.0)
-        else:
-            out_lambda[k] = math.nan
+    finish_scaling(dpos, dvel, dforce, n_mobile, scale, tangent_on)
     return STATUS_OK, nsteps, -1, -1, pairs, npairs, n_rebuilds
 
 
-@njit(cache=True)
-def advance_growth_rate(dpos, dvel, dforce, inv_mass, before, ncontact, n_mobile, half, dt,
-                        renormalize):
-    """Second tangent half kick, growth rate over non-rattlers, renormalisation to unit norm
-    (skipped when renormalize is False, for exact Jacobian checks).
+@njit(cache=True, inline="always")
+def scale_row(dpos, dvel, dforce, i, scale):
+    """Multiply row i of the tangent vector (dr, dv, dF) by scale."""
+    dpos[i, 0] *= scale
+    dpos[i, 1] *= scale
+    dvel[i, 0] *= scale
+    dvel[i, 1] *= scale
+    dforce[i, 0] *= scale
+    dforce[i, 1] *= scale
 
-    Returns lambda in reduced units (1 / time unit); NaN if the non-rattler norm before the step
-    was zero.
-    """
-    num = 0.0
-    den = 0.0
-    total = 0.0
-    for i in range(n_mobile):
-        w = half * inv_mass[i]
-        dvel[i, 0] += w * dforce[i, 0]
-        dvel[i, 1] += w * dforce[i, 1]
-        s = dpos[i, 0] ** 2 + dpos[i, 1] ** 2 + dvel[i, 0] ** 2 + dvel[i, 1] ** 2
-        total += s
-        if ncontact[i] > 1:
-            num += s
-            den += before[i]
-    if renormalize and total > 0.0:
-        scale = 1.0 / math.sqrt(total)
+
+@njit(cache=True)
+def finish_scaling(dpos, dvel, dforce, n_mobile, scale, tangent_on):
+    """Apply a pending renormalisation so the tangent leaves the kernel at unit norm."""
+    if tangent_on and scale != 1.0:
         for i in range(n_mobile):
-            dpos[i, 0] *= scale
-            dpos[i, 1] *= scale
-            dvel[i, 0] *= scale
-            dvel[i, 1] *= scale
-            dforce[i, 0] *= scale
-            dforce[i, 1] *= scale
+            scale_row(dpos, dvel, dforce, i, scale)
+
+
+@njit(cache=True, inline="always")
+def growth_rate(num, den, dt):
+    """lambda = (1/dt) ln(|du(t)| / |du(t - dt)|) from the squared norms num, den (reduced
+    units); NaN when either norm is zero (no non-rattler carries perturbation)."""
     if den > 0.0 and num > 0.0:
         return 0.5 * math.log(num / den) / dt
     return math.nan
