@@ -67,22 +67,28 @@ def write_state(group: h5py.Group, state, config_json: str) -> None:
         group.create_dataset(name, data=getattr(state, name))
     for name in _STATE_SCALARS:
         group.attrs[name] = getattr(state, name)
+    # The Verlet list and its reference positions make a reloaded run continue bit for bit
+    # (same pair order, same rebuild steps).
+    group.create_dataset("pairs", data=state.pairs[: state.npairs])
+    group.create_dataset("pos_at_build", data=state.pos_at_build)
+    group.create_dataset("ncontact", data=state.ncontact)
 
 
-def read_state(group: h5py.Group, model):
-    """Rebuild a State from :func:`write_state`'s group; pair list and forces are recomputed."""
-    from .integrate import State, refresh_forces
+def read_state(group: h5py.Group):
+    """Rebuild a State from :func:`write_state`'s group, Verlet list included (bitwise restart)."""
+    from .integrate import State
 
     if group.attrs.get("format") != STATE_FORMAT:
         raise GranchaosError(f"{group.file.filename}:{group.name} is not a granchaos state")
     arrays = {name: group[name][()] for name in _STATE_ARRAYS}
     scalars = {name: group.attrs[name].item() for name in _STATE_SCALARS}
-    force = arrays["force"].copy()
     state = State(**arrays, **scalars)
-    refresh_forces(state, model)
-    # The stored force is F(r_n, v_{n-1/2}) from the last step; keep it so a reloaded run
-    # continues exactly as the original.
-    state.force = force
+    pairs = group["pairs"][()]
+    state.npairs = pairs.shape[0]
+    state.pairs = np.zeros((max(2 * state.npairs, 8 * state.n_disks), 2), np.int64)
+    state.pairs[: state.npairs] = pairs
+    state.pos_at_build = group["pos_at_build"][()]
+    state.ncontact = group["ncontact"][()]
     return state
 
 
@@ -102,8 +108,6 @@ def load_state(path):
     """Load a Simulation saved by :func:`save_state` (or the final state of a run file)."""
     from .config import Config
     from .simulation import Simulation
-    from .units import reduce_model
-
     try:
         f = h5py.File(path, "r")
     except (FileNotFoundError, OSError) as exc:
@@ -112,7 +116,7 @@ def load_state(path):
         if "state" not in f:
             raise GranchaosError(f"{path} holds no saved state")
         config = Config.from_json(f["state"].attrs["config"])
-        state = read_state(f["state"], reduce_model(config.model))
+        state = read_state(f["state"])
         seed = None
         if "seed_entropy" in f.attrs:
             seed = np.random.SeedSequence(int(f.attrs["seed_entropy"]),
