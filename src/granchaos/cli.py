@@ -44,18 +44,47 @@ def _check_out(path: str, force: bool) -> Path:
     return out
 
 
-def cmd_run(args) -> int:
+def _settled_simulation(args):
+    """Fill and settle from --config/--seed, or reload --from-state."""
     from .config import load_config
-    from .io import write_run
+    from .io import load_state
     from .simulation import Simulation
 
-    cfg = load_config(args.config)
-    out = _check_out(args.out, args.force)
-    sim = Simulation.from_seed(cfg, args.seed)
-    tau, ratio = sim.contact_time()
-    print(f"contact time tau = {tau:.6g} s (two small disks), tau/dt = {ratio:.2f}")
+    if getattr(args, "from_state", None):
+        if args.config:
+            raise GranchaosError("--config and --from-state exclude each other "
+                                 "(a saved state carries its config)")
+        sim = load_state(args.from_state)
+        _print_contact_time(sim)
+        print(f"loaded settled state {args.from_state} (t = {sim.time:.3f} s)")
+        return sim
+    sim = Simulation.from_seed(load_config(args.config), args.seed)
+    _print_contact_time(sim)
     settled = sim.settle(progress=not args.quiet)
     print(f"settled after {settled.time:.3f} s (V = {settled.V:.3g} m/s)")
+    return sim
+
+
+def _print_contact_time(sim) -> None:
+    tau, ratio = sim.contact_time()
+    print(f"contact time tau = {tau:.6g} s (two small disks), tau/dt = {ratio:.2f}")
+
+
+def cmd_settle(args) -> int:
+    from .io import save_state
+
+    out = _check_out(args.out, args.force)
+    sim = _settled_simulation(args)
+    save_state(out, sim)
+    print(f"wrote {out}")
+    return 0
+
+
+def cmd_run(args) -> int:
+    from .io import write_run
+
+    out = _check_out(args.out, args.force)
+    sim = _settled_simulation(args)
     sim.init_perturbation()
     first = sim.snapshot()
     rec = sim.run(args.duration, rotating=True, progress=not args.quiet,
@@ -106,10 +135,19 @@ def build_parser() -> argparse.ArgumentParser:
                    help="seconds of rotation to record after settling (default 2)")
     r.add_argument("--snapshot-every", type=_positive_float, default=None,
                    help="seconds between snapshots (default: only at start and end)")
+    r.add_argument("--from-state", help="start from a settled state written by `granchaos settle`")
     r.add_argument("--out", required=True, help="output HDF5 file")
     r.add_argument("--force", action="store_true", help="overwrite an existing output")
     r.add_argument("--quiet", action="store_true", help="no progress bars")
     r.set_defaults(func=cmd_run)
+
+    st = sub.add_parser("settle", help="fill and settle one drum; save the settled state")
+    st.add_argument("--config", help="TOML file of SI overrides of Table 1 (default: Table 1)")
+    st.add_argument("--seed", type=_seed, default=0, help="run seed (SeedSequence entropy)")
+    st.add_argument("--out", required=True, help="state file (HDF5) to write")
+    st.add_argument("--force", action="store_true", help="overwrite an existing output")
+    st.add_argument("--quiet", action="store_true", help="no progress bars")
+    st.set_defaults(func=cmd_settle)
 
     s = sub.add_parser("snapshot", help="draw a snapshot of a run file, disks coloured by speed")
     s.add_argument("file", help="run file written by `granchaos run`")
