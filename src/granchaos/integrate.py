@@ -195,7 +195,7 @@ def advance(state: State, model: ReducedModel, nsteps: int, omega: float,
     state.step += done
     state.theta = state.segment_theta + state.omega * model.dt * state.segment_step
     if status != _k.STATUS_OK:
-        when = state.step - 1
+        when = state.step + 1  # 1-based number of the failing step; it ends at t = when * dt
         seconds = model.units.to_si(when * model.dt, "time")
         if status == _k.STATUS_NAN:
             raise SimulationError(f"blow-up at step {when} (t = {seconds:.6g} s): disk {bad} "
