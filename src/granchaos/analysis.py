@@ -7,7 +7,9 @@ lambda [1/s], global speed V [m/s], sample spacing dt [s].
 * `lowpass` is the FFT low-pass filter ("lowest 0.008 percent of frequencies").
 * `linear_zero_crossing` is the linear fit whose root is the sign change of lambda (Figs. 3, 4).
 * `parabola_minimum` is the quadratic fit whose vertex is the avalanche onset in V(t) (Fig. 3).
-* `bootstrap_zero_crossing` resamples independent runs to get the error of the sign change.
+* `bootstrap_zero_crossing` resamples independent runs to get the error of the sign change;
+  `bootstrap_runs` does the same for any statistic of one or more block series (joint draws).
+* `sign_changes` lists where a smoothed series such as lambda-bar crosses zero.
 * `spearman_monotonic` quantifies the monotonic lambda-bar(V) dependence of Fig. 5.
 
 Every invalid input raises `AnalysisError` (a `ValueError`) with a one-line message.
@@ -264,41 +266,122 @@ def parabola_minimum(t, y, window=(1.0, 4.0), sigma=None) -> ParabolaMinimum:
                            coeffs=to_t @ np.array([a, b_c, c_c]), cov=to_t @ cov_c @ to_t.T, n=t.size)
 
 
-def bootstrap_zero_crossing(block_t, blocks, window, n_boot: int = 1000, seed: int = 0):
+def _run_blocks(name: str, blocks, runs: int | None = None) -> np.ndarray:
+    blocks = np.asarray(blocks, dtype=float)
+    if blocks.ndim != 2 or blocks.shape[1] == 0:
+        raise AnalysisError(f"{name} must be a 2-D (runs, nblocks) array, got shape {blocks.shape}")
+    if runs is not None and blocks.shape[0] != runs:
+        raise AnalysisError(f"{name} has {blocks.shape[0]} runs, expected {runs} (same runs as the others)")
+    return blocks
+
+
+def _replicate_means(arrays, n_boot: int, seed):
+    """Yield, per chunk of bootstrap replicates, the run-averaged blocks of every array.
+
+    All arrays share one draw of runs per replicate (so their correlation is kept); NaN blocks
+    are left out of the average of that block (NaN if a replicate holds no finite value there).
+    """
+    runs = arrays[0].shape[0]
+    finite = [np.isfinite(a) for a in arrays]
+    values = [np.where(f, a, 0.0) for a, f in zip(arrays, finite)]
+    rng = np.random.default_rng(seed)
+    width = max(a.shape[1] for a in arrays)
+    chunk = max(1, 2_000_000 // (runs + width))  # bound the (chunk, runs) and (chunk, nblocks) matrices
+    for start in range(0, n_boot, chunk):
+        counts = rng.multinomial(runs, np.full(runs, 1.0 / runs), size=min(chunk, n_boot - start))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            yield [(counts @ v) / (counts @ f) for v, f in zip(values, finite)]
+
+
+def _check_bootstrap_size(runs: int, n_boot) -> int:
+    if runs < MIN_BOOTSTRAP_RUNS:
+        raise AnalysisError(f"bootstrap needs at least {MIN_BOOTSTRAP_RUNS} runs, got {runs}")
+    if int(n_boot) != n_boot or n_boot < 2:
+        raise AnalysisError(f"n_boot must be an integer >= 2, got {n_boot}")
+    return int(n_boot)
+
+
+def bootstrap_zero_crossing(block_t, blocks, window, n_boot: int = 1000, seed=0):
     """Bootstrap over runs of the sign change t* of the run-averaged block series (Figs. 3, 4).
 
     block_t: (nblocks,) block centre times [s]; blocks: (runs, nblocks) per-run block means,
     e.g. of lambda [1/s]; NaN entries are ignored in the run average (nanmean semantics).
     Each of n_boot replicates draws `runs` runs with replacement (numpy Generator seeded with
-    seed), averages them, and fits an unweighted `linear_zero_crossing` over window = (t0, t1) [s].
-    Needs at least MIN_BOOTSTRAP_RUNS = 3 runs.
+    seed: an int or a numpy SeedSequence), averages them, and fits an unweighted
+    `linear_zero_crossing` over window = (t0, t1) [s].  Needs at least MIN_BOOTSTRAP_RUNS = 3 runs.
     Returns (t_star_mean [s], t_star_std [s] (ddof=1), samples (n_boot,) [s]).
     """
     block_t = _as_series("block_t", block_t)
     blocks = np.asarray(blocks, dtype=float)
     if blocks.ndim != 2 or blocks.shape[1] != block_t.size:
         raise AnalysisError(f"blocks must have shape (runs, {block_t.size}), got {blocks.shape}")
-    runs = blocks.shape[0]
-    if runs < MIN_BOOTSTRAP_RUNS:
-        raise AnalysisError(f"bootstrap needs at least {MIN_BOOTSTRAP_RUNS} runs, got {runs}")
-    if int(n_boot) != n_boot or n_boot < 2:
-        raise AnalysisError(f"n_boot must be an integer >= 2, got {n_boot}")
+    n_boot = _check_bootstrap_size(blocks.shape[0], n_boot)
     _window_points(block_t, np.zeros_like(block_t), window, None, min_points=3)  # validates window
     in_window = (block_t >= float(window[0])) & (block_t <= float(window[1]))
     t_w = block_t[in_window]
-    values = blocks[:, in_window]
-    finite = np.isfinite(values)
-    values = np.where(finite, values, 0.0)
-    rng = np.random.default_rng(seed)
-    samples = np.empty(int(n_boot))
-    chunk = max(1, 2_000_000 // runs)  # bound the (chunk, runs) count matrix
-    for start in range(0, samples.size, chunk):
-        counts = rng.multinomial(runs, np.full(runs, 1.0 / runs), size=min(chunk, samples.size - start))
-        with np.errstate(invalid="ignore", divide="ignore"):
-            means = (counts @ values) / (counts @ finite)
-        for k, mean in enumerate(means):
-            samples[start + k] = linear_zero_crossing(t_w, mean, window).t_star
+    samples = np.empty(n_boot)
+    k = 0
+    for (means,) in _replicate_means([blocks[:, in_window]], n_boot, seed):
+        for mean in means:
+            samples[k] = linear_zero_crossing(t_w, mean, window).t_star
+            k += 1
     return float(samples.mean()), float(samples.std(ddof=1)), samples
+
+
+def bootstrap_runs(statistic, blocks, n_boot: int = 1000, seed=0) -> np.ndarray:
+    """Bootstrap over independent runs of any statistic of run-averaged block series.
+
+    blocks: sequence of (runs, nblocks_k) arrays that share their run axis, e.g. the per-run
+    block means of lambda [1/s] and of V [m/s]; NaN entries are ignored in the run averages.
+    Each of n_boot replicates draws `runs` runs with replacement -- the same draw for every
+    array, so that statistics of different arrays keep their correlation -- and calls
+    statistic(*means) with the (nblocks_k,) run averages; it returns a float or a sequence of
+    n_stat floats.  A replicate whose statistic raises AnalysisError (e.g. a fit without a
+    minimum) counts as NaN.  seed: an int or a numpy SeedSequence.
+    Needs at least MIN_BOOTSTRAP_RUNS = 3 runs.  Returns samples, an (n_boot, n_stat) float array.
+    """
+    if isinstance(blocks, np.ndarray) and blocks.ndim == 2:
+        blocks = [blocks]
+    if len(blocks) == 0:
+        raise AnalysisError("bootstrap_runs needs at least one (runs, nblocks) array")
+    arrays = [_run_blocks("blocks[0]", blocks[0])]
+    arrays += [_run_blocks(f"blocks[{i}]", b, arrays[0].shape[0]) for i, b in enumerate(blocks[1:], 1)]
+    n_boot = _check_bootstrap_size(arrays[0].shape[0], n_boot)
+    rows = []
+    for chunk in _replicate_means(arrays, n_boot, seed):
+        for means in zip(*chunk):
+            try:
+                value = np.atleast_1d(np.asarray(statistic(*means), dtype=float))
+            except AnalysisError:
+                value = None
+            rows.append(value)
+    n_stat = next((r.size for r in rows if r is not None), 1)
+    out = np.full((n_boot, n_stat), np.nan)
+    for i, r in enumerate(rows):
+        if r is not None:
+            out[i] = r
+    return out
+
+
+def sign_changes(t, y, window=None) -> np.ndarray:
+    """Times [s] where the finite samples of y change sign, by linear interpolation between them.
+
+    t: (n,) times [s]; y: (n,) values (e.g. the moving average lambda-bar [1/s]); window: None
+    or (t0, t1) [s] to restrict the search to t0 <= t <= t1.  A sample exactly 0 counts as a
+    crossing at its own time.  Returns a (k,) float array, possibly empty.
+    """
+    t, y = _as_series("t", t), _as_series("y", y)
+    if t.shape != y.shape:
+        raise AnalysisError(f"t and y must have the same shape, got {t.shape} and {y.shape}")
+    keep = np.isfinite(t) & np.isfinite(y)
+    if window is not None:
+        keep &= (t >= float(window[0])) & (t <= float(window[1]))
+    t, y = t[keep], y[keep]
+    zero = t[y == 0.0]
+    s = np.sign(y)
+    i = np.nonzero(s[:-1] * s[1:] < 0)[0]
+    cross = t[i] - y[i] * (t[i + 1] - t[i]) / (y[i + 1] - y[i])
+    return np.sort(np.concatenate([zero, cross]))
 
 
 def spearman_monotonic(V, lam):

@@ -69,28 +69,34 @@ def plot_snapshot(ax, positions, diameters, speeds, is_wall, title=None, speed_r
     return ax.figure
 
 
-def plot_fig2(snap_a: dict, snap_b: dict) -> Figure:
+def plot_fig2(snap_a: dict, snap_b: dict | None, titles=("(a) before onset", "(b) avalanche")) -> Figure:
     """Fig. 2: (a) the settled pile and (b) an avalanche, side by side on one speed scale.
 
     Each snapshot is a dict with positions (M, 2) [m], diameters (M,) [m], velocities (M, 2) [m/s]
-    and is_wall (M,) bool.
+    and is_wall (M,) bool.  snap_b may be None: then only panel (a) is drawn.  titles: one
+    title per panel, e.g. with the snapshot times.
     """
-    fig, axes = _new_figure(ncols=2, width_in=11.0, height_in=5.0)
-    speeds = [analysis.disk_speeds(s["velocities"]) for s in (snap_a, snap_b)]
+    snaps = [s for s in (snap_a, snap_b) if s is not None]
+    fig, axes = _new_figure(ncols=len(snaps), width_in=5.5 * len(snaps), height_in=5.0)
+    speeds = [analysis.disk_speeds(s["velocities"]) for s in snaps]
     vmax = max(float(v[~np.asarray(s["is_wall"], dtype=bool)].max(initial=0.0))
-               for v, s in zip(speeds, (snap_a, snap_b)))
-    for ax, snap, v, title in zip(axes, (snap_a, snap_b), speeds, ("(a) before onset", "(b) avalanche")):
+               for v, s in zip(speeds, snaps))
+    for ax, snap, v, title in zip(axes, snaps, speeds, titles):
         plot_snapshot(ax, snap["positions"], snap["diameters"], v, snap["is_wall"], title=title,
                       speed_range=(0.0, vmax))
     return fig
 
 
-def plot_lambda_and_speed(t, lam, lam_avg, lam_lowpass, fit, fit_window, t_V, V, title=None) -> Figure:
+def plot_lambda_and_speed(t, lam, lam_avg, lam_lowpass, fit, fit_window, t_V, V, title=None,
+                          V_fit=None, V_fit_window=None, events=()) -> Figure:
     """Figs. 3 and 4: lambda(t), its moving average and low-pass, the linear fit, and V(t).
 
     t (n,) [s]; lam, lam_avg (Eq. 2), lam_lowpass (n,) [1/s] (lam_avg and lam_lowpass may be None);
     fit: analysis.ZeroCrossing or None, drawn over fit_window = (t0, t1) [s] with its zero
     crossing marked (1-sigma horizontal error bar); t_V (m,) [s] and V (m,) [m/s] on a twin axis.
+    V_fit: analysis.ParabolaMinimum or None, drawn on the V axis over V_fit_window = (t0, t1) [s].
+    events: (time [s], label) pairs drawn as vertical dotted lines, e.g. the avalanche onset
+    or the drum stop.
     """
     fig, (ax,) = _new_figure(width_in=7.5, height_in=4.8)
     ax.plot(t, lam, ".", color="tab:blue", markersize=1.5, alpha=0.4, rasterized=True, label=r"$\lambda(t)$")
@@ -111,6 +117,12 @@ def plot_lambda_and_speed(t, lam, lam_avg, lam_lowpass, fit, fit_window, t_V, V,
     ax.set_ylabel(r"$\lambda$ [1/s]")
     ax_v = ax.twinx()
     ax_v.plot(t_V, V, "-.", color="tab:red", linewidth=1.5, label="V(t)")
+    if V_fit is not None:
+        t_fit = np.linspace(*(float(w) for w in V_fit_window), 200)
+        ax_v.plot(t_fit, V_fit.evaluate(t_fit), "-", color="darkred", linewidth=1.0,
+                  label=f"parabola {V_fit_window[0]:g}-{V_fit_window[1]:g} s")
+    for t_event, label in events:
+        ax.axvline(float(t_event), color="0.3", linestyle=":", linewidth=1.2, label=label)
     ax_v.set_ylabel("V [m/s]", color="tab:red")
     handles, labels = ax.get_legend_handles_labels()
     handles_v, labels_v = ax_v.get_legend_handles_labels()

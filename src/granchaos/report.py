@@ -1,0 +1,915 @@
+"""Section III of Maghsoodi & Luijten (2016) from an ensemble file: the numbers and Figs. 2-5.
+
+`read_ensemble` loads an ensemble HDF5 file in the layout of docs/ensemble-format.md
+(format "granchaos-ensemble/1") into plain NumPy arrays, checking names, shapes and units.
+`analyze_ensemble` turns it into the paper's results, SI units throughout:
+
+* onset: the moving average lambda-bar of Eq. (2), the low-pass filter, the linear fit of the
+  run-averaged lambda(t) over onset_fit whose root is the sign change t*_onset, the parabola fit
+  of V(t) over onset_V_fit whose vertex is the avalanche onset, and the lag between them;
+* decay: the same lambda fit over decay_fit; the decay starts at the drum stop (stop_time);
+* errors of the fits from their covariance and, independently, from a bootstrap over runs on
+  the per-run block means (joint draws, so the lag's error keeps the correlation of its parts);
+* whether lambda-bar changes by more than its noise between the 0.5 s and the 0.1 s windows;
+* Spearman's rho between the moving-averaged V and lambda-bar on each branch (Fig. 5);
+* Figs. 2-5 as PNG and PDF, and out_dir/summary.json + out_dir/summary.md next to the paper.
+
+Requests that cannot be met (a fit window outside a record, a moving-average window longer than
+the record, a file that is not an ensemble file) raise `EnsembleFileError` / `AnalysisError`
+with a one-line message.  Results the data cannot give (a bootstrap with too few runs, a fit
+without a root) are null in the summary with the reason next to them.
+"""
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import analysis as A
+from .analysis import MIN_BOOTSTRAP_RUNS, AnalysisError
+
+FORMAT = "granchaos-ensemble/1"
+"""Value of the root attribute `format` of an ensemble file."""
+
+SUMMARY_FORMAT = "granchaos-summary/1"
+"""Value of `format` in summary.json."""
+
+KINDS = ("onset", "decay", "pair")
+RECORD_NAMES = ("onset", "decay")
+FIG2_SNAPSHOTS = ("settled", "avalanche")
+"""Snapshot subgroups drawn as Fig. 2 (a) and (b)."""
+
+MONOTONIC_RHO = 0.9
+"""|Spearman rho| at or above which a branch of Fig. 5 counts as monotonic."""
+
+NOISE_SIGMAS = 4.0
+"""lambda-bar counts as unchanged between the two windows if every difference in the fit window
+is within NOISE_SIGMAS standard deviations of its noise (the largest of ~100 independent
+Gaussian deviates rarely exceeds 4)."""
+
+PAPER = {
+    "runs": 70000,
+    "onset_time_s": (2.628, 0.002),
+    "onset_sign_change_s": (14.5, 0.2),
+    "decay_start_s": (5.0, 0.0),
+    "decay_sign_change_s": (8.13, 0.04),
+}
+"""Section III values of the paper (value, 1-sigma error) [s]; the lags below are derived."""
+PAPER["onset_lag_s"] = (round(PAPER["onset_sign_change_s"][0] - PAPER["onset_time_s"][0], 6),
+                        round(math.hypot(PAPER["onset_sign_change_s"][1], PAPER["onset_time_s"][1]), 6))
+PAPER["decay_lag_s"] = (round(PAPER["decay_sign_change_s"][0] - PAPER["decay_start_s"][0], 6),
+                        PAPER["decay_sign_change_s"][1])
+
+RECORD_UNITS = {"t": "s", "lambda_mean": "1/s", "lambda_var": "1/s^2", "lambda_count": "1",
+                "V_mean": "m/s", "V_var": "m^2/s^2", "rattlers_mean": "1", "rattlers_var": "1",
+                "count": "1"}
+OPTIONAL_RECORD_DATASETS = ("rattlers_mean", "rattlers_var")
+BLOCK_UNITS = {"t": "s", "lambda": "1/s", "V": "m/s", "run_index": "1"}
+SNAPSHOT_UNITS = {"positions": "m", "velocities": "m/s", "diameters": "m", "is_wall": "1"}
+_UNIT_ALIASES = {"1/s": {"s^-1", "s-1", "hz"}, "1/s^2": {"s^-2", "s-2"}, "1": {"", "dimensionless"},
+                 "m/s": {"ms^-1", "m*s^-1"}, "m^2/s^2": {"m2/s2", "m^2s^-2"}}
+
+
+class EnsembleFileError(AnalysisError):
+    """A file that is not a readable granchaos ensemble file; the message names file and problem."""
+
+
+@dataclass(frozen=True)
+class Record:
+    """One protocol branch of an ensemble file (group onset/ or decay/), SI units.
+
+    Per-step series, all (K,): t [s] record time; lambda_mean [1/s], lambda_var [1/s^2]
+    (population variance over runs), lambda_count (runs with finite lambda); V_mean [m/s],
+    V_var [m^2/s^2]; rattlers_mean, rattlers_var [1] (None if absent); count (runs merged).
+    Blocks: block_t (B,) [s] centres, block_lambda (R, B) [1/s], block_V (R, B) [m/s],
+    block_run_index (R,).  dt [s] sampling interval, t0 [s] attribute, stop_time [s] of the
+    drum stop (decay) or None (onset).
+    """
+
+    name: str
+    dt: float
+    t0: float
+    stop_time: float | None
+    t: np.ndarray
+    lambda_mean: np.ndarray
+    lambda_var: np.ndarray
+    lambda_count: np.ndarray
+    V_mean: np.ndarray
+    V_var: np.ndarray
+    count: np.ndarray
+    rattlers_mean: np.ndarray | None
+    rattlers_var: np.ndarray | None
+    block_t: np.ndarray
+    block_lambda: np.ndarray
+    block_V: np.ndarray
+    block_run_index: np.ndarray
+
+    @property
+    def n_runs(self) -> int:
+        """Largest number of runs merged at any step."""
+        return int(self.count.max(initial=0))
+
+    @property
+    def duration(self) -> float:
+        """Length K*dt of the record [s]."""
+        return float(self.t.size * self.dt)
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """One configuration (group snapshots/<name>/): positions (M, 2) [m], velocities (M, 2) [m/s],
+    diameters (M,) [m], is_wall (M,) bool, time [s] in its record, run_index."""
+
+    name: str
+    positions: np.ndarray
+    velocities: np.ndarray
+    diameters: np.ndarray
+    is_wall: np.ndarray
+    time: float
+    run_index: int
+
+    def as_dict(self) -> dict:
+        return {"positions": self.positions, "velocities": self.velocities,
+                "diameters": self.diameters, "is_wall": self.is_wall}
+
+
+@dataclass(frozen=True)
+class EnsembleFile:
+    """Contents of an ensemble file: root attributes, records by name, snapshots by name."""
+
+    path: Path
+    format: str
+    kind: str
+    config: str
+    seed: int
+    runs_done: np.ndarray
+    n_runs_requested: int
+    package_version: str
+    git_commit: str
+    created: str
+    records: dict[str, Record] = field(default_factory=dict)
+    snapshots: dict[str, Snapshot] = field(default_factory=dict)
+
+    @property
+    def config_dict(self) -> dict:
+        """The resolved configuration parsed from its canonical JSON."""
+        return json.loads(self.config)
+
+
+# ---------------------------------------------------------------------------------- reading
+
+def _one_line(text) -> str:
+    return " ".join(str(text).split())
+
+
+def _as_str(value) -> str | None:
+    if value is None:
+        return None
+    if isinstance(value, bytes):
+        return value.decode("utf-8", "replace")
+    if isinstance(value, np.ndarray) and value.shape == ():
+        return _as_str(value[()])
+    return str(value)
+
+
+def _unit_ok(found: str, expected: str) -> bool:
+    norm = found.replace(" ", "").lower()
+    return norm == expected.lower() or norm in _UNIT_ALIASES.get(expected, ())
+
+
+class _Reader:
+    def __init__(self, path: Path, h5):
+        self.path, self.h5 = path, h5
+
+    def fail(self, message):
+        raise EnsembleFileError(f"{self.path}: {_one_line(message)}")
+
+    def attr(self, obj, name, required=True):
+        if name not in obj.attrs:
+            if required:
+                self.fail(f"attribute '{name}' of {obj.name} is missing (see docs/ensemble-format.md)")
+            return None
+        return obj.attrs[name]
+
+    def number(self, obj, name, required=True) -> float | None:
+        value = self.attr(obj, name, required)
+        if value is None:
+            return None
+        try:
+            value = float(np.asarray(value).reshape(()))
+        except (TypeError, ValueError):
+            self.fail(f"attribute '{name}' of {obj.name} must be a number, got {value!r}")
+        if not math.isfinite(value):
+            self.fail(f"attribute '{name}' of {obj.name} must be finite, got {value}")
+        return value
+
+    def integer(self, obj, name, required=True) -> int | None:
+        value = self.attr(obj, name, required)
+        if value is None:
+            return None
+        try:  # an int attribute, or a decimal string for seeds beyond int64
+            text = _as_str(value) if isinstance(value, (str, bytes)) else None
+            out = int(text) if text is not None else int(np.asarray(value).reshape(()))
+            if text is None and out != np.asarray(value).reshape(()):
+                raise ValueError
+        except (TypeError, ValueError):
+            self.fail(f"attribute '{name}' of {obj.name} must be an integer, got {value!r}")
+        return out
+
+    def dataset(self, group, name, unit, required=True):
+        where = f"{group.name.rstrip('/')}/{name}"
+        if name not in group:
+            if required:
+                self.fail(f"dataset {where} is missing (see docs/ensemble-format.md)")
+            return None
+        import h5py
+
+        obj = group[name]
+        if not isinstance(obj, h5py.Dataset):
+            self.fail(f"{where} must be a dataset, found a group")
+        found = _as_str(obj.attrs.get("units"))
+        if found is None:
+            self.fail(f"dataset {where} has no 'units' attribute (expected '{unit}')")
+        if not _unit_ok(found, unit):
+            self.fail(f"dataset {where} has units '{found}', expected '{unit}'")
+        data = obj[()]
+        if not isinstance(data, np.ndarray) or data.dtype.kind not in "biuf":
+            self.fail(f"dataset {where} must hold numbers, got {getattr(data, 'dtype', type(data))}")
+        return data
+
+    def record(self, name: str) -> Record:
+        group = self.h5[name]
+        import h5py
+
+        if not isinstance(group, h5py.Group):
+            self.fail(f"/{name} must be a group")
+        dt = self.number(group, "dt")
+        if not dt > 0:
+            self.fail(f"attribute 'dt' of /{name} must be positive, got {dt}")
+        t0 = self.number(group, "t0")
+        stop_time = self.number(group, "stop_time") if name == "decay" else None
+        data = {key: self.dataset(group, key, unit, key not in OPTIONAL_RECORD_DATASETS)
+                for key, unit in RECORD_UNITS.items()}
+        t = np.asarray(data["t"], dtype=float)
+        if t.ndim != 1 or t.size < 2:
+            self.fail(f"/{name}/t must be a 1-D array of at least 2 times, got shape {t.shape}")
+        for key, value in data.items():
+            if value is not None and value.shape != t.shape:
+                self.fail(f"/{name}/{key} has shape {value.shape}, expected {t.shape} like /{name}/t")
+        if not np.all(np.isfinite(t)):
+            self.fail(f"/{name}/t holds non-finite times")
+        steps = np.diff(t)
+        if np.max(np.abs(steps - dt)) > 1e-6 * dt + 4 * np.finfo(float).eps * np.max(np.abs(t)):
+            self.fail(f"/{name}/t is not uniformly spaced by dt = {dt} s "
+                      f"(steps range over [{steps.min():.6g}, {steps.max():.6g}] s)")
+        if "blocks" not in group:
+            self.fail(f"group /{name}/blocks is missing (see docs/ensemble-format.md)")
+        blocks = group["blocks"]
+        b = {key: self.dataset(blocks, key, unit) for key, unit in BLOCK_UNITS.items()}
+        block_t = np.asarray(b["t"], dtype=float)
+        if block_t.ndim != 1 or block_t.size == 0:
+            self.fail(f"/{name}/blocks/t must be a non-empty 1-D array, got shape {block_t.shape}")
+        run_index = np.asarray(b["run_index"])
+        if run_index.ndim != 1:
+            self.fail(f"/{name}/blocks/run_index must be 1-D, got shape {run_index.shape}")
+        runs = run_index.size
+        for key in ("lambda", "V"):
+            if b[key].shape != (runs, block_t.size):
+                self.fail(f"/{name}/blocks/{key} has shape {b[key].shape}, expected "
+                          f"(runs, blocks) = {(runs, block_t.size)}")
+        counts = {k: np.asarray(data[k]) for k in ("lambda_count", "count")}
+        for key, value in counts.items():
+            if value.dtype.kind not in "iu" and not np.array_equal(value, np.round(value)):
+                self.fail(f"/{name}/{key} must hold integer run counts")
+        return Record(
+            name=name, dt=dt, t0=t0, stop_time=stop_time, t=t,
+            lambda_mean=np.asarray(data["lambda_mean"], dtype=float),
+            lambda_var=np.asarray(data["lambda_var"], dtype=float),
+            lambda_count=counts["lambda_count"].astype(np.int64),
+            V_mean=np.asarray(data["V_mean"], dtype=float),
+            V_var=np.asarray(data["V_var"], dtype=float),
+            count=counts["count"].astype(np.int64),
+            rattlers_mean=None if data["rattlers_mean"] is None else np.asarray(data["rattlers_mean"], float),
+            rattlers_var=None if data["rattlers_var"] is None else np.asarray(data["rattlers_var"], float),
+            block_t=block_t, block_lambda=np.asarray(b["lambda"], dtype=float),
+            block_V=np.asarray(b["V"], dtype=float), block_run_index=run_index.astype(np.int64))
+
+    def snapshot(self, group, name: str) -> Snapshot:
+        d = {key: self.dataset(group, key, unit) for key, unit in SNAPSHOT_UNITS.items()}
+        m = d["diameters"].shape
+        if len(m) != 1:
+            self.fail(f"/snapshots/{name}/diameters must be 1-D, got shape {m}")
+        for key, shape in (("positions", m + (2,)), ("velocities", m + (2,)), ("is_wall", m)):
+            if d[key].shape != shape:
+                self.fail(f"/snapshots/{name}/{key} has shape {d[key].shape}, expected {shape}")
+        return Snapshot(name=name, positions=np.asarray(d["positions"], float),
+                        velocities=np.asarray(d["velocities"], float),
+                        diameters=np.asarray(d["diameters"], float),
+                        is_wall=np.asarray(d["is_wall"]).astype(bool),
+                        time=self.number(group, "time"), run_index=self.integer(group, "run_index"))
+
+
+def read_ensemble(path) -> EnsembleFile:
+    """Load an ensemble file (docs/ensemble-format.md) into an `EnsembleFile`, SI units.
+
+    Raises EnsembleFileError (one line, naming the file) if the file is missing, is not HDF5,
+    is not format "granchaos-ensemble/1", or lacks (or mis-shapes, or mis-labels the units of)
+    a dataset the analysis needs.  Absent records (onset/ or decay/) are simply not in `records`;
+    a file with neither is an error.
+    """
+    import h5py
+
+    path = Path(path)
+    if not path.exists():
+        raise EnsembleFileError(f"{path}: no such file")
+    if not path.is_file():
+        raise EnsembleFileError(f"{path}: not a file")
+    if not h5py.is_hdf5(path):
+        raise EnsembleFileError(f"{path}: not an HDF5 file (expected a {FORMAT} ensemble file)")
+    try:
+        h5 = h5py.File(path, "r")
+    except OSError as err:
+        raise EnsembleFileError(f"{path}: cannot open as HDF5 ({_one_line(err)})") from None
+    with h5:
+        r = _Reader(path, h5)
+        fmt = _as_str(h5.attrs.get("format"))
+        if fmt != FORMAT:
+            r.fail(f"not a granchaos ensemble file (root attribute format = {fmt!r}, expected {FORMAT!r})")
+        kind = _as_str(r.attr(h5, "kind"))
+        if kind not in KINDS:
+            r.fail(f"root attribute kind = {kind!r}, expected one of {', '.join(KINDS)}")
+        config = _as_str(r.attr(h5, "config"))
+        try:
+            if not isinstance(json.loads(config), dict):
+                raise ValueError
+        except ValueError:
+            r.fail("root attribute config is not a JSON object")
+        runs_done = r.attr(h5, "runs_done", required=False)
+        if runs_done is None and "runs_done" in h5:  # a dataset is accepted too (see the doc)
+            runs_done = h5["runs_done"][()]
+        if runs_done is None:
+            r.fail("attribute 'runs_done' of / is missing (see docs/ensemble-format.md)")
+        runs_done = np.atleast_1d(np.asarray(runs_done))
+        if runs_done.ndim != 1 or (runs_done.size and runs_done.dtype.kind not in "iu"):
+            r.fail(f"root attribute runs_done must be a 1-D integer array, got {runs_done.dtype} {runs_done.shape}")
+        records = {name: r.record(name) for name in RECORD_NAMES if name in h5}
+        if not records:
+            r.fail("holds neither an onset/ nor a decay/ record")
+        snapshots = {}
+        if "snapshots" in h5:
+            for name, group in h5["snapshots"].items():
+                if isinstance(group, h5py.Group):
+                    snapshots[name] = r.snapshot(group, name)
+        return EnsembleFile(
+            path=path, format=fmt, kind=kind, config=config, seed=r.integer(h5, "seed"),
+            runs_done=runs_done.astype(np.int64), n_runs_requested=r.integer(h5, "n_runs_requested"),
+            package_version=_as_str(h5.attrs.get("package_version")) or "unknown",
+            git_commit=_as_str(h5.attrs.get("git_commit")) or "unknown",
+            created=_as_str(h5.attrs.get("created")) or "unknown",
+            records=records, snapshots=snapshots)
+
+
+# ---------------------------------------------------------------------------------- analysis
+
+def _window_param(name: str, window) -> tuple[float, float]:
+    try:
+        t0, t1 = (float(w) for w in window)
+    except (TypeError, ValueError):
+        raise AnalysisError(f"{name} must be a pair (t0, t1) of times in s, got {window!r}") from None
+    if not (math.isfinite(t0) and math.isfinite(t1) and t0 < t1):
+        raise AnalysisError(f"{name} must have finite t0 < t1, got ({t0:g}, {t1:g}) s")
+    return t0, t1
+
+
+def _inside_record(name: str, window, rec: Record) -> None:
+    lo, hi = float(rec.t[0]), float(rec.t[-1])
+    tol = 0.5 * rec.dt
+    if window[0] < lo - tol or window[1] > hi + tol:
+        raise AnalysisError(f"{name} ({window[0]:g}, {window[1]:g}) s is not inside the {rec.name} "
+                            f"record [{lo:g}, {hi:g}] s")
+
+
+def _window_fits(name: str, width_s: float, rec: Record) -> int:
+    if not (math.isfinite(width_s) and width_s > 0):
+        raise AnalysisError(f"{name} must be positive and finite, got {width_s}")
+    if width_s > rec.duration:
+        raise AnalysisError(f"{name} = {width_s:g} s is longer than the {rec.name} record "
+                            f"({rec.duration:g} s)")
+    return A.window_samples(width_s, rec.dt)
+
+
+def _sem(var, count) -> np.ndarray:
+    """Standard error sqrt(var / (n - 1)) of a mean over n runs from the population variance
+    var (ddof=0), i.e. sqrt(s^2 / n) with the unbiased s^2; NaN where n <= 1 or var <= 0."""
+    var, count = np.asarray(var, dtype=float), np.asarray(count, dtype=float)
+    ok = (count > 1) & np.isfinite(var) & (var > 0)
+    out = np.full(var.shape, np.nan)
+    out[ok] = np.sqrt(var[ok] / (count[ok] - 1))
+    return out
+
+
+def _fit_sigma(t, y, var, count, q, window):
+    """Per-step 1-sigma errors of a run mean y for a weighted fit over window, or None (+ reason).
+
+    The squared standard error var/(n-1) of each step is averaged over the Eq. (2) window of
+    half-width q before use: it varies slowly in time, and the per-step estimate from few runs
+    is so noisy (F-distributed) that weighting with it would bias the fit and understate its
+    error.  Unweighted (None) if any finite point of y in the window merged fewer than 2 runs.
+    """
+    inside = (t >= window[0]) & (t <= window[1]) & np.isfinite(y)
+    if np.any(count[inside] < 2):
+        return None, "some steps in the fit window merged fewer than 2 runs: unweighted fit"
+    sigma = np.sqrt(A.moving_average(_sem(var, count) ** 2, q))
+    if not np.all(np.isfinite(sigma[inside]) & (sigma[inside] > 0)):
+        return None, "zero variance over runs in the fit window: unweighted fit"
+    return sigma, None
+
+
+def _reduced_chi2(t, y, sigma, window, model) -> float | None:
+    if sigma is None:
+        return None
+    keep = (t >= window[0]) & (t <= window[1]) & np.isfinite(y)
+    dof = np.count_nonzero(keep) - model.cov.shape[0]
+    if dof <= 0:
+        return None
+    return float(np.sum(((y[keep] - model.evaluate(t[keep])) / sigma[keep]) ** 2) / dof)
+
+
+def _bootstrap_column(samples, n_boot, what):
+    """Median, error (half-width of the central 68.27 % interval) and std of the replicates.
+
+    The interval half-width equals the standard deviation for Gaussian replicates but, unlike
+    it, is not blown up by the rare wild replicate that a ratio such as t* = -b/a gives when a
+    small ensemble is resampled.
+    """
+    finite = np.isfinite(samples)
+    n_ok = int(np.count_nonzero(finite))
+    if n_ok < max(2, n_boot // 2):
+        return {"median": None, "err": None, "std": None, "failed": n_boot - n_ok,
+                "reason": f"{n_boot - n_ok} of {n_boot} bootstrap replicates gave no {what}"}
+    lo, med, hi = np.percentile(samples[finite], [15.865, 50.0, 84.135])
+    return {"median": float(med), "err": float(0.5 * (hi - lo)), "std": float(samples[finite].std(ddof=1)),
+            "failed": n_boot - n_ok, "reason": None}
+
+
+def _bootstrap(rec: Record, lam_window, V_window, n_boot, seed):
+    """Joint bootstrap over runs of t*_lambda and (onset) t_min of V and their difference."""
+    names = ["sign_change"] + (["V_minimum", "lag"] if V_window is not None else [])
+    runs = rec.block_lambda.shape[0]
+
+    def everything_null(reason):
+        return {n: {"median": None, "err": None, "std": None, "failed": None, "reason": reason} for n in names}
+
+    if runs < MIN_BOOTSTRAP_RUNS:
+        return everything_null(f"only {runs} runs in {rec.name}/blocks; the bootstrap needs at "
+                               f"least MIN_BOOTSTRAP_RUNS = {MIN_BOOTSTRAP_RUNS}")
+    bt = rec.block_t
+    in_l = (bt >= lam_window[0]) & (bt <= lam_window[1])
+    if np.count_nonzero(in_l) < 3:
+        return everything_null(f"{rec.name}/blocks/t holds {np.count_nonzero(in_l)} block centres in "
+                               f"the fit window ({lam_window[0]:g}, {lam_window[1]:g}) s, need 3")
+    arrays = [rec.block_lambda[:, in_l]]
+    v_reason = None
+    if V_window is not None:
+        in_v = (bt >= V_window[0]) & (bt <= V_window[1])
+        if np.count_nonzero(in_v) >= 4:
+            arrays.append(rec.block_V[:, in_v])
+        else:
+            v_reason = (f"{rec.name}/blocks/t holds {np.count_nonzero(in_v)} block centres in the V "
+                        f"fit window ({V_window[0]:g}, {V_window[1]:g}) s, need 4")
+    t_l = bt[in_l]
+    t_v = bt[in_v] if len(arrays) == 2 else None
+
+    def statistic(lam_b, V_b=None):
+        out = [np.nan, np.nan, np.nan]
+        try:
+            out[0] = A.linear_zero_crossing(t_l, lam_b, lam_window).t_star
+        except AnalysisError:
+            pass
+        if V_b is not None:
+            try:
+                out[1] = A.parabola_minimum(t_v, V_b, V_window).t_min
+            except AnalysisError:
+                pass
+            out[2] = out[0] - out[1]
+        return out
+
+    samples = A.bootstrap_runs(statistic, arrays, n_boot=n_boot, seed=seed)
+    result = {"sign_change": _bootstrap_column(samples[:, 0], n_boot, "sign change of lambda")}
+    if V_window is not None:
+        if v_reason is None:
+            result["V_minimum"] = _bootstrap_column(samples[:, 1], n_boot, "minimum of V")
+            result["lag"] = _bootstrap_column(samples[:, 2], n_boot, "lag")
+        else:
+            result["V_minimum"] = result["lag"] = {"median": None, "err": None, "std": None,
+                                                   "failed": None, "reason": v_reason}
+    return result
+
+
+def _estimate(fit_value, fit_err, boot) -> dict:
+    """Best value with its error: the bootstrap error where there is one, else the fit's."""
+    use_boot = boot["err"] is not None
+    return {"t_s": fit_value, "err_s": boot["err"] if use_boot else fit_err,
+            "err_source": ("bootstrap over runs" if use_boot else "fit covariance") if fit_value is not None else None,
+            "err_fit_s": fit_err, "err_bootstrap_s": boot["err"], "bootstrap_median_s": boot["median"],
+            "bootstrap_std_s": boot["std"], "bootstrap_failed": boot["failed"], "bootstrap_reason": boot["reason"]}
+
+
+def _window_check(rec, lam, lam_bar, lam_bar_narrow, sigma, q, qn, fit_window):
+    t = rec.t
+    inside = (t >= fit_window[0]) & (t <= fit_window[1])
+    diff = np.abs(lam_bar - lam_bar_narrow)[inside]
+    finite = np.isfinite(diff)
+    out = {"width_s": (2 * q + 1) * rec.dt, "narrow_width_s": (2 * qn + 1) * rec.dt,
+           "fit_window_s": list(fit_window), "max_abs_difference_per_s": None,
+           "lambda_bar_range_per_s": None, "relative_difference": None,
+           "max_difference_over_noise": None, "noise_source": None, "within_noise": None,
+           "reason": None}
+    if not finite.any():
+        out["reason"] = "no step in the fit window where both moving averages are defined"
+        return out
+    finite_bar = lam_bar[np.isfinite(lam_bar)]
+    span = float(np.ptp(finite_bar))
+    out["max_abs_difference_per_s"] = float(diff[finite].max())
+    out["lambda_bar_range_per_s"] = span
+    out["relative_difference"] = float(diff[finite].max() / span) if span > 0 else None
+    n_w, n_n = 2 * q + 1, 2 * qn + 1
+    if n_n >= n_w:
+        out["reason"] = "the narrow window is not narrower than the main window"
+        return out
+    if np.all(np.isfinite(sigma[inside & np.isfinite(lam)])):
+        var_step, out["noise_source"] = np.where(np.isfinite(sigma), sigma ** 2, np.nan), "ensemble variance"
+    else:
+        var_step, out["noise_source"] = (lam - lam_bar) ** 2, "scatter of lambda about lambda-bar"
+    # Var(narrow - wide) = s^2 (1/n_narrow - 1/n_wide) for white noise of variance s^2 per step,
+    # the narrow window being nested in the wide one.
+    s2 = A.moving_average(var_step, q)
+    noise = np.sqrt(s2 * (1.0 / n_n - 1.0 / n_w))[inside][finite]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = diff[finite] / noise
+    ratio = ratio[np.isfinite(ratio)]
+    if ratio.size == 0:
+        out["reason"] = "the noise of lambda-bar is zero or undefined in the fit window"
+        return out
+    out["max_difference_over_noise"] = float(ratio.max())
+    out["within_noise"] = bool(ratio.max() <= NOISE_SIGMAS)
+    return out
+
+
+def _spearman(t, V_bar, lam_bar, t_from, what) -> dict:
+    keep = t >= t_from
+    out = {"rho": None, "pvalue": None, "t_range_s": [float(t_from), float(t[-1])],
+           "t_range_from": what, "n_points": int(np.count_nonzero(keep & np.isfinite(V_bar) & np.isfinite(lam_bar))),
+           "monotonic": None, "reason": None}
+    try:
+        rho, p = A.spearman_monotonic(V_bar[keep], lam_bar[keep])
+    except AnalysisError as err:
+        out["reason"] = str(err)
+        return out
+    out.update(rho=rho, pvalue=p, monotonic=bool(abs(rho) >= MONOTONIC_RHO))
+    return out
+
+
+def _lowpass(rec: Record, lam, keep_fraction, ref_dt):
+    applied = min(1.0, keep_fraction * rec.dt / ref_dt)
+    n_bins = rec.t.size // 2 + 1
+    n_keep = max(1, int(np.floor(applied * n_bins + 0.5)))
+    info = {"keep_fraction": keep_fraction, "reference_dt_s": ref_dt, "keep_fraction_applied": applied,
+            "bins_kept": n_keep, "bins": n_bins, "cutoff_hz": n_keep / (rec.t.size * rec.dt)}
+    return A.lowpass(lam, applied, nan_policy="interpolate"), info
+
+
+def _analyze_record(rec: Record, p: dict, seed, ref_dt, notes: list) -> tuple[dict, dict]:
+    onset = rec.name == "onset"
+    lam_window = p["onset_fit"] if onset else p["decay_fit"]
+    V_window = p["onset_V_fit"] if onset else None
+    t = rec.t
+    if rec.n_runs == 0:
+        raise AnalysisError(f"the {rec.name} record holds no merged runs yet (count = 0 everywhere)")
+    q = A.window_samples(p["window_s"], rec.dt)
+    qn = A.window_samples(p["narrow_window_s"], rec.dt)
+    lam = np.where(rec.lambda_count > 0, rec.lambda_mean, np.nan)
+    if not np.isfinite(lam).any():
+        raise AnalysisError(f"the {rec.name} record holds no finite lambda")
+    lam_bar = A.moving_average(lam, q, edges="nan")
+    lam_bar_narrow = A.moving_average(lam, qn, edges="nan")
+    V_bar = A.moving_average(rec.V_mean, q, edges="nan")
+    lam_low, low_info = _lowpass(rec, lam, p["keep_fraction"], ref_dt)
+    if low_info["bins_kept"] < 3:
+        notes.append(f"{rec.name}: the low-pass filter keeps only {low_info['bins_kept']} frequency bins")
+    sig_lam = _sem(rec.lambda_var, rec.lambda_count)  # per step, for the noise of lambda-bar
+    inside = (t >= lam_window[0]) & (t <= lam_window[1])
+
+    # Sign change of lambda: linear fit of the run-averaged lambda(t) (Figs. 3, 4).
+    sigma, weight_reason = _fit_sigma(t, lam, rec.lambda_var, rec.lambda_count, q, lam_window)
+    sc = {"fit_window_s": list(lam_window), "weighted": sigma is not None, "weighting_reason": weight_reason,
+          "n_points": None, "slope_per_s2": None, "reduced_chi2": None, "reason": None}
+    fit = None
+    try:
+        fit = A.linear_zero_crossing(t, lam, lam_window, sigma=sigma)
+        sc.update(n_points=fit.n, slope_per_s2=fit.slope,
+                  reduced_chi2=_reduced_chi2(t, lam, sigma, lam_window, fit))
+    except AnalysisError as err:
+        sc["reason"] = str(err)
+    sc["lambda_bar_crossings_s"] = A.sign_changes(t, lam_bar, lam_window).tolist()
+    sc["lowpass_crossings_s"] = A.sign_changes(t, lam_low, lam_window).tolist()
+
+    # Avalanche onset: vertex of the parabola fitted to V(t) (Fig. 3).
+    vfit = None
+    if onset:
+        sig_V, v_weight_reason = _fit_sigma(t, rec.V_mean, rec.V_var, rec.count, q, V_window)
+        av = {"fit_window_s": list(V_window), "weighted": sig_V is not None,
+              "weighting_reason": v_weight_reason, "n_points": None, "reduced_chi2": None, "reason": None}
+        try:
+            vfit = A.parabola_minimum(t, rec.V_mean, V_window, sigma=sig_V)
+            av.update(n_points=vfit.n, reduced_chi2=_reduced_chi2(t, rec.V_mean, sig_V, V_window, vfit))
+        except AnalysisError as err:
+            av["reason"] = str(err)
+
+    boot = _bootstrap(rec, lam_window, V_window, p["n_boot"], seed)
+    sc = {**_estimate(fit.t_star if fit else None, fit.t_star_err if fit else None, boot["sign_change"]), **sc}
+    out = {"present": True,
+           "runs": {"merged_max": rec.n_runs, "merged_min": int(rec.count.min()),
+                    "lambda_count_min_in_fit_window": int(rec.lambda_count[inside].min()) if inside.any() else None,
+                    "blocks": int(rec.block_lambda.shape[0])},
+           "record": {"t_start_s": float(t[0]), "t_end_s": float(t[-1]), "dt_s": rec.dt, "samples": int(t.size),
+                      "t0_attr_s": rec.t0, "stop_time_s": rec.stop_time},
+           "window": {"width_s": (2 * q + 1) * rec.dt, "q": q, "requested_width_s": p["window_s"],
+                      "narrow_width_s": (2 * qn + 1) * rec.dt, "narrow_q": qn,
+                      "requested_narrow_width_s": p["narrow_window_s"]},
+           "lowpass": low_info, "sign_change": sc}
+    if abs(rec.t0 - t[0]) > 0.5 * rec.dt:
+        notes.append(f"{rec.name}: attribute t0 = {rec.t0:g} s differs from t[0] = {t[0]:g} s; t is used")
+
+    if onset:
+        av = {**_estimate(vfit.t_min if vfit else None, vfit.t_min_err if vfit else None, boot["V_minimum"]), **av}
+        out["avalanche_onset"] = av
+        out["decay_start"] = None
+        start, start_err, start_what = av["t_s"], av["err_s"], "avalanche onset (V minimum)"
+    else:
+        out["avalanche_onset"] = None
+        out["decay_start"] = {"t_s": rec.stop_time, "err_s": 0.0, "source": "stop_time attribute (drum stop)"}
+        start, start_err, start_what = rec.stop_time, 0.0, "drum stop"
+        if not t[0] <= rec.stop_time <= t[-1]:
+            notes.append(f"decay: stop_time = {rec.stop_time:g} s lies outside the record")
+
+    lag = {"value_s": None, "err_s": None, "err_source": None, "reason": None}
+    if sc["t_s"] is not None and start is not None:
+        lag["value_s"] = sc["t_s"] - start
+        lag_boot = boot["lag"] if onset else boot["sign_change"]
+        if lag_boot["err"] is not None:
+            lag["err_s"] = lag_boot["err"]
+            lag["err_source"] = "bootstrap over runs (joint draws)" if onset else "bootstrap over runs"
+        else:
+            lag["err_s"] = math.hypot(sc["err_s"], start_err)
+            lag["err_source"] = "errors in quadrature" if onset else "error of the sign change"
+    else:
+        lag["reason"] = "no sign change" if sc["t_s"] is None else "no avalanche onset"
+    out["lag"] = lag
+    out["window_check"] = _window_check(rec, lam, lam_bar, lam_bar_narrow, sig_lam, q, qn, lam_window)
+
+    # Fig. 5: lambda-bar against the moving-averaged V from the start of the avalanche change.
+    if start is None:
+        start, start_what = float(t[0]), "record start (no avalanche onset found)"
+    out["spearman"] = _spearman(t, V_bar, lam_bar, start, start_what)
+    branch = t >= start
+    plot = {"t": t, "lam": lam, "lam_bar": lam_bar, "lam_low": lam_low, "fit": fit, "fit_window": lam_window,
+            "V": rec.V_mean, "vfit": vfit, "V_window": V_window,
+            "events": ([(av["t_s"], f"avalanche onset {av['t_s']:.4g} s")] if onset and av["t_s"] is not None
+                       else [] if onset else [(rec.stop_time, f"drum stops {rec.stop_time:g} s")]),
+            "V_branch": V_bar[branch], "lam_branch": lam_bar[branch]}
+    return out, plot
+
+
+_BRANCH_KEYS = ("runs", "record", "window", "lowpass", "sign_change", "avalanche_onset", "decay_start",
+                "lag", "window_check", "spearman")
+
+
+def _absent(name: str) -> dict:
+    return {"present": False, "reason": f"the file has no {name}/ record", **{k: None for k in _BRANCH_KEYS}}
+
+
+def _comparison(summary) -> list[dict]:
+    rows = []
+
+    def row(quantity, branch, getter, paper_key):
+        b = summary[branch]
+        ours, err = getter(b) if b["present"] else (None, None)
+        pv, pe = PAPER[paper_key]
+        diff = None if ours is None else ours - pv
+        combined = math.hypot(err, pe) if (err is not None and ours is not None) else None
+        rows.append({"quantity": quantity, "unit": "s", "ours": ours, "ours_err": err, "paper": pv,
+                     "paper_err": pe, "difference": diff,
+                     "difference_over_err": (diff / combined) if combined else None})
+
+    row("avalanche onset (V minimum)", "onset", lambda b: (b["avalanche_onset"]["t_s"], b["avalanche_onset"]["err_s"]),
+        "onset_time_s")
+    row("onset sign change of lambda", "onset", lambda b: (b["sign_change"]["t_s"], b["sign_change"]["err_s"]),
+        "onset_sign_change_s")
+    row("onset lag", "onset", lambda b: (b["lag"]["value_s"], b["lag"]["err_s"]), "onset_lag_s")
+    row("decay start (drum stop)", "decay", lambda b: (b["decay_start"]["t_s"], b["decay_start"]["err_s"]),
+        "decay_start_s")
+    row("decay sign change of lambda", "decay", lambda b: (b["sign_change"]["t_s"], b["sign_change"]["err_s"]),
+        "decay_sign_change_s")
+    row("decay lag", "decay", lambda b: (b["lag"]["value_s"], b["lag"]["err_s"]), "decay_lag_s")
+    return rows
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    if isinstance(obj, (np.bool_, bool)):
+        return bool(obj)
+    if isinstance(obj, (np.integer, int)):
+        return int(obj)
+    if isinstance(obj, (np.floating, float)):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def _fmt(value, err=None, digits=4) -> str:
+    if value is None:
+        return "—"
+    text = f"{value:.{digits}g}"
+    return text if err is None else f"{text} ± {err:.2g}"
+
+
+def _markdown(s: dict) -> str:
+    src = s["source"]
+    lines = ["# granchaos ensemble analysis (Maghsoodi & Luijten 2016, Section III)", "",
+             f"- file: `{src['path']}` ({src['kind']}, {src['runs_done']} of {src['n_runs_requested']} runs done, "
+             f"seed {src['seed']})",
+             f"- produced by granchaos {src['package_version']} (commit {src['git_commit']}), created {src['created']}",
+             f"- analysed with granchaos {s['analysis']['package_version']} at {s['analysis']['created']}", "",
+             "## Results next to the paper", "",
+             "| quantity | ours [s] | paper [s] | (ours − paper)/σ |", "|---|---|---|---|"]
+    for r in s["comparison"]:
+        lines.append(f"| {r['quantity']} | {_fmt(r['ours'], r['ours_err'])} | {_fmt(r['paper'], r['paper_err'])} | "
+                     f"{_fmt(r['difference_over_err'], digits=2)} |")
+    lines += ["", f"Paper: {PAPER['runs']} runs; its lags are derived here from its times. "
+              "Our errors are the bootstrap over runs where available, else the fit covariance.", ""]
+    for name in RECORD_NAMES:
+        b = s[name]
+        lines += [f"## {name}", ""]
+        if not b["present"]:
+            lines += [f"absent: {b['reason']}", ""]
+            continue
+        runs, sc, wc, sp = b["runs"], b["sign_change"], b["window_check"], b["spearman"]
+        lines += [f"- runs merged: {runs['merged_max']} (min over steps {runs['merged_min']}), "
+                  f"runs in blocks: {runs['blocks']}",
+                  f"- record {b['record']['t_start_s']:g}–{b['record']['t_end_s']:g} s at dt = {b['record']['dt_s']:g} s; "
+                  f"moving average width {b['window']['width_s']:.4g} s (q = {b['window']['q']})",
+                  f"- sign change {_fmt(sc['t_s'], sc['err_s'])} s ({sc['err_source']}); fit error "
+                  f"{_fmt(sc['err_fit_s'], digits=2)} s, bootstrap error {_fmt(sc['err_bootstrap_s'], digits=2)} s"
+                  + (f" ({sc['bootstrap_reason']})" if sc["bootstrap_reason"] else "")
+                  + ("" if sc["reason"] is None else f"; fit failed: {sc['reason']}"),
+                  f"- sign changes of lambda-bar in the fit window: {', '.join(f'{x:.4g}' for x in sc['lambda_bar_crossings_s']) or 'none'} s; "
+                  f"of the low-pass: {', '.join(f'{x:.4g}' for x in sc['lowpass_crossings_s']) or 'none'} s"]
+        if b["avalanche_onset"] is not None:
+            av = b["avalanche_onset"]
+            lines.append(f"- avalanche onset (V minimum) {_fmt(av['t_s'], av['err_s'])} s ({av['err_source']})"
+                         + ("" if av["reason"] is None else f"; fit failed: {av['reason']}"))
+        if b["decay_start"] is not None:
+            lines.append(f"- decay start (drum stop) {b['decay_start']['t_s']:g} s")
+        lines += [f"- lag {_fmt(b['lag']['value_s'], b['lag']['err_s'])} s ({b['lag']['err_source']})",
+                  f"- lambda-bar, {wc['width_s']:.3g} s vs {wc['narrow_width_s']:.3g} s window: max |Δ| = "
+                  f"{_fmt(wc['max_abs_difference_per_s'], digits=3)} 1/s = {_fmt(wc['relative_difference'], digits=2)} "
+                  f"of its range, {_fmt(wc['max_difference_over_noise'], digits=3)} σ; within noise: {wc['within_noise']}",
+                  f"- Spearman ρ(V, lambda-bar) from {sp['t_range_s'][0]:.4g} s ({sp['t_range_from']}): "
+                  f"{_fmt(sp['rho'], digits=3)}, monotonic (|ρ| ≥ {MONOTONIC_RHO}): {sp['monotonic']}"
+                  + ("" if sp["reason"] is None else f" ({sp['reason']})"), ""]
+    lines += ["## Figures", ""]
+    for name, paths in s["figures"].items():
+        lines.append(f"- {name}: " + (", ".join(f"`{Path(x).name}`" for x in paths) if paths else "not drawn"))
+    if s["notes"]:
+        lines += ["", "## Notes", ""] + [f"- {n}" for n in s["notes"]]
+    return "\n".join(lines) + "\n"
+
+
+def analyze_ensemble(path, out_dir, *, window_s: float = A.DEFAULT_WINDOW_WIDTH_S, narrow_window_s: float = 0.1,
+                     keep_fraction: float = A.DEFAULT_KEEP_FRACTION, onset_fit=(10.0, 20.0), decay_fit=(7.0, 9.0),
+                     onset_V_fit=(1.0, 4.0), n_boot: int = 1000, seed: int = 0) -> dict:
+    """Section III from the ensemble file at `path`; figures and summary.{json,md} into out_dir.
+
+    window_s, narrow_window_s: widths (2q+1)*dt [s] of Eq. (2), the main one and the narrower one
+    it is compared with; keep_fraction: low-pass fraction of the per-time-step spectrum (if the
+    file is sampled every dt > model.dt of its config, the fraction is scaled by dt/model.dt so
+    the cut-off frequency stays that of the paper); onset_fit, decay_fit: (t0, t1) [s] of the
+    linear fits of lambda; onset_V_fit: (t0, t1) [s] of the parabola fit of V; n_boot, seed:
+    bootstrap replicates and their seed (onset and decay draw from independent child streams).
+    Returns the summary dict that is also written to out_dir/summary.json (schema in
+    docs/ensemble-format.md), with NaN written as null.
+    Raises EnsembleFileError/AnalysisError (one line) for an unreadable file, a fit window
+    outside its record, or a moving-average window longer than its record.
+    """
+    from . import __version__
+    from . import plots as P
+
+    params = {"window_s": float(window_s), "narrow_window_s": float(narrow_window_s),
+              "keep_fraction": float(keep_fraction),
+              "onset_fit": _window_param("onset_fit", onset_fit), "decay_fit": _window_param("decay_fit", decay_fit),
+              "onset_V_fit": _window_param("onset_V_fit", onset_V_fit), "n_boot": n_boot, "seed": seed}
+    if not 0 < params["keep_fraction"] <= 1:
+        raise AnalysisError(f"keep_fraction must lie in (0, 1], got {keep_fraction}")
+    if int(n_boot) != n_boot or n_boot < 2:
+        raise AnalysisError(f"n_boot must be an integer >= 2, got {n_boot}")
+    if int(seed) != seed or seed < 0:
+        raise AnalysisError(f"seed must be a non-negative integer, got {seed}")
+    params["n_boot"], params["seed"] = int(n_boot), int(seed)
+    ens = read_ensemble(path)
+    # Everything the user asked for is checked before any work is done.
+    for rec in ens.records.values():
+        _window_fits("window_s", params["window_s"], rec)
+        _window_fits("narrow_window_s", params["narrow_window_s"], rec)
+        if rec.name == "onset":
+            _inside_record("onset_fit", params["onset_fit"], rec)
+            _inside_record("onset_V_fit", params["onset_V_fit"], rec)
+        else:
+            _inside_record("decay_fit", params["decay_fit"], rec)
+
+    notes: list[str] = []
+    expected = {"onset": ("onset",), "decay": ("decay",), "pair": ("onset", "decay")}[ens.kind]
+    for name in expected:
+        if name not in ens.records:
+            notes.append(f"kind is '{ens.kind}' but the file has no {name}/ record; reported as absent")
+    if ens.runs_done.size < ens.n_runs_requested:
+        notes.append(f"ensemble incomplete: {ens.runs_done.size} of {ens.n_runs_requested} runs done")
+    model = ens.config_dict.get("model")
+    try:
+        model_dt = float(model["dt"])
+        if not (math.isfinite(model_dt) and model_dt > 0):
+            raise ValueError
+    except (TypeError, KeyError, ValueError):
+        model_dt = None
+        notes.append("config has no valid model.dt: keep_fraction is applied to the stored sampling as it is")
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    seeds = dict(zip(RECORD_NAMES, np.random.SeedSequence(params["seed"]).spawn(len(RECORD_NAMES))))
+    summary = {"format": SUMMARY_FORMAT,
+               "source": {"path": str(ens.path), "format": ens.format, "kind": ens.kind, "seed": ens.seed,
+                          "n_runs_requested": ens.n_runs_requested, "runs_done": int(ens.runs_done.size),
+                          "package_version": ens.package_version, "git_commit": ens.git_commit,
+                          "created": ens.created, "config": ens.config_dict},
+               "analysis": {"package_version": __version__,
+                            "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+                            "window_s": params["window_s"], "narrow_window_s": params["narrow_window_s"],
+                            "keep_fraction": params["keep_fraction"], "onset_fit_s": list(params["onset_fit"]),
+                            "decay_fit_s": list(params["decay_fit"]), "onset_V_fit_s": list(params["onset_V_fit"]),
+                            "n_boot": params["n_boot"], "seed": params["seed"],
+                            "min_bootstrap_runs": MIN_BOOTSTRAP_RUNS, "monotonic_rho_min": MONOTONIC_RHO,
+                            "noise_sigmas": NOISE_SIGMAS},
+               "paper": {k: (v if k == "runs" else {"value": v[0], "err": v[1]}) for k, v in PAPER.items()}}
+    plot_data = {}
+    for name in RECORD_NAMES:
+        if name in ens.records:
+            rec = ens.records[name]
+            summary[name], plot_data[name] = _analyze_record(rec, params, seeds[name], model_dt or rec.dt, notes)
+        else:
+            summary[name] = _absent(name)
+    summary["comparison"] = _comparison(summary)
+
+    figures = {}
+    snaps = [ens.snapshots.get(n) for n in FIG2_SNAPSHOTS]
+    present = [s for s in snaps if s is not None]
+    if present:
+        titles = [f"({'ab'[i]}) {s.name}, t = {s.time:.3g} s" for i, s in enumerate(present)]
+        fig = P.plot_fig2(present[0].as_dict(), present[1].as_dict() if len(present) > 1 else None, titles)
+        figures["fig2"] = P.save_figure(fig, out_dir / "fig2")
+        if len(present) < 2:
+            notes.append(f"fig2: only snapshots/{present[0].name} present; drawn as a single panel")
+    else:
+        figures["fig2"] = None
+        notes.append("fig2 not drawn: the file has no snapshots/settled or snapshots/avalanche group")
+    for fig_name, name, title in (("fig3", "onset", "avalanche onset"), ("fig4", "decay", "avalanche decay")):
+        d = plot_data.get(name)
+        if d is None:
+            figures[fig_name] = None
+            notes.append(f"{fig_name} not drawn: no {name}/ record")
+            continue
+        fig = P.plot_lambda_and_speed(d["t"], d["lam"], d["lam_bar"], d["lam_low"], d["fit"], d["fit_window"],
+                                      d["t"], d["V"], f"{title} ({summary[name]['runs']['merged_max']} runs)",
+                                      V_fit=d["vfit"], V_fit_window=d["V_window"], events=d["events"])
+        figures[fig_name] = P.save_figure(fig, out_dir / fig_name)
+    empty = np.empty(0)
+    on, off = plot_data.get("onset", {}), plot_data.get("decay", {})
+    fig = P.plot_lambda_vs_speed(on.get("V_branch", empty), on.get("lam_branch", empty),
+                                 off.get("V_branch", empty), off.get("lam_branch", empty))
+    figures["fig5"] = P.save_figure(fig, out_dir / "fig5")
+    summary["figures"] = {k: (None if v is None else [str(x) for x in v]) for k, v in figures.items()}
+    summary["notes"] = notes
+
+    summary = _jsonable(summary)
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
+    (out_dir / "summary.md").write_text(_markdown(summary))
+    return summary
