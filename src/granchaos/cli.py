@@ -90,7 +90,7 @@ def cmd_run(args) -> int:
     rec = sim.run(args.duration, rotating=True, progress=not args.quiet,
                   snapshot_every=args.snapshot_every or args.duration or None, desc="rotate")
     rec.snapshots.insert(0, first)
-    write_run(out, sim, rec, seed=args.seed)
+    write_run(out, sim.config, rec, seed=args.seed, state=sim.state)
     print(f"wrote {out}: {len(rec.t)} steps, V(end) = {rec.V[-1]:.4g} m/s, "
           f"mean lambda = {float(_nanmean(rec.lam)):.4g} 1/s")
     return 0

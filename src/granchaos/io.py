@@ -5,6 +5,7 @@ Single run file (``granchaos run``)::
     /                attrs: format="granchaos-run/1", config (canonical JSON, SI), seed,
                      package_version, git_commit, created, tau_s, tau_over_dt
     /record/{t, V, lambda, rattlers, contacts}   per step, attr "units" (s, m/s, 1/s, 1, 1)
+                     (protocol runs: /onset/... and /decay/... instead of /record/)
     /snapshots/NNNN/{positions, velocities, diameters, is_wall}   attrs time (s), angle_deg (deg)
     /state/...       the final state (reduced units, attr units="reduced"), reloadable
 
@@ -124,27 +125,41 @@ def load_state(path):
     return Simulation(config, state, seed)
 
 
-def write_run(path, sim, record, seed, extra_attrs: dict | None = None) -> None:
-    """Write a single-run file: config, seed, provenance, per-step record, snapshots, final state."""
-    tau, ratio = sim.contact_time()
+def write_run(path, config, records, seed, *, snapshots=None, state=None,
+              extra_attrs: dict | None = None) -> None:
+    """Write a run file: config, seed, provenance, per-step records, snapshots, final state.
+
+    records: a Recording (stored as group ``record``) or a dict name -> Recording (e.g. the
+    ``onset`` and ``decay`` records of a protocol run); snapshots: list of snapshot dicts (default:
+    those carried by the records); state: the final State to store (optional).
+    """
+    from .config import small_pair_contact_time
+
+    if not isinstance(records, dict):
+        records = {"record": records}
+    if snapshots is None:
+        snapshots = [snap for rec in records.values() for snap in rec.snapshots]
+    tau = small_pair_contact_time(config.model)
     tmp = atomic_path(path)
     with h5py.File(tmp, "w") as f:
         f.attrs["format"] = RUN_FORMAT
-        f.attrs["config"] = sim.config.to_json()
+        f.attrs["config"] = config.to_json()
         f.attrs["seed"] = str(seed)
         f.attrs["tau_s"] = tau
-        f.attrs["tau_over_dt"] = ratio
+        f.attrs["tau_over_dt"] = tau / config.model.dt
         f.attrs.update(provenance())
         for key, value in (extra_attrs or {}).items():
             f.attrs[key] = value
-        g = f.create_group("record")
-        for attr, name in _RECORD_NAMES.items():
-            d = g.create_dataset(name, data=getattr(record, attr), compression="gzip")
-            d.attrs["units"] = record.UNITS[attr]
+        for group_name, record in records.items():
+            g = f.create_group(group_name)
+            for attr, name in _RECORD_NAMES.items():
+                d = g.create_dataset(name, data=getattr(record, attr), compression="gzip")
+                d.attrs["units"] = record.UNITS[attr]
         snaps = f.create_group("snapshots")
-        for k, snap in enumerate(record.snapshots):
+        for k, snap in enumerate(snapshots):
             write_snapshot(snaps.create_group(f"{k:04d}"), snap)
-        write_state(f.create_group("state"), sim.state, sim.config.to_json())
+        if state is not None:
+            write_state(f.create_group("state"), state, config.to_json())
     os.replace(tmp, path)
 
 
@@ -177,8 +192,9 @@ def read_snapshots(path) -> list[dict]:
         return out
 
 
-def read_record(path) -> dict[str, np.ndarray]:
-    """The per-step record of a run file: t [s], V [m/s], lambda [1/s], rattlers, contacts."""
+def read_record(path, name: str = "record") -> dict[str, np.ndarray]:
+    """A per-step record of a run file (group `name`: "record", or "onset"/"decay" for protocol
+    runs): t [s], V [m/s], lambda [1/s], rattlers, contacts."""
     try:
         f = h5py.File(path, "r")
     except (FileNotFoundError, OSError) as exc:
@@ -186,4 +202,6 @@ def read_record(path) -> dict[str, np.ndarray]:
     with f:
         if f.attrs.get("format") != RUN_FORMAT:
             raise GranchaosError(f"{path} is not a granchaos run file")
-        return {name: f["record"][name][()] for name in _RECORD_NAMES.values()}
+        if name not in f:
+            raise GranchaosError(f"{path} has no record {name!r}")
+        return {key: f[name][key][()] for key in _RECORD_NAMES.values()}
