@@ -28,7 +28,7 @@ if HERE not in sys.path:
 
 from granchaos import Config, Simulation  # noqa: E402
 from granchaos.config import ModelParams  # noqa: E402
-from granchaos.integrate import SETTLE_OVERLAP_LIMIT, advance  # noqa: E402
+from granchaos.integrate import advance  # noqa: E402
 from granchaos.io import load_state, save_state  # noqa: E402
 from granchaos.kernels.neighbors import build_pairs  # noqa: E402
 from granchaos.units import reduce_model  # noqa: E402
@@ -166,7 +166,7 @@ def flowing_path(settled_path, state_dir):
     # soft k_n of Table 1 (static overlaps reach ~8 % at the walls); the spin-up only needs a
     # physical pile, so it uses the fill's 50 % limit.
     advance(sim.state, sim.model, sim.steps_for(FLOW_SPINUP), sim.model.omega,
-            overlap_limit=SETTLE_OVERLAP_LIMIT)
+            overlap_limit=Config().model.settle_overlap_limit)
     path = state_dir / "flowing.h5"
     save_state(path, sim)
     return path

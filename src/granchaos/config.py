@@ -43,6 +43,8 @@ class ModelParams:
     g: float = STANDARD_GRAVITY  # m/s^2, gravitational acceleration (along -y)
     skin: float = 2.4e-3  # m, Verlet-list skin (0.2 d_s)
     drum_diameter: float = 0.0  # m, circumscribed diameter; 0 = derived from n and d_w (Table 1)
+    overlap_limit: float = 0.1  # 1, blow-up: overlap beyond this fraction of the smaller diameter
+    settle_overlap_limit: float = 0.5  # 1, the same while the random fill falls (see docs/model.md)
 
 
 @dataclass(frozen=True)
@@ -116,7 +118,8 @@ FIELD_UNITS = {
     "model": {"n_mobile": "1", "n_wall": "1", "d_small": "m", "d_large": "m", "d_wall": "m",
               "height": "m", "density": "kg/m^3", "k_n": "N/m", "gamma_n": "kg/s",
               "gamma_t": "kg/s", "mu": "1", "period": "s", "sense": "", "dt": "s",
-              "g": "m/s^2", "skin": "m", "drum_diameter": "m"},
+              "g": "m/s^2", "skin": "m", "drum_diameter": "m", "overlap_limit": "1",
+              "settle_overlap_limit": "1"},
     "settle": {"speed": "m/s", "hold": "s", "max_time": "s", "fill_fraction_max": "1"},
     "protocol": {"equilibration_angle": "deg", "onset_duration": "s", "decay_rotating": "s",
                  "decay_total": "s", "decay_spinup": "s", "block": "s",
@@ -227,6 +230,10 @@ def validate(cfg: Config) -> None:
         value = getattr(m, key)
         if not (math.isfinite(value) and value > 0):
             raise ConfigError(f"model.{key} = {value!r} {FIELD_UNITS['model'][key]} must be positive")
+    for key in ("overlap_limit", "settle_overlap_limit"):
+        value = getattr(m, key)
+        if not (math.isfinite(value) and 0 < value < 1):
+            raise ConfigError(f"model.{key} = {value!r} must lie in (0, 1)")
     if m.n_mobile < 1:
         raise ConfigError(f"model.n_mobile = {m.n_mobile} must be at least 1")
     if m.n_wall < 3:

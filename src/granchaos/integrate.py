@@ -122,12 +122,8 @@ def new_state(model: ReducedModel, mobile_pos: np.ndarray, mobile_diam: np.ndarr
 
 
 OVERLAP_LIMIT = 0.1
-"""Blow-up threshold: an overlap beyond 10 % of the smaller diameter of a pair stops a run."""
-
-SETTLE_OVERLAP_LIMIT = 0.5
-"""Threshold while the random fill falls: with the paper's soft k_n a disk dropped across the drum
-(~4 m/s) overlaps ~35 % of d_s on impact, which is physical and transient; 50 % still catches a
-real blow-up long before two disks could pass through each other."""
+"""Default blow-up threshold (config ``model.overlap_limit``): an overlap beyond 10 % of the
+smaller diameter of a pair stops a run."""
 
 
 def packed_params(model: ReducedModel, overlap_limit: float = OVERLAP_LIMIT,

@@ -22,7 +22,7 @@ from tqdm.auto import tqdm
 from . import drum
 from .config import Config, small_pair_contact_time
 from .errors import SimulationError
-from .integrate import SETTLE_OVERLAP_LIMIT, State, Tangent, advance, new_state
+from .integrate import State, Tangent, advance, new_state
 from .lyapunov import random_perturbation
 from .units import reduce_model
 
@@ -153,8 +153,9 @@ class Simulation:
 
         Criterion: the global speed V stays below ``settle.speed`` [m/s] for ``settle.hold`` [s];
         a SimulationError is raised if this does not happen within ``settle.max_time`` [s].
-        While the random fill falls, the blow-up check allows overlaps up to 50 % of a diameter
-        (see :data:`granchaos.integrate.SETTLE_OVERLAP_LIMIT`).
+        While the random fill falls, the blow-up check allows overlaps up to
+        ``model.settle_overlap_limit`` (50 %) of a diameter: with the paper's soft k_n a disk
+        dropped across the drum (~4 m/s) overlaps ~35 % of d_s on impact, physically and briefly.
         """
         s = self.config.settle
         u = self.model.units
@@ -173,7 +174,7 @@ class Simulation:
                         f"(V = {u.to_si(rec.speed[-1], 'velocity'):.3g} m/s > settle.speed = "
                         f"{s.speed} m/s)")
                 rec = advance(self.state, self.model, min(chunk, limit - done), 0.0,
-                              overlap_limit=SETTLE_OVERLAP_LIMIT)
+                              overlap_limit=self.config.model.settle_overlap_limit)
                 done += len(rec.speed)
                 above = np.nonzero(rec.speed >= threshold)[0]
                 calm = calm + len(rec.speed) if len(above) == 0 else len(rec.speed) - 1 - above[-1]
@@ -216,7 +217,8 @@ class Simulation:
                 k = min(CHUNK_STEPS, n - done)
                 if every is not None:
                     k = min(k, every - (done % every))
-                part = advance(self.state, self.model, k, omega, self.tangent)
+                part = advance(self.state, self.model, k, omega, self.tangent,
+                               overlap_limit=self.config.model.overlap_limit)
                 sl = slice(done, done + k)
                 rec.V[sl] = u.to_si(part.speed, "velocity")
                 rec.lam[sl] = u.to_si(part.lam, "rate")

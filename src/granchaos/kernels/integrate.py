@@ -66,10 +66,16 @@ def place_walls_rotated(pos, vel, n_mobile, wall_radius, cos_phase, sin_phase, c
 
 @njit(cache=True)
 def first_bad_disk(pos, vel, n_mobile):
-    """Index of the first mobile disk with a non-finite position or velocity (-1 if none)."""
+    """The mobile disk where a blow-up started (-1 if none).
+
+    A non-finite position is looked for first: after the drift only the disk whose velocity went
+    bad has one, while the forces have already spread non-finite velocities to its neighbours.
+    """
     for i in range(n_mobile):
-        if not (math.isfinite(pos[i, 0]) and math.isfinite(pos[i, 1])
-                and math.isfinite(vel[i, 0]) and math.isfinite(vel[i, 1])):
+        if not (math.isfinite(pos[i, 0]) and math.isfinite(pos[i, 1])):
+            return i
+    for i in range(n_mobile):
+        if not (math.isfinite(vel[i, 0]) and math.isfinite(vel[i, 1])):
             return i
     return -1
 
