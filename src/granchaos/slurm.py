@@ -1,0 +1,833 @@
+"""Dask workers as Slurm jobs: ``granchaos ensemble ... --slurm``.
+
+:func:`slurm_cluster` is a context manager around a ``dask_jobqueue.SLURMCluster``:
+
+1. *Preflight*: ``sbatch``, ``squeue``, ``scancel`` and ``sinfo`` on ``PATH``; the partition exists
+   (``sinfo -h -p PARTITION``).  Each failure is one :class:`SlurmError` line that says which.
+2. It submits ``jobs`` worker jobs with ``sbatch`` (``cores`` single-threaded Dask worker processes
+   per job: the kernels are serial, parallelism is one run per core) and waits up to ``timeout``
+   seconds for the first Dask worker to connect; otherwise a one-line error names what the jobs
+   were doing (``PENDING (Resources)``, or running but never connecting) and how long it waited.
+3. A watcher thread keeps ``jobs`` worker jobs queued or running: every ``poll`` seconds it asks
+   ``squeue`` which of the jobs it submitted are still alive, drops the dead ones (walltime reached,
+   ``scancel``, node failure) from the cluster's spec and scales back to the target, so fresh jobs are
+   submitted under fresh worker names.  (dask-jobqueue's own adaptive mode does not reliably
+   replace workers that Slurm killed.)  Tasks that were running on a lost worker are rescheduled by
+   Dask itself; the ensemble merges each batch once, so nothing is repeated or double-counted.
+   Jobs that keep dying before their Dask worker ever connects (a broken ``setup`` line, a Python
+   that does not exist on the compute nodes) stop the ensemble with an error that names the log.
+4. On leaving the block -- normally, on an exception, on Ctrl-C or SIGTERM -- every job it
+   submitted is cancelled (by id, and by its unique job name as a backstop) before the scheduler
+   closes, and it waits until ``squeue`` no longer lists them: no orphan jobs.
+
+Where all of a partition's nodes are this machine (a one-node test Slurm, see
+``scripts/slurm.sh``) the scheduler and the workers listen on 127.0.0.1 only; on a real cluster
+they use Dask's default address, or ``interface`` (e.g. ``ib0``) / ``host`` when given.
+
+Options come from a ``[cluster]`` table of the TOML config (keys as in :class:`SlurmOptions`) and
+from ``--slurm-*`` command-line flags, which win; see ``docs/slurm.md``.
+"""
+from __future__ import annotations
+
+import argparse
+import atexit
+import contextlib
+import dataclasses
+import getpass
+import ipaddress
+import logging
+import os
+import re
+import shlex
+import shutil
+import signal
+import socket
+import subprocess
+import threading
+import time
+import tomllib
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterator
+
+from .errors import ConfigError, GranchaosError
+
+log = logging.getLogger(__name__)
+
+#: squeue states (``%T``) of a job that is, or will be, a worker.
+ALIVE_STATES = frozenset({
+    "PENDING", "CONFIGURING", "RUNNING", "SUSPENDED", "REQUEUED", "REQUEUE_HOLD", "REQUEUE_FED",
+    "RESIZING", "SIGNALING", "STAGE_OUT",
+})
+SLURM_COMMANDS = ("sbatch", "squeue", "scancel", "sinfo")
+_WALLTIME = re.compile(r"^(?:(?P<d>\d+)-)?(?P<a>\d+)(?::(?P<b>\d+))?(?::(?P<c>\d+))?$")
+
+
+class SlurmError(GranchaosError, RuntimeError):
+    """Slurm cannot run the ensemble: no sbatch, no such partition, no worker started, ..."""
+
+
+@dataclass
+class SlurmOptions:
+    """What to ask Slurm for; the ``[cluster]`` table of the config uses the same keys.
+
+    partition: ``sbatch -p`` (None: the cluster's default partition).
+    jobs: worker jobs kept queued or running.
+    cores: cores per job = single-threaded Dask worker processes per job.
+    memory: memory per job, e.g. ``"4GB"`` (None: 1 GB per core).
+    walltime: ``sbatch -t`` of each worker job, ``[D-]HH:MM:SS``.  Workers retire themselves a
+        margin before it (``--lifetime``), so their jobs end cleanly and are replaced.
+    account: ``sbatch -A`` (None: the user's default account).
+    extra_directives: more ``#SBATCH`` lines, e.g. ``["--qos=normal", "--constraint=cpu"]``.
+    setup: shell lines run in each job before the worker starts (``module load ...``,
+        ``source venv/bin/activate``).  The job inherits the submitting shell's environment
+        (``sbatch --export=ALL``), so on a cluster with a shared file system none are needed.
+    timeout: seconds to wait for the first Dask worker to connect.
+    python: the Python the workers run (None: the one running granchaos).
+    interface: network interface of the scheduler and workers (e.g. ``"ib0"``).
+    host: address the scheduler listens on (None: 127.0.0.1 on a one-node Slurm on this machine,
+        else Dask's default).
+    log_directory: where the jobs' stdout/stderr go (None: ``./granchaos-slurm-logs``); must be
+        visible from the compute nodes.
+    local_directory: the workers' scratch directory (shell-expanded in the job).
+    poll: seconds between the watcher's ``squeue`` calls.
+    """
+
+    partition: str | None = None
+    jobs: int = 2
+    cores: int = 1
+    memory: str | None = None
+    walltime: str = "01:00:00"
+    account: str | None = None
+    extra_directives: list[str] = field(default_factory=list)
+    setup: list[str] = field(default_factory=list)
+    timeout: float = 300.0
+    python: str | None = None
+    interface: str | None = None
+    host: str | None = None
+    log_directory: str | None = None
+    local_directory: str = "${TMPDIR:-/tmp}"
+    poll: float = 5.0
+
+    def __post_init__(self):
+        self.validate()
+
+    def validate(self) -> None:
+        if isinstance(self.jobs, bool) or not isinstance(self.jobs, int) or self.jobs < 1:
+            raise ConfigError(f"cluster.jobs = {self.jobs!r} must be an integer >= 1")
+        if isinstance(self.cores, bool) or not isinstance(self.cores, int) or self.cores < 1:
+            raise ConfigError(f"cluster.cores = {self.cores!r} must be an integer >= 1")
+        if self.memory is not None:
+            try:
+                from dask.utils import parse_bytes
+
+                if parse_bytes(self.memory) < 2**20:
+                    raise ValueError
+            except (ValueError, TypeError):
+                raise ConfigError(f"cluster.memory = {self.memory!r} must be a size such as '4GB'"
+                                  ) from None
+        walltime_seconds(self.walltime)
+        for name in ("timeout", "poll"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or isinstance(value, bool) or not value > 0:
+                raise ConfigError(f"cluster.{name} = {value!r} must be a number > 0")
+        for name in ("extra_directives", "setup"):
+            value = getattr(self, name)
+            if isinstance(value, str):
+                value = [value]
+            if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+                raise ConfigError(f"cluster.{name} must be a list of strings")
+            setattr(self, name, list(value))
+        for name in ("partition", "account", "python", "interface", "host", "log_directory"):
+            value = getattr(self, name)
+            if value is not None and (not isinstance(value, str) or not value):
+                raise ConfigError(f"cluster.{name} = {value!r} must be a non-empty string")
+
+    @property
+    def job_memory(self) -> str:
+        return self.memory or f"{self.cores}GB"
+
+    @classmethod
+    def from_table(cls, table: dict[str, Any] | None) -> "SlurmOptions":
+        """From the ``[cluster]`` table of a parsed TOML config; unknown keys are errors."""
+        table = dict(table or {})
+        known = {f.name for f in dataclasses.fields(cls)}
+        for key in table:
+            if key not in known:
+                raise ConfigError(f"unknown field cluster.{key}; known: {', '.join(sorted(known))}")
+        if "timeout" in table and isinstance(table["timeout"], int):
+            table["timeout"] = float(table["timeout"])
+        return cls(**table)
+
+    def updated(self, **changes) -> "SlurmOptions":
+        """A copy with the non-None ``changes`` applied (command-line flags over the table)."""
+        return dataclasses.replace(self, **{k: v for k, v in changes.items() if v is not None})
+
+
+def walltime_seconds(text: str) -> int:
+    """Seconds in a Slurm time ``[D-]HH:MM:SS``, ``HH:MM:SS``, ``MM:SS`` or ``MM``."""
+    m = _WALLTIME.match(str(text).strip()) if isinstance(text, str) else None
+    if not m:
+        raise ConfigError(f"cluster.walltime = {text!r} must be a Slurm time such as '01:00:00' "
+                          "or '1-00:00:00'")
+    d = int(m["d"] or 0)
+    parts = [int(p) for p in (m["a"], m["b"], m["c"]) if p is not None]
+    if m["d"] is not None:  # D-HH[:MM[:SS]]
+        parts += [0] * (3 - len(parts))
+        h, mi, s = parts
+    elif len(parts) == 3:
+        h, mi, s = parts
+    elif len(parts) == 2:
+        h, mi, s = 0, parts[0], parts[1]
+    else:
+        h, mi, s = 0, parts[0], 0
+    total = ((d * 24 + h) * 60 + mi) * 60 + s
+    if total <= 0:
+        raise ConfigError(f"cluster.walltime = {text!r} must be > 0")
+    return total
+
+
+def load_cluster_table(config_path: str | Path | None) -> dict[str, Any]:
+    """The ``[cluster]`` table of a TOML config file ({} when there is none)."""
+    if config_path is None:
+        return {}
+    path = Path(config_path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"config file {path} does not exist") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"config file {path} is not valid TOML: {exc}") from None
+    table = data.get("cluster", {})
+    if not isinstance(table, dict):
+        raise ConfigError("[cluster] must be a table of key = value pairs")
+    return table
+
+
+# ----------------------------------------------------------------------------------- Slurm calls
+
+def _run(cmd: list[str], timeout: float = 30.0) -> subprocess.CompletedProcess:
+    try:
+        return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+    except FileNotFoundError:
+        raise SlurmError(f"{cmd[0]} not found on PATH") from None
+    except subprocess.TimeoutExpired:
+        raise SlurmError(f"`{shlex.join(cmd)}` did not answer within {timeout:g} s "
+                         "(is slurmctld up?)") from None
+
+
+def _first_line(text: str) -> str:
+    lines = [ln.strip() for ln in (text or "").splitlines() if ln.strip()]
+    return lines[0] if lines else ""
+
+
+def preflight(opts: SlurmOptions) -> list[tuple[str, str]]:
+    """Check that Slurm can take the jobs; returns the partition's (node name, node address)
+    pairs.  Raises :class:`SlurmError` (one line, saying which check failed)."""
+    missing = [c for c in SLURM_COMMANDS if shutil.which(c) is None]
+    if missing:
+        raise SlurmError(
+            f"--slurm needs the Slurm commands {', '.join(SLURM_COMMANDS)}; not found on PATH: "
+            f"{', '.join(missing)} (run on a Slurm login node; for a one-node test Slurm: "
+            "scripts/slurm.sh install && scripts/slurm.sh start)")
+    res = _run(["sinfo", "-h", "-o", "%P"])
+    if res.returncode != 0:
+        raise SlurmError(f"sinfo failed (is slurmctld up?): {_first_line(res.stderr) or res.returncode}")
+    partitions = [p.strip() for p in res.stdout.split() if p.strip()]
+    names = [p.rstrip("*") for p in partitions]
+    if opts.partition is None:
+        if not any(p.endswith("*") for p in partitions):
+            raise SlurmError("no Slurm partition given (--slurm-partition or cluster.partition) "
+                             f"and the cluster has no default; partitions: {', '.join(names) or 'none'}")
+        part = next(p.rstrip("*") for p in partitions if p.endswith("*"))
+    else:
+        part = opts.partition
+        if part not in names:
+            raise SlurmError(f"Slurm partition {part!r} does not exist "
+                             f"(sinfo lists: {', '.join(names) or 'none'})")
+    res = _run(["sinfo", "-h", "-N", "-p", part, "-o", "%N %o"])
+    nodes = []
+    for line in res.stdout.splitlines():
+        bits = line.split()
+        if len(bits) == 2:
+            nodes.append((bits[0], bits[1]))
+    if not nodes:
+        raise SlurmError(f"Slurm partition {part!r} has no nodes")
+    return nodes
+
+
+def _is_this_machine(addr: str) -> bool:
+    names = {"localhost", socket.gethostname(), socket.gethostname().split(".")[0]}
+    with contextlib.suppress(OSError):
+        names.add(socket.getfqdn())
+    if addr in names:
+        return True
+    try:
+        infos = socket.getaddrinfo(addr, None)
+    except OSError:
+        return False
+    for info in infos:
+        with contextlib.suppress(ValueError):
+            if ipaddress.ip_address(info[4][0]).is_loopback:
+                return True
+    return False
+
+
+def nodes_are_local(nodes: list[tuple[str, str]]) -> bool:
+    """True when every node of the partition is this machine (a one-node test Slurm)."""
+    return bool(nodes) and all(_is_this_machine(addr) or _is_this_machine(name)
+                               for name, addr in nodes)
+
+
+def squeue_jobs(job_name: str) -> dict[str, tuple[str, str]] | None:
+    """{job id: (state, reason)} of this user's jobs called ``job_name``; None if squeue failed."""
+    try:
+        res = _run(["squeue", "-h", "-u", getpass.getuser(), "-n", job_name, "-o", "%i|%T|%r"],
+                   timeout=30)
+    except SlurmError:
+        return None
+    if res.returncode != 0:
+        return None
+    out = {}
+    for line in res.stdout.splitlines():
+        bits = line.strip().split("|")
+        if len(bits) == 3:
+            out[bits[0]] = (bits[1], bits[2])
+    return out
+
+
+def cancel_jobs(job_name: str, job_ids, tries: int = 3) -> bool:
+    """scancel the given ids and every job of this user called ``job_name`` (retried while
+    scancel fails, e.g. a busy slurmctld); True when scancel succeeded."""
+    ids = sorted({str(j) for j in job_ids if j})
+    cmds = ([["scancel", *ids]] if ids else []) + [["scancel", "-u", getpass.getuser(), "-n", job_name]]
+    ok = True
+    for cmd in cmds:
+        for attempt in range(tries):
+            try:
+                res = _run(cmd, timeout=30)
+            except SlurmError:
+                res = None
+            if res is not None and res.returncode == 0:
+                break
+            time.sleep(0.5 * (attempt + 1))
+        else:
+            ok = False
+            log.warning("Slurm: `%s` failed", shlex.join(cmd))
+    return ok
+
+
+# --------------------------------------------------------------------------------- the cluster
+
+def _cluster_class():
+    try:
+        from dask_jobqueue import SLURMCluster
+    except ImportError:
+        raise SlurmError("--slurm needs dask-jobqueue: pip install 'granchaos[slurm]'") from None
+
+    class GranchaosSLURMCluster(SLURMCluster):
+        """SLURMCluster whose worker names are never reused (a replacement job gets a new one)."""
+
+        _granchaos_counter = 0
+
+        def _new_worker_name(self, worker_number):
+            type(self)._granchaos_counter += 1
+            return f"{self._name}-{type(self)._granchaos_counter}"
+
+    return GranchaosSLURMCluster
+
+
+class SlurmSession:
+    """A running Slurm-backed Dask cluster (what :func:`slurm_cluster` yields).
+
+    address: the scheduler address to connect a ``Client`` (or ``run_ensemble``) to.
+    job_name: the ``#SBATCH -J`` name of every worker job of this session.
+    submitted: ids of every job submitted so far.  replaced: ids of the jobs that died and were
+    replaced.  started_after: seconds until the first worker connected.
+    """
+
+    def __init__(self, opts: SlurmOptions):
+        self.opts = opts
+        self.job_name = f"granchaos-{uuid.uuid4().hex[:8]}"
+        self.submitted: set[str] = set()
+        self.replaced: list[str] = []
+        self.cluster = None
+        self.address: str | None = None
+        self.local = False
+        self.partition: str | None = None
+        self.started_after: float | None = None
+        self.log_directory: Path | None = None
+        self.fatal: str | None = None
+        self._stop = threading.Event()
+        self._watcher: threading.Thread | None = None
+        self._job_ids: dict[str, str] = {}  # spec name -> Slurm job id, of every job so far
+        self._connected: set[str] = set()  # spec names whose Dask worker connected at least once
+        self._early_deaths = 0
+        self._closed = False
+
+    # ----------------------------------------------------------------------- building
+    def _make_cluster(self, nodes):
+        opts = self.opts
+        cls = _cluster_class()
+        self.local = nodes_are_local(nodes)
+        host = opts.host or ("127.0.0.1" if self.local and not opts.interface else None)
+        scheduler_options: dict[str, Any] = {"port": 0}
+        worker_args = ["--no-dashboard"]
+        if host:
+            scheduler_options["host"] = host
+            scheduler_options["dashboard_address"] = f"{host}:0"
+            if self.local:
+                worker_args += ["--host", "127.0.0.1"]
+        else:
+            scheduler_options["dashboard_address"] = ":0"
+        wall = walltime_seconds(opts.walltime)
+        margin = min(300.0, 0.1 * wall)
+        if wall - margin >= 60:  # retire a worker before Slurm kills it, so its job ends cleanly
+            worker_args += ["--lifetime", f"{int(wall - margin)}s",
+                            "--lifetime-stagger", f"{int(margin / 3)}s"]
+        self.log_directory = Path(opts.log_directory or "granchaos-slurm-logs").absolute()
+        self.log_directory.mkdir(parents=True, exist_ok=True)
+        prologue = ["export NUMBA_NUM_THREADS=1 OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 "
+                    "MKL_NUM_THREADS=1", *opts.setup]
+        kwargs = dict(
+            queue=self.partition, account=opts.account, cores=opts.cores,
+            processes=opts.cores, memory=opts.job_memory, walltime=opts.walltime,
+            job_name=self.job_name, job_extra_directives=list(opts.extra_directives),
+            job_script_prologue=prologue, worker_extra_args=worker_args,
+            local_directory=opts.local_directory, log_directory=str(self.log_directory),
+            death_timeout=60, interface=opts.interface, scheduler_options=scheduler_options,
+            python=opts.python, name=self.job_name,
+        )
+        try:
+            return cls(**kwargs)
+        except (ValueError, TypeError, OSError) as exc:
+            raise SlurmError(f"cannot build the Slurm cluster: {_first_line(str(exc))}") from None
+
+    def _record_ids(self) -> dict[str, str]:
+        ids = {}
+        for name, job in list(self.cluster.workers.items()):
+            job_id = getattr(job, "job_id", None)
+            if job_id:
+                ids[name] = str(job_id)
+                self.submitted.add(str(job_id))
+                self._job_ids[name] = str(job_id)
+        return ids
+
+    def _scale(self) -> None:
+        """Add worker specs up to the target and submit/cancel jobs until the cluster matches
+        them, on the cluster's event loop; an sbatch failure surfaces here as a SlurmError.
+        (Not ``cluster.scale``: it corrects the state in a callback whose errors are only logged.)
+        """
+        from distributed.core import Status
+
+        cluster, target = self.cluster, self.opts.jobs
+
+        async def scale_and_correct():
+            while (len(cluster.worker_spec) < target
+                   and cluster.status not in (Status.closing, Status.closed)):
+                cluster.worker_spec.update(cluster.new_worker_spec())
+            await cluster._correct_state()
+
+        try:
+            cluster.sync(scale_and_correct)
+        except RuntimeError as exc:
+            msg = str(exc)
+            err = re.search(r"stderr:\s*(.+)", msg)
+            line = _first_line(err.group(1)) if err else _first_line(msg)
+            raise SlurmError(f"sbatch failed: {line}") from None
+        finally:
+            self._record_ids()
+
+    def _connected_names(self) -> set[str]:
+        names = set()
+        for w in list(self.cluster.scheduler_info.get("workers", {}).values()):
+            names.add(str(w.get("name")))
+        spec_names = set()
+        for spec_name in list(self.cluster.workers):
+            s = str(spec_name)
+            if any(n == s or n.startswith(s + "-") for n in names):
+                spec_names.add(s)
+        return spec_names
+
+    def _n_connected_workers(self) -> int:
+        return len(self.cluster.scheduler_info.get("workers", {}))
+
+    def start(self) -> "SlurmSession":
+        opts = self.opts
+        nodes = preflight(opts)
+        self.partition = opts.partition or _default_partition()
+        self.cluster = self._make_cluster(nodes)
+        self.address = self.cluster.scheduler_address
+        self._scale()
+        t0 = time.monotonic()
+        while self._n_connected_workers() == 0:
+            waited = time.monotonic() - t0
+            if waited >= opts.timeout:
+                raise SlurmError(self._no_worker_message(waited))
+            self._replace_dead(during_start=True)
+            if self.fatal:
+                raise SlurmError(self.fatal)
+            time.sleep(0.25)
+        self.started_after = time.monotonic() - t0
+        self._connected |= self._connected_names()
+        log.info("Slurm: first of %d worker jobs connected after %.1f s (scheduler %s)",
+                 opts.jobs, self.started_after, self.address)
+        self._watcher = threading.Thread(target=self._watch, name="granchaos-slurm-watcher",
+                                         daemon=True)
+        self._watcher.start()
+        return self
+
+    def _no_worker_message(self, waited: float) -> str:
+        jobs = squeue_jobs(self.job_name) or {}
+        ids = sorted(self.submitted, key=lambda s: (len(s), s))
+        if not jobs:
+            return (f"no Slurm worker job started within {waited:.0f} s: the {len(ids)} job(s) "
+                    f"submitted to partition {self.partition!r} ({', '.join(ids) or 'none'}) "
+                    f"are gone from squeue; see {self.log_directory}")
+        running = [j for j, (st, _) in jobs.items() if st == "RUNNING"]
+        states = ", ".join(f"{j} {st}" + (f" ({why})" if why and why != "None" else "")
+                           for j, (st, why) in sorted(jobs.items()))
+        if running:
+            return (f"no Dask worker connected within {waited:.0f} s although Slurm job(s) "
+                    f"{', '.join(running)} are RUNNING ({states}); the workers cannot reach the "
+                    f"scheduler at {self.address} or fail to start; see {self.log_directory}")
+        return (f"no Slurm worker job started within {waited:.0f} s on partition "
+                f"{self.partition!r}: {states}")
+
+    # ----------------------------------------------------------------------- watcher
+    def _replace_dead(self, during_start: bool = False) -> list[str]:
+        """Drop the jobs squeue no longer lists as alive and scale back to the target."""
+        cluster = self.cluster
+        before = self._record_ids()  # only jobs known before the squeue call can be judged
+        alive = squeue_jobs(self.job_name)
+        if alive is None:
+            return []
+        alive_ids = {j for j, (st, _) in alive.items() if st in ALIVE_STATES}
+        self._connected |= self._connected_names()
+        dead_names = [name for name, jid in before.items() if jid not in alive_ids]
+
+        async def reconcile():
+            async with cluster._lock:  # no job is being submitted while this holds
+                gone = []
+                for name, job in list(cluster.workers.items()):
+                    if not getattr(job, "job_id", None):  # its sbatch failed
+                        cluster.worker_spec.pop(name, None)
+                        del cluster.workers[name]
+                for name in dead_names:
+                    job = cluster.workers.get(name)
+                    if job is not None and str(getattr(job, "job_id", "")) == before[name]:
+                        cluster.worker_spec.pop(name, None)
+                        gone.append(name)
+                # A job dask-jobqueue dropped on its own (lost-worker-timeout) stays in the spec and
+                # would be resubmitted under its old name: drop it, so its replacement gets a new
+                # one.  (Under the lock no job is half-submitted, so every spec entry without a
+                # job is such a one.)
+                for name in list(cluster.worker_spec):
+                    if name not in cluster.workers:
+                        cluster.worker_spec.pop(name, None)
+                        gone.append(name)
+                return gone
+
+        try:
+            gone = cluster.sync(reconcile)
+        except Exception as exc:  # cluster closing
+            log.debug("Slurm watcher: reconcile failed: %s", exc)
+            return []
+        if not gone and len(cluster.worker_spec) >= self.opts.jobs:
+            return []
+        for name in gone:
+            jid = self._job_ids.get(name, "?")
+            self.replaced.append(jid)
+            if name not in self._connected:
+                self._early_deaths += 1
+            else:
+                self._early_deaths = 0
+            log.warning("Slurm: worker job %s (%s) is gone; submitting a replacement", jid, name)
+        if self._early_deaths >= max(3, self.opts.jobs) and not self._n_connected_workers():
+            self.fatal = (f"{self._early_deaths} Slurm worker jobs ended before their Dask worker "
+                          f"connected to {self.address}; {self._log_hint()}")
+            return gone
+        if self._stop.is_set():
+            return gone
+        try:
+            self._scale()
+        except SlurmError as exc:
+            if during_start:
+                raise
+            log.warning("Slurm: %s", exc)
+        return gone
+
+    def _log_hint(self) -> str:
+        logs = sorted(self.log_directory.glob(f"{self.job_name}-*.err"),
+                      key=lambda p: p.stat().st_mtime) if self.log_directory else []
+        if not logs:
+            return f"no job log in {self.log_directory}"
+        lines = [ln for ln in logs[-1].read_text(errors="replace").splitlines() if ln.strip()]
+        last = lines[-1].strip()[:200] if lines else "(empty)"
+        return f"last line of {logs[-1]}: {last}"
+
+    def _watch(self) -> None:
+        while not self._stop.wait(self.opts.poll):
+            try:
+                self._replace_dead()
+            except Exception as exc:  # keep watching; a transient squeue/sbatch failure
+                log.warning("Slurm watcher: %s", exc)
+            if self.fatal:
+                log.error("Slurm: %s", self.fatal)
+                # stop the main thread's ensemble the way Ctrl-C does; slurm_cluster turns the
+                # KeyboardInterrupt into a SlurmError carrying self.fatal
+                os.kill(os.getpid(), signal.SIGINT)
+                return
+
+    # ----------------------------------------------------------------------- teardown
+    def close(self, wait: float = 60.0) -> None:
+        """Cancel every submitted job, close the scheduler, wait until squeue lists none."""
+        if self._closed:
+            return
+        self._closed = True
+        self._stop.set()
+        if self._watcher is not None and self._watcher is not threading.current_thread():
+            self._watcher.join(timeout=max(30.0, 2 * self.opts.poll))
+        if self.cluster is not None:
+            with contextlib.suppress(Exception):
+                self._record_ids()
+        if self.cluster is None:
+            return  # preflight failed: nothing was submitted
+        cancel_jobs(self.job_name, self.submitted)
+        with contextlib.suppress(Exception):
+            self.cluster.close(timeout=30)
+        cancel_jobs(self.job_name, self.submitted)
+        # Wait until squeue lists none of them; cancel again whatever is still pending or running
+        # (a job whose submission raced with the first scancel), and retry when squeue fails.
+        t0 = time.monotonic()
+        left = None
+        while time.monotonic() - t0 < wait:
+            left = squeue_jobs(self.job_name)
+            if left is not None and not left:
+                return
+            if left is None or any(st in ALIVE_STATES for st, _ in left.values()):
+                cancel_jobs(self.job_name, set(left or ()) | self.submitted, tries=1)
+            time.sleep(0.5)
+        log.warning("Slurm: jobs %s still listed by squeue %.0f s after scancel",
+                    ", ".join(sorted(left or {})), wait)
+
+
+def _default_partition() -> str | None:
+    res = _run(["sinfo", "-h", "-o", "%P"])
+    for p in res.stdout.split():
+        if p.endswith("*"):
+            return p.rstrip("*")
+    return None
+
+
+@contextlib.contextmanager
+def _signals_raise_interrupt():
+    """SIGTERM/SIGHUP act like Ctrl-C inside the block (main thread only), so cleanup runs."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    old = {s: signal.signal(s, handler) for s in (signal.SIGTERM, signal.SIGHUP)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+@contextlib.contextmanager
+def _no_interrupts():
+    """Ctrl-C (and SIGTERM) ignored while the jobs are cancelled: a second Ctrl-C must not
+    leave orphans."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    sigs = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+    old = {s: signal.signal(s, signal.SIG_IGN) for s in sigs}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+@contextlib.contextmanager
+def slurm_cluster(opts: SlurmOptions) -> Iterator[SlurmSession]:
+    """Start Slurm worker jobs for a Dask cluster; cancel them all when the block ends.
+
+    >>> with slurm_cluster(SlurmOptions(partition="debug", jobs=2)) as s:   # doctest: +SKIP
+    ...     run_ensemble(..., scheduler=s.address)
+    """
+    session = SlurmSession(opts)
+
+    def at_exit():  # the interpreter exits without leaving the block (os._exit excepted)
+        cancel_jobs(session.job_name, session.submitted)
+
+    atexit.register(at_exit)
+    try:
+        with _signals_raise_interrupt():
+            try:
+                session.start()
+                yield session
+                if session.fatal:  # the ensemble stopped cleanly after the watcher's SIGINT
+                    raise SlurmError(session.fatal)
+            except KeyboardInterrupt:
+                if session.fatal:
+                    raise SlurmError(session.fatal) from None
+                raise
+            except Exception:
+                if session.fatal:
+                    raise SlurmError(session.fatal) from None
+                raise
+    finally:
+        with _no_interrupts():
+            session.close()
+        atexit.unregister(at_exit)
+
+
+# --------------------------------------------------------------------------------- CLI helpers
+
+def add_slurm_arguments(parser: argparse.ArgumentParser) -> None:
+    """The ``--slurm`` flags of ``granchaos ensemble``; each overrides the config's [cluster]."""
+    g = parser.add_argument_group(
+        "Slurm", "run the workers as Slurm jobs (dask-jobqueue); flags override the config's "
+                 "[cluster] table; see docs/slurm.md")
+    g.add_argument("--slurm", action="store_true",
+                   help="submit Dask worker jobs with sbatch and run the ensemble on them")
+    g.add_argument("--slurm-partition", metavar="NAME", help="partition (sbatch -p)")
+    g.add_argument("--slurm-jobs", type=_positive_int, metavar="N",
+                   help="worker jobs to keep queued or running (default 2)")
+    g.add_argument("--slurm-cores", type=_positive_int, metavar="N",
+                   help="cores per job = single-threaded workers per job (default 1)")
+    g.add_argument("--slurm-memory", metavar="SIZE", help="memory per job, e.g. 4GB "
+                   "(default 1GB per core)")
+    g.add_argument("--slurm-walltime", metavar="TIME", help="walltime per job, [D-]HH:MM:SS "
+                   "(default 01:00:00)")
+    g.add_argument("--slurm-account", metavar="NAME", help="account (sbatch -A)")
+    g.add_argument("--slurm-directive", action="append", metavar="OPT", dest="slurm_directives",
+                   help="extra #SBATCH option, e.g. --slurm-directive=--qos=normal (repeatable)")
+    g.add_argument("--slurm-setup", action="append", metavar="LINE", dest="slurm_setup",
+                   help="shell line run in each job before the worker, e.g. "
+                        "'source ~/venv/bin/activate' (repeatable)")
+    g.add_argument("--slurm-timeout", type=_positive_number, metavar="SECONDS",
+                   help="wait this long for the first worker to start (default 300)")
+    g.add_argument("--slurm-interface", metavar="IFACE",
+                   help="network interface of scheduler and workers, e.g. ib0")
+    g.add_argument("--slurm-log-dir", metavar="DIR",
+                   help="directory for the jobs' stdout/stderr (default ./granchaos-slurm-logs)")
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 1")
+    return value
+
+
+def _positive_number(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be > 0")
+    return value
+
+
+def options_from_args(args: argparse.Namespace, config_path: str | Path | None = None
+                      ) -> SlurmOptions:
+    """The config's [cluster] table with the ``--slurm-*`` flags applied."""
+    base = SlurmOptions.from_table(load_cluster_table(config_path))
+    extra = getattr(args, "slurm_directives", None)
+    setup = getattr(args, "slurm_setup", None)
+    return base.updated(
+        partition=getattr(args, "slurm_partition", None),
+        jobs=getattr(args, "slurm_jobs", None),
+        cores=getattr(args, "slurm_cores", None),
+        memory=getattr(args, "slurm_memory", None),
+        walltime=getattr(args, "slurm_walltime", None),
+        account=getattr(args, "slurm_account", None),
+        extra_directives=(base.extra_directives + extra) if extra else None,
+        setup=(base.setup + setup) if setup else None,
+        timeout=getattr(args, "slurm_timeout", None),
+        interface=getattr(args, "slurm_interface", None),
+        log_directory=getattr(args, "slurm_log_dir", None),
+    )
+
+
+@contextlib.contextmanager
+def scheduler_from_args(args: argparse.Namespace, config_path: str | Path | None = None
+                        ) -> Iterator[str | None]:
+    """For ``cli.py``: yields the scheduler address to run the ensemble on -- the Slurm
+    cluster's under ``--slurm``, else ``args.scheduler`` (None: a LocalCluster)."""
+    if not getattr(args, "slurm", False):
+        yield getattr(args, "scheduler", None)
+        return
+    if getattr(args, "scheduler", None):
+        raise GranchaosError("--slurm and --scheduler exclude each other")
+    opts = options_from_args(args, config_path)
+    with slurm_cluster(opts) as session:
+        print(f"slurm: {opts.jobs} worker job(s) x {opts.cores} core(s) on partition "
+              f"{session.partition!r}, job name {session.job_name}, scheduler {session.address} "
+              f"(first worker after {session.started_after:.1f} s)", flush=True)
+        yield session.address
+        if session.replaced:
+            print(f"slurm: replaced {len(session.replaced)} lost worker job(s): "
+                  f"{', '.join(session.replaced)}", flush=True)
+
+
+def cmd_ensemble(args: argparse.Namespace) -> int:
+    """``granchaos ensemble`` with ``--slurm`` handled: the ensemble's own command, run on the
+    Slurm cluster's scheduler while the block holds the worker jobs."""
+    from .ensemble import cmd_ensemble as run_command
+
+    with scheduler_from_args(args, getattr(args, "config", None)) as address:
+        args.scheduler = address
+        return run_command(args)
+
+
+def add_ensemble_commands(subparsers) -> argparse.ArgumentParser:
+    """``granchaos.ensemble.add_ensemble_commands`` plus the ``--slurm`` flags (for cli.py)."""
+    from .ensemble import add_ensemble_commands as add
+
+    parser = add(subparsers)
+    add_slurm_arguments(parser)
+    parser.set_defaults(func=cmd_ensemble)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m granchaos.slurm KIND --runs M ... --slurm``: ``granchaos ensemble`` with the
+    Slurm flags, usable before cli.py registers them."""
+    import sys
+
+    parser = argparse.ArgumentParser(prog="granchaos")
+    sub = parser.add_subparsers(dest="command", required=True)
+    add_ensemble_commands(sub)
+    args = parser.parse_args(["ensemble"] + list(sys.argv[1:] if argv is None else argv))
+    try:
+        return args.func(args)
+    except GranchaosError as exc:
+        print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("error: interrupted", file=sys.stderr)
+        return 130
+
+
+__all__ = [
+    "SlurmError", "SlurmOptions", "SlurmSession", "slurm_cluster", "preflight", "squeue_jobs",
+    "cancel_jobs", "add_slurm_arguments", "options_from_args", "scheduler_from_args",
+    "load_cluster_table", "walltime_seconds", "nodes_are_local", "cmd_ensemble",
+    "add_ensemble_commands",
+]
+
+if __name__ == "__main__":
+    raise SystemExit(main())
