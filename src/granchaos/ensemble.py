@@ -1,0 +1,1026 @@
+"""Ensembles of onset, decay or pair runs on Dask, with streaming statistics and checkpoints.
+
+One ensemble is (kind, resolved config, ensemble seed S, number of runs M).  Run i draws
+everything from child i of ``numpy.random.SeedSequence(S)`` (:func:`run_seed`), so any run can be
+recomputed alone, bit for bit (:func:`run_single`).
+
+Work is cut into *batches* of consecutive run indices.  A worker runs its batch one run at a time
+and returns only what the ensemble keeps (:class:`BatchResult`): per step, the count, mean and M2
+of lambda, V and the rattler count over its runs (float64, :class:`~granchaos.stats.RunningStats`),
+the per-run block averages (``protocol.block`` seconds) and the Fig. 2 snapshots of its lowest run
+index.  The client merges batches with Chan's algorithm as they finish (never holding all runs'
+series), keeps a bounded number of batches in flight, and after finished batches checkpoints
+everything into the HDF5 file atomically (copy, update, ``os.replace``).  The file layout is
+docs/ensemble-format.md (format ``granchaos-ensemble/1``); the reader is
+:func:`granchaos.report.read_ensemble`.
+
+Engines: the default is a :class:`distributed.LocalCluster` started in process, one
+single-threaded worker process per core; ``scheduler="ADDRESS"`` uses an existing cluster (e.g.
+dask-jobqueue on Slurm, see docs/ensemble.md); ``scheduler="serial"`` runs the batches in this
+process without Dask (debugging, tests).
+
+Python API::
+
+    from granchaos import Config
+    from granchaos.ensemble import run_ensemble, run_single
+    summary = run_ensemble("pair", Config(), seed=7, runs=100, out="pairs.h5")
+    again = run_single("pair", Config(), ensemble_seed=7, index=42)   # RunResult of run 42
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import shutil
+import signal
+import sys
+import threading
+import time
+import uuid
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import h5py
+import numpy as np
+
+from .config import Config, load_config
+from .errors import GranchaosError
+from .protocols import KINDS, RunResult, run_protocol
+from .simulation import child_seed
+from .stats import RunningStats, block_means, steps_per_block
+
+FORMAT = "granchaos-ensemble/1"
+"""Root attribute ``format`` of an ensemble file (docs/ensemble-format.md)."""
+
+RECORDS_OF_KIND = {"onset": ("onset",), "decay": ("decay",), "pair": ("onset", "decay")}
+"""The records (HDF5 groups) each protocol kind produces."""
+
+QUANTITIES = {"lambda": ("lam", "1/s", "1/s^2"), "V": ("V", "m/s", "m^2/s^2"),
+              "rattlers": ("rattlers", "1", "1")}
+"""Per-step statistics kept: file name -> (Recording attribute, unit of mean, unit of variance)."""
+
+BLOCK_QUANTITIES = ("lambda", "V")
+"""Quantities whose per-run block averages are stored (blocks/lambda, blocks/V)."""
+
+MAX_BATCH = 16
+"""Largest default batch: a worker that dies loses at most this many runs."""
+
+CHECKPOINT_OVERHEAD = 0.01
+"""With the default checkpoint policy, the client spends at most this fraction of the wall time
+writing checkpoints: it writes after a finished batch unless the last write was less than
+(write time / CHECKPOINT_OVERHEAD) ago; small files are therefore written after (nearly) every
+batch, a 70,000-run pair file (~0.5 GB, ~1.5 s per write) every ~2.5 minutes."""
+
+_INDEX_CHUNK = 4096
+_LIBVER = ("v108", "latest")  # dense attribute storage: runs_done may exceed 64 KiB
+_BLOCK_CHUNK_ROWS = 256
+
+
+# ------------------------------------------------------------------------------ single runs
+
+def run_seed(ensemble_seed: int, index: int) -> np.random.SeedSequence:
+    """The SeedSequence of run `index` of the ensemble seeded `ensemble_seed` (child `index` of
+    SeedSequence(ensemble_seed), computed without spawning)."""
+    ensemble_seed, index = _check_seed(ensemble_seed), int(index)
+    if index < 0:
+        raise GranchaosError(f"run index {index} must be >= 0")
+    return child_seed(np.random.SeedSequence(ensemble_seed), index)
+
+
+def run_single(kind: str, config: Config, ensemble_seed: int, index: int,
+               progress: bool = False) -> RunResult:
+    """Recompute run `index` of an ensemble alone: the same RunResult, bit for bit, as its
+    contribution inside the ensemble (see :func:`run_blocks` for its stored block averages)."""
+    _check_kind(kind)
+    return run_protocol(kind, config, run_seed(ensemble_seed, index), progress=progress)
+
+
+def run_blocks(result: RunResult, config: Config) -> dict[str, dict[str, np.ndarray]]:
+    """The per-run block averages an ensemble stores for a run: {record: {quantity: (B,)}}, with
+    quantity "t" (block centre times [s]), "lambda" [1/s], "V" [m/s]."""
+    steps = steps_per_block(config.protocol.block, config.model.dt)
+    out = {}
+    for name, rec in result.records.items():
+        out[name] = {"t": block_means(record_times(rec, config), steps)}
+        for q in BLOCK_QUANTITIES:
+            out[name][q] = block_means(getattr(rec, QUANTITIES[q][0]), steps)
+    return out
+
+
+def _check_kind(kind: str) -> str:
+    if kind not in KINDS:
+        raise GranchaosError(f"ensemble kind {kind!r} must be one of {', '.join(KINDS)}")
+    return kind
+
+
+def _check_seed(seed) -> int:
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise GranchaosError(f"ensemble seed {seed!r} must be a non-negative integer")
+    return int(seed)
+
+
+# ------------------------------------------------------------------------ batch (on a worker)
+
+@dataclass
+class RecordPart:
+    """What a set of runs contributes to one record: the per-step statistics of each quantity,
+    and the block averages of each run (rows in the order of `run_index`)."""
+
+    t: np.ndarray
+    dt: float
+    stop_time: float | None
+    stats: dict[str, RunningStats]
+    block_t: np.ndarray
+    block_steps: int
+    block_run_index: list[int] = field(default_factory=list)
+    blocks: dict[str, list[np.ndarray]] = field(default_factory=dict)
+
+    def merge(self, other: "RecordPart") -> None:
+        if other.t.shape != self.t.shape:
+            raise GranchaosError(f"record lengths differ ({other.t.size} vs {self.t.size} steps): "
+                                 "runs of one ensemble must share one config")
+        for q, s in self.stats.items():
+            s.merge(other.stats[q])
+        self.block_run_index += other.block_run_index
+        for q in BLOCK_QUANTITIES:
+            self.blocks[q] += other.blocks[q]
+
+
+@dataclass
+class BatchResult:
+    """Merged contribution of a batch of runs (what a worker sends back; no per-step series).
+
+    indices: runs that finished (ascending); failed: {index: one-line reason} of runs that raised
+    a GranchaosError (e.g. a pile that did not settle), left out of the statistics; records:
+    {name: RecordPart}; snapshot_index/snapshots: the Fig. 2 snapshots of the lowest finished run;
+    seconds: compute time of the batch on its worker [s]; worker ("host:pid"), started and
+    finished (Unix times) place it on the timeline.
+    """
+
+    indices: list[int]
+    failed: dict[int, str]
+    records: dict[str, RecordPart]
+    snapshot_index: int | None
+    snapshots: dict[str, dict]
+    seconds: float
+    worker: str = ""
+    started: float = 0.0
+    finished: float = 0.0
+
+
+def record_times(rec, config: Config) -> np.ndarray:
+    """The stored time axis of a record: t0 + dt * arange(K) [s] with t0 = rec.t[0] (the end of
+    its first step) and dt = model.dt; equal to rec.t up to rounding."""
+    k = rec.t.size
+    t0 = float(rec.t[0]) if k else 0.0
+    return t0 + float(config.model.dt) * np.arange(k)
+
+
+def _record_part(rec, config: Config, stop_time) -> RecordPart:
+    steps = steps_per_block(config.protocol.block, config.model.dt)
+    t = record_times(rec, config)
+    return RecordPart(t=t, dt=float(config.model.dt), stop_time=stop_time,
+                      stats={q: RunningStats.empty(rec.t.size) for q in QUANTITIES},
+                      block_t=block_means(t, steps), block_steps=steps,
+                      blocks={q: [] for q in BLOCK_QUANTITIES})
+
+
+def _single_numba_thread() -> None:
+    try:
+        import numba
+
+        numba.set_num_threads(1)
+    except Exception:  # noqa: BLE001 - a threading layer that cannot start is irrelevant here
+        pass
+
+
+def run_batch(kind: str, config: Config, ensemble_seed: int, indices) -> BatchResult:
+    """Run the runs `indices` of an ensemble one after the other and fold them into one
+    BatchResult (what a Dask task computes)."""
+    _single_numba_thread()
+    started = time.time()
+    t_start = time.perf_counter()
+    steps = steps_per_block(config.protocol.block, config.model.dt)
+    records: dict[str, RecordPart] = {}
+    done, failed = [], {}
+    snap_index, snaps = None, {}
+    for index in sorted(int(i) for i in indices):
+        try:
+            result = run_single(kind, config, ensemble_seed, index)
+        except GranchaosError as exc:
+            failed[index] = " ".join(str(exc).split())
+            continue
+        for name, rec in result.records.items():
+            stop = result.stop_time if name == "decay" else None
+            part = records.get(name)
+            if part is None:
+                part = records[name] = _record_part(rec, config, stop)
+            elif rec.t.size != part.t.size:
+                raise GranchaosError(f"run {index}: {name} record has {rec.t.size} steps, "
+                                     f"expected {part.t.size}")
+            for q, (attr, _, _) in QUANTITIES.items():
+                part.stats[q].add(np.asarray(getattr(rec, attr), np.float64))
+            part.block_run_index.append(index)
+            for q in BLOCK_QUANTITIES:
+                part.blocks[q].append(block_means(getattr(rec, QUANTITIES[q][0]), steps))
+        done.append(index)
+        if snap_index is None:
+            snap_index, snaps = index, _fig2_snapshots(kind, result, config)
+    import socket
+
+    return BatchResult(done, failed, records, snap_index, snaps, time.perf_counter() - t_start,
+                       worker=f"{socket.gethostname()}:{os.getpid()}", started=started,
+                       finished=time.time())
+
+
+def _fig2_snapshots(kind: str, result: RunResult, config: Config) -> dict[str, dict]:
+    """The settled and avalanche snapshots of a run, each with its time in the record it belongs
+    to [s]: settled = before the rotation starts (onset record time -equilibration, or for a
+    decay-only run decay record time -spin-up); avalanche = at the drum stop (stop_time)."""
+    from .protocols import decay_spinup_time, equilibration_time
+
+    out = {}
+    for name, snap in result.snapshots.items():
+        snap = dict(snap)
+        if name == "settled":
+            lead = decay_spinup_time(config) if kind == "decay" else equilibration_time(config)
+            snap["record_time"] = -float(lead)
+        else:
+            snap["record_time"] = float(result.stop_time)
+        out[name] = snap
+    return out
+
+
+# ------------------------------------------------------------------------- client accumulator
+
+@dataclass
+class _Accumulated:
+    """Everything merged so far: statistics (all runs), blocks not yet written, bookkeeping."""
+
+    records: dict[str, RecordPart] = field(default_factory=dict)
+    runs_done: list[int] = field(default_factory=list)
+    unwritten: int = 0  # runs merged since the last checkpoint
+    failed: dict[int, str] = field(default_factory=dict)
+    snapshot_index: int | None = None
+    snapshots: dict[str, dict] = field(default_factory=dict)
+    snapshots_dirty: bool = False
+
+    def check(self, res: BatchResult) -> None:
+        """Raise (before anything is changed) if `res` cannot be merged."""
+        for name, part in res.records.items():
+            mine = self.records.get(name)
+            if mine is not None and (part.t.shape != mine.t.shape
+                                     or part.block_t.shape != mine.block_t.shape):
+                raise GranchaosError(f"{name} record of runs {res.indices[0]}..{res.indices[-1]} "
+                                     f"has {part.t.size} steps, the ensemble {mine.t.size}")
+        twice = set(res.indices) & set(self.runs_done)
+        if twice:
+            raise GranchaosError(f"runs {sorted(twice)} were merged already")
+
+    def merge(self, res: BatchResult) -> None:
+        self.check(res)
+        for name, part in res.records.items():
+            mine = self.records.get(name)
+            if mine is None:
+                self.records[name] = part
+            else:
+                mine.merge(part)
+        self.runs_done += res.indices
+        self.unwritten += len(res.indices) + len(res.failed)
+        self.failed.update(res.failed)
+        if res.snapshot_index is not None and (self.snapshot_index is None
+                                               or res.snapshot_index < self.snapshot_index):
+            self.snapshot_index, self.snapshots = res.snapshot_index, res.snapshots
+            self.snapshots_dirty = True
+
+
+# ------------------------------------------------------------------------------- HDF5 layout
+
+def _seed_attr(seed: int):
+    return seed if seed <= np.iinfo(np.int64).max else str(seed)
+
+
+def _write_record(g: h5py.Group, part: RecordPart) -> None:
+    g.attrs["dt"] = part.dt
+    g.attrs["t0"] = float(part.t[0])
+    if part.stop_time is not None:
+        g.attrs["stop_time"] = float(part.stop_time)
+    g.create_dataset("t", data=part.t).attrs["units"] = "s"
+    for q, (_, unit, var_unit) in QUANTITIES.items():
+        g.create_dataset(f"{q}_mean", shape=part.t.shape, dtype="f8").attrs["units"] = unit
+        g.create_dataset(f"{q}_var", shape=part.t.shape, dtype="f8").attrs["units"] = var_unit
+    g.create_dataset("lambda_count", shape=part.t.shape, dtype="i8").attrs["units"] = "1"
+    g.create_dataset("count", shape=part.t.shape, dtype="i8").attrs["units"] = "1"
+    b = g.create_group("blocks")
+    b.attrs["steps_per_block"] = int(part.block_steps)
+    b.create_dataset("t", data=part.block_t).attrs["units"] = "s"
+    nb = part.block_t.size
+    b.create_dataset("run_index", shape=(0,), maxshape=(None,), dtype="i8",
+                     chunks=(_INDEX_CHUNK,)).attrs["units"] = "1"
+    for q in BLOCK_QUANTITIES:
+        b.create_dataset(q, shape=(0, nb), maxshape=(None, nb), dtype="f8",
+                         chunks=(_BLOCK_CHUNK_ROWS, max(nb, 1))).attrs["units"] = QUANTITIES[q][1]
+
+
+def _update_record(g: h5py.Group, part: RecordPart) -> None:
+    """Overwrite the statistics (same shapes) and append the blocks not yet written."""
+    for q, s in part.stats.items():
+        g[f"{q}_mean"][...] = s.mean_or_nan()
+        g[f"{q}_var"][...] = s.variance(ddof=0)
+    g["lambda_count"][...] = part.stats["lambda"].count
+    g["count"][...] = part.stats["V"].count
+    if part.block_run_index:
+        b = g["blocks"]
+        n0, n1 = b["run_index"].shape[0], len(part.block_run_index)
+        b["run_index"].resize((n0 + n1,))
+        b["run_index"][n0:] = np.asarray(part.block_run_index, np.int64)
+        for q in BLOCK_QUANTITIES:
+            b[q].resize((n0 + n1, b[q].shape[1]))
+            b[q][n0:] = np.stack(part.blocks[q])
+
+
+def _write_snapshots(f: h5py.File, index: int, snaps: dict[str, dict]) -> None:
+    if "snapshots" in f:
+        del f["snapshots"]
+    g = f.create_group("snapshots")
+    g.attrs["run_index"] = int(index)
+    units = {"positions": "m", "velocities": "m/s", "diameters": "m", "is_wall": "1"}
+    for name, snap in snaps.items():
+        s = g.create_group(name)
+        for key, unit in units.items():
+            s.create_dataset(key, data=snap[key]).attrs["units"] = unit
+        s.attrs["time"] = float(snap["record_time"])
+        s.attrs["time_units"] = "s"
+        s.attrs["simulation_time"] = float(snap["time"])
+        s.attrs["angle_deg"] = float(snap["angle_deg"])
+        s.attrs["run_index"] = int(index)
+
+
+@dataclass
+class _Meta:
+    kind: str
+    config: Config
+    seed: int
+    runs: int
+
+
+def _fsync(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+    except OSError:
+        pass
+
+
+def _tmp_path(out: Path) -> Path:
+    return out.with_name(f".{out.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+
+
+def _remove_stale_temps(out: Path) -> None:
+    """Delete temporary checkpoints of `out` left by a process that was killed while writing."""
+    for tmp in out.parent.glob(f".{out.name}.tmp-*"):
+        try:
+            pid = int(tmp.name[len(out.name) + 6:].split("-")[0])
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            tmp.unlink(missing_ok=True)
+        except (ValueError, OSError):
+            pass
+
+
+def _checkpoint(out: Path, meta: _Meta, acc: _Accumulated, exists: bool,
+                history: list[dict]) -> None:
+    """Write everything merged so far into `out` atomically: build the new version in a temporary
+    sibling (a copy of the current file updated in place, or a fresh file) and os.replace it."""
+    tmp = _tmp_path(out)
+    try:
+        if exists:
+            shutil.copyfile(out, tmp)
+        with h5py.File(tmp, "r+" if exists else "w", libver=_LIBVER) as f:
+            prov = _provenance()
+            if not exists:
+                f.attrs["format"] = FORMAT
+                f.attrs["kind"] = meta.kind
+                f.attrs["config"] = meta.config.to_json()
+                f.attrs["seed"] = _seed_attr(meta.seed)
+            f.attrs["package_version"] = prov["package_version"]
+            f.attrs["git_commit"] = prov["git_commit"]
+            f.attrs["created"] = prov["created"]  # time of the last write
+            f.attrs["runs_done"] = np.sort(np.asarray(acc.runs_done, np.int64))
+            f.attrs["n_runs_requested"] = int(meta.runs)
+            f.attrs["runs_failed"] = json.dumps({str(k): v for k, v in sorted(acc.failed.items())})
+            f.attrs["sessions"] = json.dumps(history)
+            for name, part in acc.records.items():
+                if name not in f:
+                    _write_record(f.create_group(name), part)
+                _update_record(f[name], part)
+            if acc.snapshots_dirty:
+                _write_snapshots(f, acc.snapshot_index, acc.snapshots)
+        _fsync(tmp)
+        os.replace(tmp, out)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    for part in acc.records.values():  # the blocks are in the file now
+        part.block_run_index = []
+        part.blocks = {q: [] for q in BLOCK_QUANTITIES}
+    acc.unwritten = 0
+    acc.snapshots_dirty = False
+
+
+def _load(out: Path, meta: _Meta) -> tuple[_Accumulated, list[dict]]:
+    """Read an ensemble file back for --resume; refuse one of another kind, config or seed."""
+    try:
+        f = h5py.File(out, "r")
+    except OSError as exc:
+        raise GranchaosError(f"cannot open {out} to resume: {' '.join(str(exc).split())}") from None
+    with f:
+        if f.attrs.get("format") != FORMAT:
+            raise GranchaosError(f"{out} is not a granchaos ensemble file; cannot resume it")
+        kind = str(f.attrs["kind"])
+        seed = int(f.attrs["seed"])
+        config = str(f.attrs["config"])
+        if kind != meta.kind:
+            raise GranchaosError(f"cannot resume {out}: it holds a {kind} ensemble, not {meta.kind}")
+        if seed != meta.seed:
+            raise GranchaosError(f"cannot resume {out}: it was made with --seed {seed}, not {meta.seed}")
+        if config != meta.config.to_json():
+            diff = _config_diff(json.loads(config), meta.config.to_dict())
+            raise GranchaosError(f"cannot resume {out}: its config differs ({diff})")
+        acc = _Accumulated()
+        done = f.attrs["runs_done"] if "runs_done" in f.attrs else f["runs_done"][()]
+        acc.runs_done = [int(i) for i in np.atleast_1d(done)]
+        if len(set(acc.runs_done)) != len(acc.runs_done):
+            raise GranchaosError(f"{out} lists a run twice in runs_done; the file is inconsistent")
+        acc.failed = {int(k): v for k, v in json.loads(f.attrs.get("runs_failed", "{}")).items()}
+        history = json.loads(f.attrs.get("sessions", "[]"))
+        for name in RECORDS_OF_KIND[kind]:
+            if name not in f:
+                continue
+            g = f[name]
+            t = g["t"][()]
+            stats = {}
+            for q in QUANTITIES:
+                count = g["lambda_count" if q == "lambda" else "count"][()].astype(np.int64)
+                mean = np.where(count > 0, g[f"{q}_mean"][()], 0.0)
+                m2 = np.where(count > 1, g[f"{q}_var"][()] * count, 0.0)
+                stats[q] = RunningStats(count, mean, m2)
+            acc.records[name] = RecordPart(
+                t=t, dt=float(g.attrs["dt"]),
+                stop_time=float(g.attrs["stop_time"]) if "stop_time" in g.attrs else None,
+                stats=stats, block_t=g["blocks"]["t"][()],
+                block_steps=int(g["blocks"].attrs.get("steps_per_block", 0)),
+                blocks={q: [] for q in BLOCK_QUANTITIES})
+            n_blocks = g["blocks"]["run_index"].shape[0]
+            if n_blocks != len(acc.runs_done):
+                raise GranchaosError(f"{out}: {name}/blocks holds {n_blocks} runs but runs_done "
+                                     f"{len(acc.runs_done)}; the file is inconsistent")
+        if "snapshots" in f:
+            acc.snapshot_index = int(f["snapshots"].attrs["run_index"])
+    return acc, history
+
+
+def _config_diff(a: dict, b: dict) -> str:
+    out = []
+    for section in sorted(set(a) | set(b)):
+        sa, sb = a.get(section, {}), b.get(section, {})
+        for key in sorted(set(sa) | set(sb)):
+            if sa.get(key) != sb.get(key):
+                out.append(f"{section}.{key} = {sa.get(key)!r} in the file, {sb.get(key)!r} now")
+    return "; ".join(out[:3]) + ("; ..." if len(out) > 3 else "") if out else "canonical JSON differs"
+
+
+# ------------------------------------------------------------------------------ engines
+
+def warm_numba_cache() -> float:
+    """Compile (or load from Numba's on-disk cache) every kernel a run uses, by running a tiny
+    pair protocol in this process; returns the seconds it took.  Done once in the client before
+    workers start, so that they load the cache instead of all compiling at once."""
+    t0 = time.perf_counter()
+    try:
+        _tiny_run()
+    except GranchaosError:
+        pass  # the kernels are compiled (and cached) by then; the real runs report real errors
+    return time.perf_counter() - t0
+
+
+def _tiny_run() -> None:
+    from .config import ModelParams, ProtocolParams, SettleParams
+
+    cfg = Config(model=ModelParams(n_mobile=12, n_wall=24, period=36.0),
+                 settle=SettleParams(speed=1e-2, hold=0.004, max_time=2.0),
+                 protocol=ProtocolParams(equilibration_angle=0.01, onset_duration=0.002,
+                                         decay_rotating=0.001, decay_total=0.002, block=0.001))
+    run_protocol("pair", cfg, np.random.SeedSequence(0))
+
+
+class _SerialEngine:
+    """Runs batches in this process, one at a time, when asked for a result (no Dask)."""
+
+    threads = 1
+
+    def __init__(self):
+        self._queue: deque = deque()
+
+    def submit(self, batch, args):
+        self._queue.append((batch, args))
+        return batch
+
+    def ready(self, timeout: float):
+        if not self._queue:
+            return []
+        batch, args = self._queue.popleft()
+        return [(batch, run_batch(*args), None)]
+
+    def refresh_threads(self) -> int:
+        return 1
+
+    def cancel_all(self):
+        self._queue.clear()
+
+    def close(self):
+        pass
+
+    def describe(self) -> str:
+        return "serial (in this process)"
+
+
+class _DaskEngine:
+    """Batches as Dask tasks, tracked with distributed.as_completed."""
+
+    def __init__(self, scheduler: str | None, n_workers: int | None, retries: int):
+        from distributed import Client, LocalCluster, as_completed
+
+        self.cluster = None
+        if scheduler is None:
+            n = n_workers or os.cpu_count() or 1
+            self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                        host="127.0.0.1", dashboard_address=None,
+                                        scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
+                                        env={"NUMBA_NUM_THREADS": "1"})
+            self.client = Client(self.cluster)
+            self.where = f"LocalCluster, {n} single-threaded worker processes"
+        else:
+            try:
+                self.client = Client(scheduler, timeout="30s")
+            except (OSError, TimeoutError) as exc:
+                raise GranchaosError(f"cannot reach the Dask scheduler at {scheduler}: "
+                                     f"{' '.join(str(exc).split())}") from None
+            self.where = f"Dask scheduler {scheduler}"
+        self.retries = retries
+        self.ac = as_completed(with_results=False)
+        self.futures = {}  # future -> batch
+        self.threads = self.refresh_threads()
+
+    def refresh_threads(self) -> int:
+        workers = self.client.scheduler_info(n_workers=-1).get("workers", {})
+        self.threads = sum(int(w.get("nthreads", 1)) for w in workers.values())
+        return self.threads
+
+    def wait_for_workers(self):
+        if self.refresh_threads() == 0:
+            print("waiting for Dask workers to join ...", file=sys.stderr)
+            self.client.wait_for_workers(1)
+            self.refresh_threads()
+
+    def submit(self, batch, args):
+        fut = self.client.submit(run_batch, *args, pure=False, retries=self.retries,
+                                 key=f"granchaos-{args[0]}-runs-{batch[0]}-{batch[-1]}-"
+                                     f"{uuid.uuid4().hex[:8]}")
+        self.futures[fut] = batch
+        self.ac.add(fut)
+        return batch
+
+    def ready(self, timeout: float):
+        if self.ac.is_empty():
+            return []
+        if not self.ac.has_ready():
+            time.sleep(timeout)
+            return []
+        out = []
+        for fut in self.ac.next_batch(block=False):
+            batch = self.futures.pop(fut)
+            try:
+                if fut.status == "finished":
+                    out.append((batch, fut.result(), None))
+                else:
+                    err = fut.exception() if fut.status == "error" else None
+                    out.append((batch, None, err or RuntimeError(f"task {fut.status}")))
+            except Exception as exc:  # noqa: BLE001 - e.g. a result lost with its worker
+                out.append((batch, None, exc))
+            fut.release()
+        return out
+
+    def cancel_all(self):
+        futs = list(self.futures)
+        self.futures.clear()
+        self.ac.clear()
+        if futs:
+            try:
+                self.client.cancel(futs)
+            except Exception:  # noqa: BLE001 - best effort while stopping
+                pass
+
+    def close(self):
+        for closer in (self.client.close, getattr(self.cluster, "close", None)):
+            if closer is not None:
+                try:
+                    closer()
+                except Exception:  # noqa: BLE001 - best effort while stopping
+                    pass
+
+    def describe(self) -> str:
+        return self.where
+
+
+# ---------------------------------------------------------------------------- the ensemble
+
+@dataclass
+class EnsembleProgress:
+    """Where an ensemble stands (given to on_batch callbacks and returned at the end).
+
+    runs_done: runs merged in the file (all sessions); runs_new: merged in this call;
+    runs_failed: runs left out because they raised (all sessions); batches: finished in this call;
+    wall_s: seconds since the first submission; compute_s: summed worker compute time of this
+    call's batches [s]; checkpoint_s: time spent writing checkpoints [s]; interrupted: stopped
+    before all runs were done; resubmitted: batches sent again after Dask gave up on them;
+    timeline: (worker, started, finished, runs) of every batch of this call (Unix times).
+    """
+
+    out: Path
+    kind: str
+    runs: int
+    runs_done: int = 0
+    runs_new: int = 0
+    runs_failed: int = 0
+    batches: int = 0
+    batch_size: int = 0
+    wall_s: float = 0.0
+    compute_s: float = 0.0
+    checkpoint_s: float = 0.0
+    checkpoints: int = 0
+    merge_s: float = 0.0
+    engine: str = ""
+    threads: int = 0
+    interrupted: bool = False
+    resubmitted: int = 0
+    timeline: list = field(default_factory=list)
+
+    @property
+    def runs_per_hour(self) -> float:
+        return 3600.0 * self.runs_new / self.wall_s if self.wall_s > 0 else math.nan
+
+    @property
+    def core_hours(self) -> float:
+        return self.compute_s / 3600.0
+
+    def line(self) -> str:
+        status = "interrupted" if self.interrupted else "done"
+        fails = f", {self.runs_failed} failed" if self.runs_failed else ""
+        per_run = self.compute_s / self.runs_new if self.runs_new else math.nan
+        return (f"ensemble {self.kind} {status}: {self.runs_done} of {self.runs} runs in {self.out} "
+                f"({self.runs_new} this session{fails}) in {_hms(self.wall_s)} on {self.engine}; "
+                f"{self.runs_per_hour:.4g} runs/h, {per_run:.3g} s/run, "
+                f"{self.core_hours:.3g} core-hours")
+
+
+def _hms(seconds: float) -> str:
+    s = int(round(seconds))
+    return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
+
+
+class _StopFlag:
+    """SIGINT/SIGTERM -> stop after the current step, checkpoint, exit cleanly; a second SIGINT
+    raises KeyboardInterrupt (the file is still valid: it is only ever replaced atomically)."""
+
+    def __init__(self):
+        self.requested = False
+        self._old = {}
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, frame):
+        if self.requested and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __exit__(self, *exc):
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        return False
+
+
+BATCHES_PER_THREAD = 8
+"""Default batch size aims at this many batches per worker thread (load balance at the end)."""
+
+
+def default_batch_size(n_todo: int, threads: int) -> int:
+    """Runs per task: about BATCHES_PER_THREAD batches per worker thread, between 1 and
+    MAX_BATCH runs (70,000 runs on 200 cores: 16)."""
+    return max(1, min(MAX_BATCH, math.ceil(n_todo / (BATCHES_PER_THREAD * max(threads, 1)))))
+
+
+def run_ensemble(kind: str, config: Config, seed: int, runs: int, out, *, resume: bool = False,
+                 scheduler: str | None = None, n_workers: int | None = None,
+                 batch_size: int | None = None, in_flight_per_worker: int = 2,
+                 checkpoint_every: float | None = None, retries: int = 2,
+                 progress: bool = True, max_batches: int | None = None,
+                 on_batch: Callable[[EnsembleProgress], None] | None = None) -> EnsembleProgress:
+    """Run (or continue) the ensemble (kind, config, seed) of `runs` runs into the file `out`.
+
+    scheduler: None = a LocalCluster of n_workers (default os.cpu_count()) single-threaded worker
+    processes; "serial" = in this process without Dask; anything else = the address of a running
+    Dask scheduler.  batch_size: runs per task (default :func:`default_batch_size`); at most
+    in_flight_per_worker batches per worker thread are submitted at a time.  checkpoint_every:
+    minimum seconds between checkpoints (default: adaptive, see CHECKPOINT_OVERHEAD; 0 = after
+    every batch).  retries: Dask retries of a task that raised (a task whose worker died is
+    rescheduled by Dask, and resubmitted here if Dask gives up).  max_batches: stop cleanly
+    after that many finished batches (time-limited jobs, tests).  on_batch: called with the
+    progress after each merged batch.
+
+    An existing `out` without resume, or a resume of a file with another kind, seed or config,
+    raises GranchaosError.  Ctrl-C (SIGINT) or SIGTERM stops cleanly after a final checkpoint
+    and returns with .interrupted set.  Returns the EnsembleProgress of this call.
+    """
+    _check_kind(kind)
+    seed = _check_seed(seed)
+    if isinstance(runs, bool) or int(runs) != runs or runs < 1:
+        raise GranchaosError(f"--runs {runs!r} must be a positive integer")
+    runs = int(runs)
+    if batch_size is not None and batch_size < 1:
+        raise GranchaosError(f"--batch-size {batch_size} must be >= 1")
+    if in_flight_per_worker < 1:
+        raise GranchaosError(f"--in-flight {in_flight_per_worker} must be >= 1")
+    out = Path(out)
+    meta = _Meta(kind, config, seed, runs)
+    _remove_stale_temps(out)
+    if out.exists():
+        if not resume:
+            raise GranchaosError(f"{out} exists; pass --resume to continue it, or choose another --out")
+        acc, history = _load(out, meta)
+        exists = True
+    else:
+        if not out.parent.exists():
+            out.parent.mkdir(parents=True, exist_ok=True)
+        acc, history = _Accumulated(), []
+        exists = False
+    processed = set(acc.runs_done) | set(acc.failed)
+    todo = [i for i in range(runs) if i not in processed]
+    prog = EnsembleProgress(out=out, kind=kind, runs=runs, runs_done=len(acc.runs_done),
+                            runs_failed=len(acc.failed))
+    if not todo:
+        prog.engine = "nothing to do"
+        if exists and runs != _stored_runs(out):
+            history.append(_session_entry(0))
+            _checkpoint(out, meta, acc, True, history)
+        return prog
+
+    session = _session_entry(0)
+    history.append(session)
+    warm_numba_cache()
+    engine = _SerialEngine() if scheduler == "serial" else _DaskEngine(scheduler, n_workers, retries)
+    prog.engine = engine.describe()
+    bar = None
+    try:
+        if isinstance(engine, _DaskEngine):
+            engine.wait_for_workers()
+        threads = engine.threads or 1
+        size = batch_size or default_batch_size(len(todo), threads)
+        prog.batch_size, prog.threads = size, threads
+        pending = deque(todo[k:k + size] for k in range(0, len(todo), size))
+        attempts: dict[int, int] = {}
+        in_flight = 0
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=runs, initial=prog.runs_done + prog.runs_failed, unit="run",
+                   desc=f"ensemble {kind}", disable=not progress, dynamic_ncols=True,
+                   bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} runs [{elapsed}<{remaining}{postfix}]")
+        t_start = time.perf_counter()
+        last_write_end, last_write_cost = t_start, 0.0
+        with _StopFlag() as stop:
+            while (pending or in_flight) and not stop.requested:
+                limit = max(1, engine.threads) * in_flight_per_worker
+                while pending and in_flight < limit:
+                    batch = pending.popleft()
+                    engine.submit(batch, (kind, config, seed, batch))
+                    in_flight += 1
+                for batch, res, err in engine.ready(0.05):
+                    in_flight -= 1
+                    if err is not None:
+                        n = attempts[batch[0]] = attempts.get(batch[0], 0) + 1
+                        if not _worker_lost(err) or n > retries + 1:
+                            raise GranchaosError(f"runs {batch[0]}..{batch[-1]} failed: "
+                                                 f"{type(err).__name__}: {' '.join(str(err).split())}")
+                        pending.appendleft(batch)  # Dask gave up (KilledWorker): resubmit it
+                        prog.resubmitted += 1
+                        continue
+                    t0 = time.perf_counter()
+                    acc.merge(res)  # checks first, so a bad batch leaves acc unchanged
+                    prog.merge_s += time.perf_counter() - t0
+                    prog.batches += 1
+                    prog.runs_new += len(res.indices)
+                    prog.runs_done = len(acc.runs_done)
+                    prog.runs_failed = len(acc.failed)
+                    prog.compute_s += res.seconds
+                    prog.timeline.append((res.worker, res.started, res.finished, len(res.indices)))
+                    bar.update(len(res.indices) + len(res.failed))
+                    now = time.perf_counter()
+                    prog.wall_s = now - t_start
+                    bar.set_postfix_str(f"{prog.runs_per_hour:.3g} runs/h", refresh=False)
+                    due = (checkpoint_every if checkpoint_every is not None
+                           else last_write_cost / CHECKPOINT_OVERHEAD)
+                    if now - last_write_end >= due:
+                        _update_session(session, prog)
+                        _checkpoint(out, meta, acc, exists, history)
+                        exists = True
+                        last_write_end = time.perf_counter()
+                        last_write_cost = last_write_end - now
+                        prog.checkpoint_s += last_write_cost
+                        prog.checkpoints += 1
+                    if on_batch is not None:
+                        on_batch(prog)
+                    if max_batches is not None and prog.batches >= max_batches:
+                        stop.requested = True
+                    if isinstance(engine, _DaskEngine):  # workers may come and go (Slurm)
+                        engine.threads = engine.refresh_threads() or engine.threads
+            prog.interrupted = bool(pending or in_flight)
+            prog.wall_s = time.perf_counter() - t_start
+            if acc.unwritten or acc.snapshots_dirty or not exists:
+                t0 = time.perf_counter()
+                _update_session(session, prog)
+                _checkpoint(out, meta, acc, exists, history)
+                exists = True
+                prog.checkpoint_s += time.perf_counter() - t0
+                prog.checkpoints += 1
+    except Exception:
+        # A batch that cannot be computed (or merged): keep everything merged before it.
+        if acc.unwritten or acc.snapshots_dirty:
+            try:
+                _checkpoint(out, meta, acc, exists, history)
+            except Exception:  # noqa: BLE001 - the original error is the one to report
+                pass
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
+        engine.cancel_all()
+        engine.close()
+    return prog
+
+
+def _worker_lost(err: BaseException) -> bool:
+    """True for failures of the machinery rather than of the batch: a worker that died (Dask's
+    KilledWorker after allowed-failures), a cancelled or lost task, a broken connection."""
+    try:
+        from distributed import KilledWorker
+    except ImportError:  # pragma: no cover
+        KilledWorker = ()
+    import asyncio
+    import concurrent.futures
+
+    if isinstance(err, GranchaosError):
+        return False
+    return isinstance(err, (KilledWorker, OSError, asyncio.CancelledError,
+                            concurrent.futures.CancelledError)) or (
+        isinstance(err, RuntimeError) and str(err).startswith("task "))
+
+
+def _provenance() -> dict[str, str]:
+    """granchaos.io.provenance(), with the git commit looked up once per process."""
+    import datetime as _dt
+
+    global _PROVENANCE
+    if _PROVENANCE is None:
+        from .io import provenance
+
+        _PROVENANCE = provenance()
+    now = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+    return {**_PROVENANCE, "created": now}
+
+
+_PROVENANCE: dict | None = None
+
+
+def _session_entry(runs: int) -> dict:
+    p = _provenance()
+    return {"package_version": p["package_version"], "git_commit": p["git_commit"],
+            "started": p["created"], "runs": runs, "compute_s": 0.0}
+
+
+def _update_session(session: dict, prog: EnsembleProgress) -> None:
+    session["runs"] = prog.runs_new
+    session["compute_s"] = round(prog.compute_s, 3)
+    session["wall_s"] = round(prog.wall_s, 3)
+    session["engine"] = prog.engine
+
+
+def _stored_runs(out: Path) -> int:
+    with h5py.File(out, "r") as f:
+        return int(f.attrs["n_runs_requested"])
+
+
+# ---------------------------------------------------------------------------------- the CLI
+
+def _nonneg_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
+    return value
+
+
+def _pos_int(text: str) -> int:
+    value = _nonneg_int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 1")
+    return value
+
+
+def _nonneg_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not value >= 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
+    return value
+
+
+def cmd_ensemble(args) -> int:
+    """Handler of ``granchaos ensemble``: 0 when complete, 130 when interrupted (resumable)."""
+    config = load_config(args.config)
+    prog = run_ensemble(args.kind, config, args.seed, args.runs, args.out, resume=args.resume,
+                        scheduler=args.scheduler, n_workers=args.workers,
+                        batch_size=args.batch_size, in_flight_per_worker=args.in_flight,
+                        checkpoint_every=args.checkpoint_every, progress=not args.quiet)
+    print(prog.line())
+    if prog.interrupted:
+        print(f"interrupted: {prog.runs_done} runs are saved in {prog.out}; continue with the same "
+              f"command and --resume", file=sys.stderr)
+        return 130
+    return 0
+
+
+def add_ensemble_commands(subparsers) -> argparse.ArgumentParser:
+    """Register ``ensemble onset|decay|pair`` on an argparse subparsers object."""
+    e = subparsers.add_parser(
+        "ensemble", help="many onset/decay/pair runs on Dask: streaming statistics in one HDF5 file",
+        description="Run M protocol runs (run i seeded by child i of SeedSequence(S)) and store "
+                    "their per-step mean, variance and count, per-run block averages and the "
+                    "Fig. 2 snapshots (docs/ensemble-format.md).  Checkpointed atomically; "
+                    "Ctrl-C stops cleanly and --resume continues.")
+    e.add_argument("kind", choices=KINDS, help="protocol of every run")
+    e.add_argument("--runs", type=_pos_int, required=True, help="number of runs M (indices 0..M-1)")
+    e.add_argument("--seed", type=_nonneg_int, default=0, help="ensemble seed S (default 0)")
+    e.add_argument("--out", required=True, help="ensemble HDF5 file to write")
+    e.add_argument("--config", help="TOML file of SI overrides of Table 1 (default: Table 1)")
+    e.add_argument("--resume", action="store_true",
+                   help="continue the ensemble in --out (same kind, seed and config); done runs are not repeated")
+    e.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="address of a running Dask scheduler (e.g. tcp://host:8786), or 'serial' to run "
+                        "in this process; default: a LocalCluster with one worker per core")
+    e.add_argument("--workers", type=_pos_int, default=None,
+                   help="worker processes of the default LocalCluster (default: os.cpu_count())")
+    e.add_argument("--batch-size", type=_pos_int, default=None,
+                   help=f"runs per Dask task (default: ~{BATCHES_PER_THREAD} batches per worker, "
+                        f"at most {MAX_BATCH})")
+    e.add_argument("--in-flight", type=_pos_int, default=2,
+                   help="batches submitted at a time per worker thread (default 2)")
+    e.add_argument("--checkpoint-every", type=_nonneg_float, default=None, metavar="SECONDS",
+                   help="minimum seconds between checkpoints (default: adaptive, <= 1%% of the wall "
+                        "time; 0 = after every batch)")
+    e.add_argument("--quiet", action="store_true", help="no progress bar")
+    e.set_defaults(func=cmd_ensemble)
+    return e
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m granchaos.ensemble KIND --runs M ...`` (the same as ``granchaos ensemble``)."""
+    parser = argparse.ArgumentParser(prog="granchaos")
+    sub = parser.add_subparsers(dest="command", required=True)
+    add_ensemble_commands(sub)
+    args = parser.parse_args(["ensemble"] + list(sys.argv[1:] if argv is None else argv))
+    try:
+        return args.func(args)
+    except GranchaosError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("error: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
