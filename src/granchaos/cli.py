@@ -1,7 +1,12 @@
 """The ``granchaos`` command: thin sub-commands over the Python API.
 
     granchaos run --config FILE --seed S --duration SECONDS --out FILE.h5
+    granchaos run --ensemble-seed S --index I [--kind pair] --out FILE.h5
+    granchaos settle --seed S --out STATE.h5
     granchaos snapshot FILE.h5 --out PNG
+    granchaos ensemble onset|decay|pair --runs M --seed S --out FILE.h5 [--slurm ...]
+    granchaos analyze FILE.h5 --out DIR
+    granchaos reproduce --runs M --out DIR
 
 A user's mistake (bad config, missing file, impossible request) prints one line ``error: ...`` on
 stderr and exits with status 2; no traceback.
@@ -13,6 +18,11 @@ import sys
 from pathlib import Path
 
 from .errors import GranchaosError
+
+
+REPRODUCE_RUNS = 20
+"""Default pairs of `granchaos reproduce` (a pair run at the paper's durations costs ~45 s of one
+core; see benchmarks/README.md)."""
 
 
 def _positive_float(text: str) -> float:
@@ -84,6 +94,8 @@ def cmd_run(args) -> int:
     from .io import write_run
 
     out = _check_out(args.out, args.force)
+    if args.ensemble_seed is not None or args.index is not None:
+        return _run_ensemble_member(args, out)
     sim = _settled_simulation(args)
     sim.init_perturbation()
     first = sim.snapshot()
@@ -93,6 +105,28 @@ def cmd_run(args) -> int:
     write_run(out, sim.config, rec, seed=args.seed, state=sim.state)
     print(f"wrote {out}: {len(rec.t)} steps, V(end) = {rec.V[-1]:.4g} m/s, "
           f"mean lambda = {float(_nanmean(rec.lam)):.4g} 1/s")
+    return 0
+
+
+def _run_ensemble_member(args, out: Path) -> int:
+    """Recompute run --index of the ensemble --ensemble-seed alone (bit for bit)."""
+    from .config import load_config
+    from .ensemble import run_single
+    from .io import write_run
+
+    if args.ensemble_seed is None or args.index is None:
+        raise GranchaosError("--ensemble-seed and --index go together")
+    if args.from_state:
+        raise GranchaosError("--from-state cannot be combined with --ensemble-seed/--index")
+    cfg = load_config(args.config)
+    result = run_single(args.kind, cfg, args.ensemble_seed, args.index, progress=not args.quiet)
+    write_run(out, cfg, result.records, seed=f"ensemble {args.ensemble_seed} run {args.index}",
+              snapshots=list(result.snapshots.values()),
+              extra_attrs={"ensemble_seed": str(args.ensemble_seed), "run_index": args.index,
+                           "kind": args.kind, "settle_time_s": result.settle_time})
+    for name, rec in result.records.items():
+        print(f"{name}: {len(rec.t)} steps, mean lambda = {float(_nanmean(rec.lam)):.4g} 1/s")
+    print(f"wrote {out}")
     return 0
 
 
@@ -121,6 +155,72 @@ def cmd_snapshot(args) -> int:
     return 0
 
 
+def cmd_analyze(args) -> int:
+    from .report import analyze_ensemble
+
+    summary = analyze_ensemble(args.file, args.out, **_analysis_options(args))
+    _print_summary(summary, args.out)
+    return 0
+
+
+def cmd_reproduce(args) -> int:
+    from .config import load_config
+    from .ensemble import run_ensemble
+    from .report import analyze_ensemble
+
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ens_file = out_dir / "ensemble.h5"
+    cfg = load_config(args.config)
+    prog = run_ensemble("pair", cfg, args.seed, args.runs, ens_file, resume=args.resume,
+                        scheduler=args.scheduler, n_workers=args.workers, progress=not args.quiet)
+    print(prog.line())
+    if prog.interrupted:
+        print(f"interrupted: continue with the same command and --resume", file=sys.stderr)
+        return 130
+    summary = analyze_ensemble(ens_file, out_dir, **_analysis_options(args))
+    _print_summary(summary, out_dir)
+    return 0
+
+
+def _analysis_options(args) -> dict:
+    return {"window_s": args.window, "narrow_window_s": args.narrow_window,
+            "keep_fraction": args.keep_fraction, "onset_fit": tuple(args.onset_fit),
+            "decay_fit": tuple(args.decay_fit), "onset_V_fit": tuple(args.onset_V_fit),
+            "n_boot": args.bootstrap, "seed": args.bootstrap_seed}
+
+
+def _print_summary(summary: dict, out_dir) -> None:
+    """The comparison with the paper as a small table on stdout."""
+    print(f"{'quantity':34s} {'granchaos':>20s} {'paper':>18s}")
+    for row in summary.get("comparison", []):
+        ours = "n/a" if row["ours"] is None else f"{row['ours']:.3f}"
+        if row.get("ours_err") is not None:
+            ours += f" +- {row['ours_err']:.3f}"
+        paper = "" if row["paper"] is None else f"{row['paper']:.3f}"
+        if row.get("paper_err"):
+            paper += f" +- {row['paper_err']:.3f}"
+        print(f"{row['quantity'] + ' [' + row['unit'] + ']':34s} {ours:>20s} {paper:>18s}")
+    print(f"figures and summary.json / summary.md in {out_dir}")
+
+
+def _add_analysis_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--window", type=_positive_float, default=0.5,
+                   help="moving-average width (2q+1)dt of Eq. (2) in s (default 0.5)")
+    p.add_argument("--narrow-window", type=_positive_float, default=0.1,
+                   help="the narrower window it is compared with, in s (default 0.1)")
+    p.add_argument("--keep-fraction", type=float, default=8e-5,
+                   help="low-pass: fraction of the frequencies kept (default 8e-5 = 0.008 %%)")
+    p.add_argument("--onset-fit", type=float, nargs=2, default=(10.0, 20.0), metavar=("T0", "T1"),
+                   help="window of the linear fit of lambda at onset, s (default 10 20)")
+    p.add_argument("--decay-fit", type=float, nargs=2, default=(7.0, 9.0), metavar=("T0", "T1"),
+                   help="window of the linear fit of lambda at decay, s (default 7 9)")
+    p.add_argument("--onset-V-fit", type=float, nargs=2, default=(1.0, 4.0), metavar=("T0", "T1"),
+                   help="window of the parabola fit of V at onset, s (default 1 4)")
+    p.add_argument("--bootstrap", type=int, default=1000, help="bootstrap replicates (default 1000)")
+    p.add_argument("--bootstrap-seed", type=_seed, default=0, help="bootstrap seed (default 0)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
@@ -136,6 +236,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--snapshot-every", type=_positive_float, default=None,
                    help="seconds between snapshots (default: only at start and end)")
     r.add_argument("--from-state", help="start from a settled state written by `granchaos settle`")
+    r.add_argument("--ensemble-seed", type=_seed, default=None,
+                   help="recompute one run of an ensemble alone: the ensemble seed S")
+    r.add_argument("--index", type=_seed, default=None, help="... and the run index i")
+    r.add_argument("--kind", choices=("onset", "decay", "pair"), default="pair",
+                   help="protocol of the ensemble run (with --ensemble-seed; default pair)")
     r.add_argument("--out", required=True, help="output HDF5 file")
     r.add_argument("--force", action="store_true", help="overwrite an existing output")
     r.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -155,6 +260,32 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--index", type=int, default=-1, help="which snapshot (default: the last)")
     s.add_argument("--dpi", type=int, default=150)
     s.set_defaults(func=cmd_snapshot)
+
+    from .ensemble import add_ensemble_commands
+
+    add_ensemble_commands(sub)
+
+    a = sub.add_parser("analyze", help="Section III from an ensemble file: Figs. 2-5 and summary")
+    a.add_argument("file", help="ensemble file written by `granchaos ensemble`")
+    a.add_argument("--out", required=True, help="directory for figures and summary.{json,md}")
+    _add_analysis_options(a)
+    a.set_defaults(func=cmd_analyze)
+
+    rp = sub.add_parser("reproduce", help="the paper at laptop size: pair ensemble + analysis")
+    rp.add_argument("--runs", type=_seed, default=REPRODUCE_RUNS,
+                    help=f"onset/decay pairs (default {REPRODUCE_RUNS}: about 10 min on 2 cores; "
+                         "the paper averaged 70,000)")
+    rp.add_argument("--seed", type=_seed, default=0, help="ensemble seed (default 0)")
+    rp.add_argument("--out", required=True, help="directory: ensemble.h5, figures, summary")
+    rp.add_argument("--config", help="TOML file of SI overrides of Table 1 (default: Table 1)")
+    rp.add_argument("--resume", action="store_true", help="continue an interrupted reproduce")
+    rp.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="address of a running Dask scheduler (default: a local cluster)")
+    rp.add_argument("--workers", type=int, default=None,
+                    help="worker processes of the local cluster (default: one per core)")
+    rp.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_analysis_options(rp)
+    rp.set_defaults(func=cmd_reproduce)
     return p
 
 
