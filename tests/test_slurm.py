@@ -382,3 +382,45 @@ def test_ctrl_c_cancels_every_job(partition, tmp_path):
     # the checkpoint is valid and resumable
     with h5py.File(tmp_path / "e.h5", "r") as f:
         assert 1 <= len(f.attrs["runs_done"]) < 200
+
+
+def test_ctrl_c_while_waiting_for_workers(partition, tmp_path):
+    """Ctrl-C before any worker connected (the jobs held by --begin): exit 130, one line, no job
+    left.  (dask_jobqueue's import replaces the SIGINT handler by sys.exit(); slurm.py undoes it.)"""
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('[cluster]\npartition = "%s"\njobs = 2\nwalltime = "00:10:00"\n' % partition)
+    cmd = [sys.executable, "-m", "granchaos.slurm", "pair", "--runs", "4", "--config", str(cfg),
+           "--out", str(tmp_path / "e.h5"), "--slurm", "--slurm-directive=--begin=now+3600",
+           "--slurm-log-dir", str(tmp_path / "logs"), "--quiet"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        t0 = time.monotonic()
+        while len(_squeue_all()) < 2:
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() - t0 < 60, "no job was submitted"
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, (out, err)
+    assert err.strip().splitlines() == ["error: interrupted"]
+    assert not _squeue_all()
+
+
+@pytest.mark.slow
+def test_walltime_retirement_replaces_jobs(partition, tmp_path):
+    """Workers retire a margin before their walltime (--lifetime), their jobs end and are
+    replaced; the ensemble completes with every run once.  (~2-3 min: run with -m slow.)"""
+    from granchaos.ensemble import run_ensemble
+
+    runs = 300  # ~100 s on two workers: beyond the 63 s lifetime
+    out = tmp_path / "wall.h5"
+    with slurm_cluster(opts_for(partition, tmp_path, jobs=2, walltime="00:01:10")) as s:
+        prog = run_ensemble("pair", tiny_config(), SEED, runs, out, scheduler=s.address,
+                            batch_size=1, progress=False)
+        assert len(s.replaced) >= 2, s.replaced
+    assert prog.runs_done == runs and not prog.interrupted
+    with h5py.File(out, "r") as f:
+        np.testing.assert_array_equal(np.sort(f.attrs["runs_done"]), np.arange(runs))

@@ -321,10 +321,18 @@ def cancel_jobs(job_name: str, job_ids, tries: int = 3) -> bool:
 # --------------------------------------------------------------------------------- the cluster
 
 def _cluster_class():
+    main = threading.current_thread() is threading.main_thread()
+    sigint = signal.getsignal(signal.SIGINT) if main else None
     try:
         from dask_jobqueue import SLURMCluster
     except ImportError:
         raise SlurmError("--slurm needs dask-jobqueue: pip install 'granchaos[slurm]'") from None
+    finally:
+        # dask_jobqueue.runner, imported by the package, replaces the SIGINT handler with
+        # sys.exit() (dask-jobqueue 0.8-0.9): Ctrl-C would exit with status 0 and skip the
+        # ensemble's clean stop.  Put the previous handler back.
+        if main and sigint is not None and signal.getsignal(signal.SIGINT) is not sigint:
+            signal.signal(signal.SIGINT, sigint)
 
     class GranchaosSLURMCluster(SLURMCluster):
         """SLURMCluster whose worker names are never reused (a replacement job gets a new one)."""
@@ -631,7 +639,10 @@ def _signals_raise_interrupt():
     def handler(signum, frame):
         raise KeyboardInterrupt(f"signal {signum}")
 
-    old = {s: signal.signal(s, handler) for s in (signal.SIGTERM, signal.SIGHUP)}
+    old = {}
+    for s in (signal.SIGTERM, signal.SIGHUP):
+        if signal.getsignal(s) is signal.SIG_DFL:  # an ignored signal (nohup) stays ignored
+            old[s] = signal.signal(s, handler)
     try:
         yield
     finally:
