@@ -400,3 +400,26 @@ def test_a_run_that_raises_is_recorded_not_fatal(cfg, tmp_path, monkeypatch):
         assert "did not settle" in json.loads(f.attrs["runs_failed"])["2"]
     prog = run_ensemble("pair", cfg, SEED, 4, out, scheduler="serial", resume=True, progress=False)
     assert prog.runs_new == 0 and prog.runs_failed == 1
+
+
+def test_checkpoints_do_not_grow_the_file(cfg, tmp_path):
+    """Rewriting runs_done and the provenance attributes at every checkpoint reuses their space
+    (a 70,000-run ensemble checkpoints thousands of times)."""
+    import copy
+
+    from granchaos.ensemble import _Accumulated, _checkpoint, _Meta
+
+    res = run_batch("pair", cfg, SEED, [0])
+    out, acc = tmp_path / "grow.h5", _Accumulated()
+    meta = _Meta("pair", cfg, SEED, 1000)
+    sizes = []
+    for i in range(60):
+        r = copy.deepcopy(res)
+        r.indices = [i]
+        for part in r.records.values():
+            part.block_run_index = [i]
+        acc.merge(r)
+        _checkpoint(out, meta, acc, i > 0, [{"runs": i}])
+        sizes.append(out.stat().st_size)
+    assert sizes[-1] - sizes[1] < 40_000, sizes[::10]  # a leak costs >= 4 KiB per checkpoint
+    assert read_ensemble(out).records["decay"].block_V.shape == (60, 10)

@@ -76,6 +76,9 @@ batch, a 70,000-run pair file (~0.5 GB, ~1.5 s per write) every ~2.5 minutes."""
 
 _INDEX_CHUNK = 4096
 _LIBVER = ("v108", "latest")  # dense attribute storage: runs_done may exceed 64 KiB
+# Files are created with a persistent free-space manager, so that the space of the attributes and
+# snapshots rewritten at every checkpoint is reused (otherwise each checkpoint would leak the old
+# runs_done, ~0.5 MB at 70,000 runs).
 _BLOCK_CHUNK_ROWS = 256
 
 
@@ -367,6 +370,11 @@ class _Meta:
     runs: int
 
 
+def _fixed(text: str) -> np.bytes_:
+    """A fixed-length UTF-8 string attribute value (the reader decodes bytes)."""
+    return np.bytes_(text.encode("utf-8"))
+
+
 def _fsync(path: Path) -> None:
     try:
         fd = os.open(path, os.O_RDONLY)
@@ -402,20 +410,25 @@ def _checkpoint(out: Path, meta: _Meta, acc: _Accumulated, exists: bool,
     try:
         if exists:
             shutil.copyfile(out, tmp)
-        with h5py.File(tmp, "r+" if exists else "w", libver=_LIBVER) as f:
+        with (h5py.File(tmp, "r+", libver=_LIBVER) if exists else
+              h5py.File(tmp, "w", libver=_LIBVER, fs_strategy="fsm", fs_persist=True)) as f:
             prov = _provenance()
             if not exists:
                 f.attrs["format"] = FORMAT
                 f.attrs["kind"] = meta.kind
                 f.attrs["config"] = meta.config.to_json()
                 f.attrs["seed"] = _seed_attr(meta.seed)
-            f.attrs["package_version"] = prov["package_version"]
-            f.attrs["git_commit"] = prov["git_commit"]
-            f.attrs["created"] = prov["created"]  # time of the last write
+            # Rewritten at every checkpoint: fixed-length (bytes) strings, because every new
+            # variable-length string costs a fresh 4 KiB global-heap collection that is never
+            # reused.
+            f.attrs["package_version"] = _fixed(prov["package_version"])
+            f.attrs["git_commit"] = _fixed(prov["git_commit"])
+            f.attrs["created"] = _fixed(prov["created"])  # time of the last write
             f.attrs["runs_done"] = np.sort(np.asarray(acc.runs_done, np.int64))
             f.attrs["n_runs_requested"] = int(meta.runs)
-            f.attrs["runs_failed"] = json.dumps({str(k): v for k, v in sorted(acc.failed.items())})
-            f.attrs["sessions"] = json.dumps(history)
+            f.attrs["runs_failed"] = _fixed(json.dumps({str(k): v for k, v in
+                                                        sorted(acc.failed.items())}))
+            f.attrs["sessions"] = _fixed(json.dumps(history))
             for name, part in acc.records.items():
                 if name not in f:
                     _write_record(f.create_group(name), part)
