@@ -141,13 +141,18 @@ def _alive_pids() -> list[int]:
 def slurm_up():
     """A one-node Slurm: started here (root) and stopped by its PIDs afterwards, or one that
     already runs (left running)."""
-    if _slurm_answers():
-        yield "debug"
-        return
-    if os.geteuid() != 0:
+    running = _slurm_answers()
+    if not running and os.geteuid() != 0:
         if shutil.which("slurmctld") is None:
             pytest.skip("no Slurm here and not root (scripts/slurm.sh install needs root)")
         pytest.skip("Slurm is installed but not running; start it as root: scripts/slurm.sh start")
+    try:
+        import dask_jobqueue  # noqa: F401
+    except ImportError:
+        pytest.fail("dask-jobqueue is not installed: pip install -e '.[test,slurm]'")
+    if running:
+        yield "debug"
+        return
     subprocess.run(["bash", str(SCRIPT), "install"], check=True, timeout=900)
     subprocess.run(["bash", str(SCRIPT), "start"], check=True, timeout=180)
     started = _alive_pids()

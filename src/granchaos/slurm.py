@@ -469,14 +469,17 @@ class SlurmSession:
         self.address = self.cluster.scheduler_address
         self._scale()
         t0 = time.monotonic()
+        next_check = t0 + min(opts.poll, 1.0)
         while self._n_connected_workers() == 0:
-            waited = time.monotonic() - t0
-            if waited >= opts.timeout:
-                raise SlurmError(self._no_worker_message(waited))
-            self._replace_dead(during_start=True)
-            if self.fatal:
-                raise SlurmError(self.fatal)
-            time.sleep(0.25)
+            now = time.monotonic()
+            if now - t0 >= opts.timeout:
+                raise SlurmError(self._no_worker_message(now - t0))
+            if now >= next_check:  # squeue at most once a second (or every poll seconds)
+                self._replace_dead(during_start=True)
+                if self.fatal:
+                    raise SlurmError(self.fatal)
+                next_check = time.monotonic() + max(1.0, min(opts.poll, 5.0))
+            time.sleep(0.1)
         self.started_after = time.monotonic() - t0
         self._connected |= self._connected_names()
         log.info("Slurm: first of %d worker jobs connected after %.1f s (scheduler %s)",
@@ -797,8 +800,13 @@ def scheduler_from_args(args: argparse.Namespace, config_path: str | Path | None
 def cmd_ensemble(args: argparse.Namespace) -> int:
     """``granchaos ensemble`` with ``--slurm`` handled: the ensemble's own command, run on the
     Slurm cluster's scheduler while the block holds the worker jobs."""
-    from .ensemble import cmd_ensemble as run_command
+    from .ensemble import cmd_ensemble as run_command, default_batch_size
 
+    if getattr(args, "slurm", False) and getattr(args, "batch_size", None) is None:
+        # the ensemble sizes batches by the workers connected when it starts: under Slurm only
+        # the first job's; size them for all the jobs asked for instead
+        opts = options_from_args(args, getattr(args, "config", None))
+        args.batch_size = default_batch_size(args.runs, opts.jobs * opts.cores)
     with scheduler_from_args(args, getattr(args, "config", None)) as address:
         args.scheduler = address
         return run_command(args)
