@@ -261,7 +261,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--dpi", type=int, default=150)
     s.set_defaults(func=cmd_snapshot)
 
-    from .ensemble import add_ensemble_commands
+    from .slurm import add_ensemble_commands  # ensemble's command plus the --slurm options
 
     add_ensemble_commands(sub)
 

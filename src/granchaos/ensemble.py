@@ -811,6 +811,11 @@ def run_ensemble(kind: str, config: Config, seed: int, runs: int, out, *, resume
         size = batch_size or default_batch_size(len(todo), threads)
         prog.batch_size, prog.threads = size, threads
         pending = deque(todo[k:k + size] for k in range(0, len(todo), size))
+        # Batches are merged in submission order, whatever order they finish in, so the
+        # floating-point sums (and the file) do not depend on the schedule.
+        order = {batch[0]: k for k, batch in enumerate(pending)}
+        finished: dict[int, BatchResult] = {}
+        next_to_merge = 0
         attempts: dict[int, int] = {}
         in_flight = 0
         from tqdm.auto import tqdm
@@ -837,6 +842,10 @@ def run_ensemble(kind: str, config: Config, seed: int, runs: int, out, *, resume
                         pending.appendleft(batch)  # Dask gave up (KilledWorker): resubmit it
                         prog.resubmitted += 1
                         continue
+                    finished[order[batch[0]]] = res
+                while next_to_merge in finished:
+                    res = finished.pop(next_to_merge)
+                    next_to_merge += 1
                     t0 = time.perf_counter()
                     acc.merge(res)  # checks first, so a bad batch leaves acc unchanged
                     prog.merge_s += time.perf_counter() - t0
@@ -866,7 +875,7 @@ def run_ensemble(kind: str, config: Config, seed: int, runs: int, out, *, resume
                         stop.requested = True
                     if isinstance(engine, _DaskEngine):  # workers may come and go (Slurm)
                         engine.threads = engine.refresh_threads() or engine.threads
-            prog.interrupted = bool(pending or in_flight)
+            prog.interrupted = bool(pending or in_flight or finished)
             prog.wall_s = time.perf_counter() - t_start
             if acc.unwritten or acc.snapshots_dirty or not exists:
                 t0 = time.perf_counter()
