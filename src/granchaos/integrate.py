@@ -86,13 +86,14 @@ class StepRecord:
 
     speed: V = sqrt(sum_i |v_i|^2) over mobile disks [sqrt(g d_s)]; contacts: number of touching
     pairs; lam: local Lyapunov exponent [1/sqrt(d_s/g)] (NaN without tangent); rattlers: mobile
-    disks with 0 or 1 contacts.
+    disks with 0 or 1 contacts; max_overlap: the largest overlap -delta/min(d_i, d_j) [1].
     """
 
     speed: np.ndarray
     contacts: np.ndarray
     lam: np.ndarray
     rattlers: np.ndarray
+    max_overlap: np.ndarray
 
 
 def new_state(model: ReducedModel, mobile_pos: np.ndarray, mobile_diam: np.ndarray,
@@ -176,7 +177,7 @@ def advance(state: State, model: ReducedModel, nsteps: int, omega: float,
         state.segment_step = 0
         state.omega = float(omega)
     out = StepRecord(np.empty(nsteps), np.empty(nsteps, np.int64), np.empty(nsteps),
-                     np.empty(nsteps, np.int64))
+                     np.empty(nsteps, np.int64), np.empty(nsteps))
     tangent_on = tangent is not None
     t = tangent if tangent_on else _DUMMY
     status, done, bad, other, state.pairs, state.npairs, rebuilds = _k.run_steps(
@@ -185,7 +186,7 @@ def advance(state: State, model: ReducedModel, nsteps: int, omega: float,
         state.segment_theta, state.omega, state.segment_step,
         packed_params(model, overlap_limit, renormalize),
         state.pairs, state.npairs, state.pos_at_build, nsteps, tangent_on,
-        out.speed, out.contacts, out.lam, out.rattlers, state.ncontact)
+        out.speed, out.contacts, out.lam, out.rattlers, out.max_overlap, state.ncontact)
     state.n_rebuilds += rebuilds
     state.segment_step += done
     state.step += done

@@ -4,7 +4,8 @@ Single run file (``granchaos run``)::
 
     /                attrs: format="granchaos-run/1", config (canonical JSON, SI), seed,
                      package_version, git_commit, created, tau_s, tau_over_dt
-    /record/{t, V, lambda, rattlers, contacts}   per step, attr "units" (s, m/s, 1/s, 1, 1)
+    /record/{t, V, lambda, rattlers, contacts, max_overlap}   per step, attr "units"
+                     (s, m/s, 1/s, 1, 1, 1; max_overlap: largest -delta/min(d_i, d_j))
                      (protocol runs: /onset/... and /decay/... instead of /record/)
     /snapshots/NNNN/{positions, velocities, diameters, is_wall}   attrs time (s), angle_deg (deg)
     /state/...       the final state (reduced units, attr units="reduced"), reloadable
@@ -31,7 +32,7 @@ _STATE_ARRAYS = ("pos", "vel", "force", "diam", "inv_mass", "is_wall", "wall_rad
                  "wall_phase", "center")
 _STATE_SCALARS = ("n_mobile", "theta", "omega", "step", "segment_theta", "segment_step")
 _RECORD_NAMES = {"t": "t", "V": "V", "lam": "lambda", "rattlers": "rattlers",
-                 "contacts": "contacts"}
+                 "contacts": "contacts", "max_overlap": "max_overlap"}
 
 
 def git_commit() -> str:
@@ -194,7 +195,7 @@ def read_snapshots(path) -> list[dict]:
 
 def read_record(path, name: str = "record") -> dict[str, np.ndarray]:
     """A per-step record of a run file (group `name`: "record", or "onset"/"decay" for protocol
-    runs): t [s], V [m/s], lambda [1/s], rattlers, contacts."""
+    runs): t [s], V [m/s], lambda [1/s], rattlers, contacts, max_overlap."""
     try:
         f = h5py.File(path, "r")
     except (FileNotFoundError, OSError) as exc:

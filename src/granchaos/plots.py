@@ -115,6 +115,8 @@ def plot_lambda_and_speed(t, lam, lam_avg, lam_lowpass, fit, fit_window, t_V, V,
                     label=rf"$t^*$ = {fit.t_star:.4g} $\pm$ {fit.t_star_err:.2g} s")
     ax.set_xlabel("t [s]")
     ax.set_ylabel(r"$\lambda$ [1/s]")
+    ax.set_xlim(float(np.nanmin(t)), float(np.nanmax(t)))  # a t* far outside stays off-axis
+    ax.set_ylim(*_lambda_axis_range(lam, lam_avg, lam_lowpass))
     ax_v = ax.twinx()
     ax_v.plot(t_V, V, "-.", color="tab:red", linewidth=1.5, label="V(t)")
     if V_fit is not None:
@@ -131,6 +133,27 @@ def plot_lambda_and_speed(t, lam, lam_avg, lam_lowpass, fit, fit_window, t_V, V,
     if title:
         ax.set_title(title)
     return fig
+
+
+def _lambda_axis_range(lam, lam_avg, lam_lowpass) -> tuple[float, float]:
+    """y-range of Figs. 3/4: the smooth curves with room around them (three times their span),
+    but never beyond the 0.5-99.5 % range of the raw points.  With few runs the per-step points
+    scatter far more than the averages move; points outside the range are simply not shown."""
+    points = np.asarray(lam, float)
+    points = points[np.isfinite(points)]
+    smooth = [np.asarray(c, float) for c in (lam_avg, lam_lowpass) if c is not None]
+    smooth = np.concatenate([c[np.isfinite(c)] for c in smooth]) if smooth else np.empty(0)
+    if points.size == 0:
+        return (-1.0, 1.0)
+    lo, hi = np.percentile(points, [0.5, 99.5])
+    if smooth.size:
+        s_lo, s_hi = float(smooth.min()), float(min(smooth.max(), hi))
+        span = max(s_hi - s_lo, 1e-12)
+        lo, hi = max(lo, s_lo - span), min(hi, s_hi + span)
+        lo, hi = min(lo, s_lo, 0.0), max(hi, s_hi, 0.0)
+    if not hi > lo:
+        hi = lo + 1.0
+    return (float(lo), float(hi))
 
 
 def _time_arrows(ax, x, y, color, n_arrows: int = 3):

@@ -51,7 +51,8 @@ class Recording:
 
     t [s] (time since the start of this recording, at the end of each step), V [m/s] the global
     speed sqrt(sum_i |v_i|^2), lam [1/s] the local Lyapunov exponent (NaN without perturbation),
-    rattlers [1] mobile disks with 0 or 1 contacts, contacts [1] touching pairs; snapshots: list of
+    rattlers [1] mobile disks with 0 or 1 contacts, contacts [1] touching pairs, max_overlap [1]
+    the largest overlap of any pair as a fraction of its smaller diameter; snapshots: list of
     dicts from :meth:`Simulation.snapshot`.
     """
 
@@ -60,14 +61,17 @@ class Recording:
     lam: np.ndarray
     rattlers: np.ndarray
     contacts: np.ndarray
+    max_overlap: np.ndarray
     snapshots: list = field(default_factory=list)
 
-    UNITS = {"t": "s", "V": "m/s", "lam": "1/s", "rattlers": "1", "contacts": "1"}
+    UNITS = {"t": "s", "V": "m/s", "lam": "1/s", "rattlers": "1", "contacts": "1",
+             "max_overlap": "1"}
+    SERIES = ("V", "lam", "rattlers", "contacts", "max_overlap")
 
     @classmethod
     def empty(cls, n: int) -> "Recording":
         return cls(np.empty(n), np.empty(n), np.empty(n), np.empty(n, np.int64),
-                   np.empty(n, np.int64))
+                   np.empty(n, np.int64), np.empty(n))
 
     @classmethod
     def concatenate(cls, parts: list["Recording"]) -> "Recording":
@@ -77,7 +81,7 @@ class Recording:
         snaps = []
         for p in parts:
             out.t = np.concatenate([out.t, p.t + offset])
-            for name in ("V", "lam", "rattlers", "contacts"):
+            for name in cls.SERIES:
                 setattr(out, name, np.concatenate([getattr(out, name), getattr(p, name)]))
             snaps += p.snapshots
             if len(p.t):
@@ -224,6 +228,7 @@ class Simulation:
                 rec.lam[sl] = u.to_si(part.lam, "rate")
                 rec.rattlers[sl] = part.rattlers
                 rec.contacts[sl] = part.contacts
+                rec.max_overlap[sl] = part.max_overlap
                 done += k
                 if every is not None and (done % every == 0 or done == n):
                     rec.snapshots.append(self.snapshot())

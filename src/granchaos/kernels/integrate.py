@@ -96,7 +96,7 @@ def compute_forces(pos, vel, dpos, dvel, diam, pairs, npairs, prm, force, dforce
 def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mobile,
               wall_radius, wall_phase, center, theta_start, omega, segment_step, prm,
               pairs, npairs, pos_at_build, nsteps, tangent_on,
-              out_speed, out_contacts, out_lambda, out_rattlers, ncontact):
+              out_speed, out_contacts, out_lambda, out_rattlers, out_overlap, ncontact):
     """Advance state (and tangent when tangent_on) by nsteps; record per-step observables.
 
     Arrays (M = all disks): pos, vel, force, dpos, dvel, dforce (M, 2) float64, updated in place;
@@ -104,7 +104,8 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     (M - n_mobile,); center (2,).  The drum angle at the end of this call's step k is
     theta_start + omega * dt * (segment_step + k + 1), with omega constant over the call.
     Outputs (nsteps,): global speed V = sqrt(sum |v_i|^2) over mobile disks, number of contacts,
-    lambda (NaN when the tangent is off or no non-rattler carries perturbation), rattler count;
+    lambda (NaN when the tangent is off or no non-rattler carries perturbation), rattler count,
+    largest overlap -delta / min(d_i, d_j) of any pair;
     ncontact (M,) int64 holds the last step's per-disk contact counts.  The run stops early on a
     non-finite speed or an overlap beyond prm[P_OVERLAP] times the smaller diameter of a pair.
 
@@ -171,6 +172,7 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
         out_speed[k] = math.sqrt(v2)
         out_contacts[k] = contacts
         out_rattlers[k] = rattlers
+        out_overlap[k] = worst
         out_lambda[k] = growth_rate(num, den, dt) if tangent_on else math.nan
         if renormalize and total > 0.0:
             scale = 1.0 / math.sqrt(total)
