@@ -15,7 +15,7 @@ from conftest import (D_L, D_S, brute_force_pairs, contact_pairs, free_model, ne
                       overlaps, random_dense)
 from granchaos import Config, Simulation, SimulationError
 from granchaos.config import ModelParams, SettleParams, circumradius
-from granchaos.integrate import OVERLAP_LIMIT, advance, new_state, refresh_forces
+from granchaos.integrate import advance, new_state, refresh_forces
 from granchaos.io import load_state, save_state
 from granchaos.kernels import integrate as _k
 from granchaos.kernels.neighbors import build_pairs
@@ -202,7 +202,7 @@ def test_settled_pile_is_at_rest_inside_the_drum(settled_info, settled):
     # Asserted: every overlap below the engine's blow-up limit, the top two layers below 1 % of
     # a diameter, and overlaps that grow with depth as a hydrostatic load does.
     pairs, ov = overlaps(s)
-    assert ov.max() < OVERLAP_LIMIT
+    assert ov.max() < 0.1  # measured 8.4 %; the blow-up limit (OVERLAP_LIMIT) is far above
     depth = _depth_below_surface(s)
     i, j = pairs[:, 0], pairs[:, 1]  # i < j: only j can be a wall
     contact_depth = np.where(j < n, 0.5 * (depth[i] + depth[np.minimum(j, n - 1)]), depth[i])

@@ -139,7 +139,7 @@ def _nanmean(a):
 def cmd_snapshot(args) -> int:
     from .analysis import disk_speeds
     from .io import read_snapshots
-    from .plots import plot_snapshot, save_figure
+    from .plots import plot_snapshot
 
     snaps = read_snapshots(args.file)
     if not -len(snaps) <= args.index < len(snaps):
@@ -176,7 +176,7 @@ def cmd_reproduce(args) -> int:
                         scheduler=args.scheduler, n_workers=args.workers, progress=not args.quiet)
     print(prog.line())
     if prog.interrupted:
-        print(f"interrupted: continue with the same command and --resume", file=sys.stderr)
+        print("interrupted: continue with the same command and --resume", file=sys.stderr)
         return 130
     summary = analyze_ensemble(ens_file, out_dir, **_analysis_options(args))
     _print_summary(summary, out_dir)

@@ -43,7 +43,7 @@ class ModelParams:
     g: float = STANDARD_GRAVITY  # m/s^2, gravitational acceleration (along -y)
     skin: float = 2.4e-3  # m, Verlet-list skin (0.2 d_s)
     drum_diameter: float = 0.0  # m, circumscribed diameter; 0 = derived from n and d_w (Table 1)
-    overlap_limit: float = 0.1  # 1, blow-up: overlap beyond this fraction of the smaller diameter
+    overlap_limit: float = 0.25  # 1, blow-up: overlap beyond this fraction of the smaller diameter
     settle_overlap_limit: float = 0.5  # 1, the same while the random fill falls (see docs/model.md)
 
 

@@ -122,9 +122,9 @@ def new_state(model: ReducedModel, mobile_pos: np.ndarray, mobile_diam: np.ndarr
     return state
 
 
-OVERLAP_LIMIT = 0.1
-"""Default blow-up threshold (config ``model.overlap_limit``): an overlap beyond 10 % of the
-smaller diameter of a pair stops a run."""
+OVERLAP_LIMIT = 0.25
+"""Default blow-up threshold (config ``model.overlap_limit``): an overlap beyond 25 % of the
+smaller diameter of a pair stops a run (see docs/model.md for why not 10 %)."""
 
 
 def packed_params(model: ReducedModel, overlap_limit: float = OVERLAP_LIMIT,

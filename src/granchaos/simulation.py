@@ -169,24 +169,25 @@ class Simulation:
         chunk = max(hold // 4, 1)
         calm = 0
         done = 0
+        v_last = float("nan")
         bar = tqdm(total=limit, desc="settle", unit="step", disable=not progress, leave=False)
         try:
             while calm < hold:
                 if done >= limit:
                     raise SimulationError(
                         f"the pile did not settle within settle.max_time = {s.max_time} s "
-                        f"(V = {u.to_si(rec.speed[-1], 'velocity'):.3g} m/s > settle.speed = "
+                        f"(V = {v_last:.3g} m/s > settle.speed = "
                         f"{s.speed} m/s)")
                 rec = advance(self.state, self.model, min(chunk, limit - done), 0.0,
                               overlap_limit=self.config.model.settle_overlap_limit)
                 done += len(rec.speed)
                 above = np.nonzero(rec.speed >= threshold)[0]
                 calm = calm + len(rec.speed) if len(above) == 0 else len(rec.speed) - 1 - above[-1]
+                v_last = u.to_si(float(rec.speed[-1]), "velocity")
                 bar.update(len(rec.speed))
         finally:
             bar.close()
-        return SettleResult(u.to_si(done * self.model.dt, "time"), done,
-                            u.to_si(float(rec.speed[-1]), "velocity"))
+        return SettleResult(u.to_si(done * self.model.dt, "time"), done, v_last)
 
     def init_perturbation(self, fraction: float | None = None) -> Tangent:
         """Start the tangent vector as in Section II.3 (child 1 of the run's seed)."""
