@@ -94,3 +94,22 @@ def test_block_means():
     assert np.isnan(out[1]) and out[0] == 1.0 and out[2] == 7.0  # (6 + 8) / 2
     assert steps_per_block(0.1, 4e-5) == 2500
     assert steps_per_block(1e-6, 4e-5) == 1
+
+
+def test_in_order_release_is_ordered_and_bounded():
+    """Finished batches come out in submission order; more than `cap` waiting ones are released
+    early (bounded memory), and every batch is released exactly once."""
+    from granchaos.ensemble import _InOrder
+
+    q = _InOrder(cap=2)
+    q.add(2, "c")
+    q.add(1, "b")
+    assert q.release() == [] and len(q) == 2
+    q.add(0, "a")
+    assert q.release() == ["a", "b", "c"]
+    for k in (4, 5, 6):  # 3 waiting behind batch 3 > cap: released early, in order
+        q.add(k, str(k))
+    assert q.release() == ["4", "5", "6"] and q.released_early == 3
+    q.add(3, "3")
+    q.add(7, "7")
+    assert q.release() == ["3", "7"] and len(q) == 0

@@ -737,6 +737,49 @@ BATCHES_PER_THREAD = 8
 """Default batch size aims at this many batches per worker thread (load balance at the end)."""
 
 
+MAX_HELD_RESULTS = 8
+"""Finished batches the client holds back to merge them in submission order (~80 MB each for
+pair runs at the paper's durations)."""
+
+
+class _InOrder:
+    """Releases finished batches in submission order, so that the floating-point sums of the
+    per-step statistics (and the file) do not depend on the schedule.
+
+    At most `cap` results wait for an earlier, slower batch; beyond that they are released early
+    (memory stays bounded on a large cluster, and the statistics then agree across schedules to
+    rounding instead of bit for bit).
+    """
+
+    def __init__(self, cap: int):
+        self.cap = cap
+        self.next = 0
+        self.held: dict[int, BatchResult] = {}
+        self.early: set[int] = set()
+        self.released_early = 0
+
+    def add(self, ordinal: int, result: "BatchResult") -> None:
+        self.held[ordinal] = result
+
+    def release(self) -> list["BatchResult"]:
+        out = []
+        while self.next in self.held or self.next in self.early:
+            if self.next in self.held:
+                out.append(self.held.pop(self.next))
+            else:
+                self.early.discard(self.next)
+            self.next += 1
+        if len(self.held) > self.cap:
+            for k in sorted(self.held):
+                out.append(self.held.pop(k))
+                self.early.add(k)
+                self.released_early += 1
+        return out
+
+    def __len__(self) -> int:
+        return len(self.held)
+
+
 def default_batch_size(n_todo: int, threads: int) -> int:
     """Runs per task: about BATCHES_PER_THREAD batches per worker thread, between 1 and
     MAX_BATCH runs (70,000 runs on 200 cores: 16)."""
@@ -811,11 +854,8 @@ def run_ensemble(kind: str, config: Config, seed: int, runs: int, out, *, resume
         size = batch_size or default_batch_size(len(todo), threads)
         prog.batch_size, prog.threads = size, threads
         pending = deque(todo[k:k + size] for k in range(0, len(todo), size))
-        # Batches are merged in submission order, whatever order they finish in, so the
-        # floating-point sums (and the file) do not depend on the schedule.
         order = {batch[0]: k for k, batch in enumerate(pending)}
-        finished: dict[int, BatchResult] = {}
-        next_to_merge = 0
+        finished = _InOrder(MAX_HELD_RESULTS)
         attempts: dict[int, int] = {}
         in_flight = 0
         from tqdm.auto import tqdm
@@ -842,10 +882,8 @@ def run_ensemble(kind: str, config: Config, seed: int, runs: int, out, *, resume
                         pending.appendleft(batch)  # Dask gave up (KilledWorker): resubmit it
                         prog.resubmitted += 1
                         continue
-                    finished[order[batch[0]]] = res
-                while next_to_merge in finished:
-                    res = finished.pop(next_to_merge)
-                    next_to_merge += 1
+                    finished.add(order[batch[0]], res)
+                for res in finished.release():
                     t0 = time.perf_counter()
                     acc.merge(res)  # checks first, so a bad batch leaves acc unchanged
                     prog.merge_s += time.perf_counter() - t0
@@ -875,7 +913,7 @@ def run_ensemble(kind: str, config: Config, seed: int, runs: int, out, *, resume
                         stop.requested = True
                     if isinstance(engine, _DaskEngine):  # workers may come and go (Slurm)
                         engine.threads = engine.refresh_threads() or engine.threads
-            prog.interrupted = bool(pending or in_flight or finished)
+            prog.interrupted = bool(pending or in_flight or len(finished))
             prog.wall_s = time.perf_counter() - t_start
             if acc.unwritten or acc.snapshots_dirty or not exists:
                 t0 = time.perf_counter()
