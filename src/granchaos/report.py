@@ -773,8 +773,8 @@ def _markdown(s: dict) -> str:
                   f"{_fmt(sc['err_fit_s'], digits=2)} s, bootstrap error {_fmt(sc['err_bootstrap_s'], digits=2)} s"
                   + (f" ({sc['bootstrap_reason']})" if sc["bootstrap_reason"] else "")
                   + ("" if sc["reason"] is None else f"; fit failed: {sc['reason']}"),
-                  f"- sign changes of lambda-bar in the fit window: {', '.join(f'{x:.4g}' for x in sc['lambda_bar_crossings_s']) or 'none'} s; "
-                  f"of the low-pass: {', '.join(f'{x:.4g}' for x in sc['lowpass_crossings_s']) or 'none'} s"]
+                  f"- sign changes of lambda-bar in the fit window: {_times_list(sc['lambda_bar_crossings_s'])}; "
+                  f"of the low-pass: {_times_list(sc['lowpass_crossings_s'])}"]
         if b["avalanche_onset"] is not None:
             av = b["avalanche_onset"]
             lines.append(f"- avalanche onset (V minimum) {_fmt(av['t_s'], av['err_s'])} s ({av['err_source']})"
@@ -794,6 +794,17 @@ def _markdown(s: dict) -> str:
     if s["notes"]:
         lines += ["", "## Notes", ""] + [f"- {n}" for n in s["notes"]]
     return "\n".join(lines) + "\n"
+
+
+def _times_list(times, shown: int = 8) -> str:
+    """'none', or the times [s] (the first `shown` and a count of the rest when there are many)."""
+    times = list(times)
+    if not times:
+        return "none"
+    text = ", ".join(f"{x:.4g}" for x in times[:shown])
+    if len(times) > shown:
+        text += f", ... ({len(times)} in all)"
+    return text + " s"
 
 
 def analyze_ensemble(path, out_dir, *, window_s: float = A.DEFAULT_WINDOW_WIDTH_S, narrow_window_s: float = 0.1,
