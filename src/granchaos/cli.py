@@ -295,7 +295,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except GranchaosError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)  # always one line
         return 2
     except KeyboardInterrupt:
         print("error: interrupted", file=sys.stderr)

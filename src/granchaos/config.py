@@ -156,18 +156,22 @@ def _coerce(label: str, value: Any, kind: type):
     return value
 
 
-def load_config(path: str | Path | None) -> Config:
-    """Read a TOML file of SI overrides on top of the Table 1 defaults (None: defaults)."""
-    if path is None:
-        return Config()
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """Parse a TOML config file; a missing or malformed file is a one-line ConfigError."""
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text())
     except FileNotFoundError:
         raise ConfigError(f"config file {path} does not exist") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"config file {path} is not valid TOML: {exc}") from None
-    return Config.from_dict(data)
+
+
+def load_config(path: str | Path | None) -> Config:
+    """Read a TOML file of SI overrides on top of the Table 1 defaults (None: defaults)."""
+    if path is None:
+        return Config()
+    return Config.from_dict(read_toml(path))
 
 
 def mass_of_disk(diameter: float, model: ModelParams) -> float:

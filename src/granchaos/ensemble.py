@@ -1067,19 +1067,12 @@ def add_ensemble_commands(subparsers) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m granchaos.ensemble KIND --runs M ...`` (the same as ``granchaos ensemble``)."""
-    parser = argparse.ArgumentParser(prog="granchaos")
-    sub = parser.add_subparsers(dest="command", required=True)
-    add_ensemble_commands(sub)
-    args = parser.parse_args(["ensemble"] + list(sys.argv[1:] if argv is None else argv))
-    try:
-        return args.func(args)
-    except GranchaosError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("error: interrupted", file=sys.stderr)
-        return 130
+    """``python -m granchaos.ensemble KIND --runs M ...``: the same as ``granchaos ensemble ...``."""
+    import sys
+
+    from .cli import main as cli_main
+
+    return cli_main(["ensemble"] + list(sys.argv[1:] if argv is None else argv))
 
 
 if __name__ == "__main__":

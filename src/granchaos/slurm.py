@@ -45,12 +45,12 @@ import socket
 import subprocess
 import threading
 import time
-import tomllib
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
 
+from .config import read_toml
 from .errors import ConfigError, GranchaosError
 
 log = logging.getLogger(__name__)
@@ -192,14 +192,7 @@ def load_cluster_table(config_path: str | Path | None) -> dict[str, Any]:
     """The ``[cluster]`` table of a TOML config file ({} when there is none)."""
     if config_path is None:
         return {}
-    path = Path(config_path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"config file {path} does not exist") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"config file {path} is not valid TOML: {exc}") from None
-    table = data.get("cluster", {})
+    table = read_toml(config_path).get("cluster", {})
     if not isinstance(table, dict):
         raise ConfigError("[cluster] must be a table of key = value pairs")
     return table
@@ -823,22 +816,12 @@ def add_ensemble_commands(subparsers) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m granchaos.slurm KIND --runs M ... --slurm``: ``granchaos ensemble`` with the
-    Slurm flags, usable before cli.py registers them."""
+    """``python -m granchaos.slurm KIND --runs M ... --slurm``: the same as ``granchaos ensemble ...``."""
     import sys
 
-    parser = argparse.ArgumentParser(prog="granchaos")
-    sub = parser.add_subparsers(dest="command", required=True)
-    add_ensemble_commands(sub)
-    args = parser.parse_args(["ensemble"] + list(sys.argv[1:] if argv is None else argv))
-    try:
-        return args.func(args)
-    except GranchaosError as exc:
-        print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("error: interrupted", file=sys.stderr)
-        return 130
+    from .cli import main as cli_main
+
+    return cli_main(["ensemble"] + list(sys.argv[1:] if argv is None else argv))
 
 
 __all__ = [
