@@ -252,18 +252,15 @@ def _read(path: Path) -> dict:
     return out
 
 
-def assert_same_ensemble(a: Path, b: Path, exact_statistics: bool = True) -> None:
+def assert_same_ensemble(a: Path, b: Path) -> None:
     """Everything stored equal bitwise: per-run quantities and the per-step statistics, which the
-    ensemble merges in submission order whatever the schedule (same batch size here).  After a
-    resume the statistics restart from the file's mean and variance (M2 = var * count is
-    recomputed), so there they agree to rounding (exact_statistics=False: 1e-12 relative)."""
+    ensemble merges in submission order whatever the schedule (same batch size here), and which
+    a resume continues from the stored count, mean and M2."""
     x, y = _read(a), _read(b)
     assert x.keys() == y.keys()
     np.testing.assert_array_equal(x["runs_done"], np.arange(RUNS))
     for key in x:
-        if not exact_statistics and key.endswith(("_mean", "_var")):
-            np.testing.assert_allclose(x[key], y[key], rtol=1e-12, atol=1e-300, err_msg=key)
-        elif isinstance(x[key], np.ndarray):
+        if isinstance(x[key], np.ndarray):
             np.testing.assert_array_equal(x[key], y[key], err_msg=key)
         else:
             assert x[key] == y[key], key
@@ -341,7 +338,7 @@ def test_resume_across_cluster_restart(partition, tmp_path, reference):
                               batch_size=1, progress=False, resume=True)
     assert not second.interrupted and second.runs_done == RUNS
     assert first.runs_done + second.runs_new == RUNS  # no run repeated
-    assert_same_ensemble(out, reference, exact_statistics=False)
+    assert_same_ensemble(out, reference)
 
 
 CTRL_C_SCRIPT = """

@@ -315,6 +315,8 @@ def _write_record(g: h5py.Group, part: RecordPart) -> None:
     for q, (_, unit, var_unit) in QUANTITIES.items():
         g.create_dataset(f"{q}_mean", shape=part.t.shape, dtype="f8").attrs["units"] = unit
         g.create_dataset(f"{q}_var", shape=part.t.shape, dtype="f8").attrs["units"] = var_unit
+        # Chan's M2 itself, so that --resume continues the sums bit for bit (var * count is not).
+        g.create_dataset(f"{q}_m2", shape=part.t.shape, dtype="f8").attrs["units"] = var_unit
     g.create_dataset("lambda_count", shape=part.t.shape, dtype="i8").attrs["units"] = "1"
     g.create_dataset("count", shape=part.t.shape, dtype="i8").attrs["units"] = "1"
     b = g.create_group("blocks")
@@ -333,6 +335,7 @@ def _update_record(g: h5py.Group, part: RecordPart) -> None:
     for q, s in part.stats.items():
         g[f"{q}_mean"][...] = s.mean_or_nan()
         g[f"{q}_var"][...] = s.variance(ddof=0)
+        g[f"{q}_m2"][...] = s.m2
     g["lambda_count"][...] = part.stats["lambda"].count
     g["count"][...] = part.stats["V"].count
     if part.block_run_index:
@@ -482,7 +485,7 @@ def _load(out: Path, meta: _Meta) -> tuple[_Accumulated, list[dict]]:
             for q in QUANTITIES:
                 count = g["lambda_count" if q == "lambda" else "count"][()].astype(np.int64)
                 mean = np.where(count > 0, g[f"{q}_mean"][()], 0.0)
-                m2 = np.where(count > 1, g[f"{q}_var"][()] * count, 0.0)
+                m2 = g[f"{q}_m2"][()]
                 stats[q] = RunningStats(count, mean, m2)
             acc.records[name] = RecordPart(
                 t=t, dt=float(g.attrs["dt"]),
