@@ -18,31 +18,15 @@ if _HERE not in sys.path:
 import reference as ref  # noqa: E402
 from peers import lammps as lmp  # noqa: E402
 
+from conftest import D_W, needs_lmp, random_dense  # noqa: E402
+
 P = ref.table1_reduced()
 ARGS = (P["kn"], P["gamma_n"], P["gamma_t"], P["mu"])
-D_S, D_L, D_W = 1.0, 14.0 / 12.0, 16.615 / 12.0
-
-needs_lmp = pytest.mark.skipif(not lmp.lmp_available(), reason="LAMMPS binary 'lmp' not installed (apt-get install lammps)")
 
 
 # --------------------------------------------------------------------------
 # configurations
 # --------------------------------------------------------------------------
-
-
-def random_dense(seed, n=80, n_wall=12, box=6.5):
-    """Random dense bidisperse configuration with a few wall disks and random
-    relative velocities spanning ~0.1-10 so that both tangential branches occur."""
-    rng = np.random.default_rng(seed)
-    x = rng.uniform(0.0, box, size=(n, 2))
-    d = rng.choice([D_S, D_L], size=n)
-    w = np.zeros(n, dtype=bool)
-    w[rng.choice(n, size=n_wall, replace=False)] = True
-    d[w] = D_W
-    speed = 10.0 ** rng.uniform(-1.0, 1.0, size=(n, 1))
-    ang = rng.uniform(0, 2 * np.pi, size=(n, 1))
-    v = speed * np.concatenate([np.cos(ang), np.sin(ang)], axis=1)
-    return x, v, d, w
 
 
 def drum_like(seed, n_mobile=300, spacing=1.1):

@@ -17,32 +17,13 @@ import argparse
 import sys
 from pathlib import Path
 
+from .argtypes import nonneg_float, nonneg_int
 from .errors import GranchaosError
 
 
 REPRODUCE_RUNS = 20
 """Default pairs of `granchaos reproduce` (a pair run at the paper's durations costs ~45 s of one
 core; see benchmarks/README.md)."""
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not value >= 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
-    return value
-
-
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
-    return value
 
 
 def _check_out(path: str, force: bool) -> Path:
@@ -205,9 +186,9 @@ def _print_summary(summary: dict, out_dir) -> None:
 
 
 def _add_analysis_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--window", type=_positive_float, default=0.5,
+    p.add_argument("--window", type=nonneg_float, default=0.5,
                    help="moving-average width (2q+1)dt of Eq. (2) in s (default 0.5)")
-    p.add_argument("--narrow-window", type=_positive_float, default=0.1,
+    p.add_argument("--narrow-window", type=nonneg_float, default=0.1,
                    help="the narrower window it is compared with, in s (default 0.1)")
     p.add_argument("--keep-fraction", type=float, default=8e-5,
                    help="low-pass: fraction of the frequencies kept (default 8e-5 = 0.008 %%)")
@@ -218,7 +199,7 @@ def _add_analysis_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--onset-V-fit", type=float, nargs=2, default=(1.0, 4.0), metavar=("T0", "T1"),
                    help="window of the parabola fit of V at onset, s (default 1 4)")
     p.add_argument("--bootstrap", type=int, default=1000, help="bootstrap replicates (default 1000)")
-    p.add_argument("--bootstrap-seed", type=_seed, default=0, help="bootstrap seed (default 0)")
+    p.add_argument("--bootstrap-seed", type=nonneg_int, default=0, help="bootstrap seed (default 0)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -230,15 +211,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="fill, settle and rotate one drum; record V(t) and lambda(t)")
     r.add_argument("--config", help="TOML file of SI overrides of Table 1 (default: Table 1)")
-    r.add_argument("--seed", type=_seed, default=0, help="run seed (SeedSequence entropy)")
-    r.add_argument("--duration", type=_positive_float, default=2.0,
+    r.add_argument("--seed", type=nonneg_int, default=0, help="run seed (SeedSequence entropy)")
+    r.add_argument("--duration", type=nonneg_float, default=2.0,
                    help="seconds of rotation to record after settling (default 2)")
-    r.add_argument("--snapshot-every", type=_positive_float, default=None,
+    r.add_argument("--snapshot-every", type=nonneg_float, default=None,
                    help="seconds between snapshots (default: only at start and end)")
     r.add_argument("--from-state", help="start from a settled state written by `granchaos settle`")
-    r.add_argument("--ensemble-seed", type=_seed, default=None,
+    r.add_argument("--ensemble-seed", type=nonneg_int, default=None,
                    help="recompute one run of an ensemble alone: the ensemble seed S")
-    r.add_argument("--index", type=_seed, default=None, help="... and the run index i")
+    r.add_argument("--index", type=nonneg_int, default=None, help="... and the run index i")
     r.add_argument("--kind", choices=("onset", "decay", "pair"), default="pair",
                    help="protocol of the ensemble run (with --ensemble-seed; default pair)")
     r.add_argument("--out", required=True, help="output HDF5 file")
@@ -248,7 +229,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     st = sub.add_parser("settle", help="fill and settle one drum; save the settled state")
     st.add_argument("--config", help="TOML file of SI overrides of Table 1 (default: Table 1)")
-    st.add_argument("--seed", type=_seed, default=0, help="run seed (SeedSequence entropy)")
+    st.add_argument("--seed", type=nonneg_int, default=0, help="run seed (SeedSequence entropy)")
     st.add_argument("--out", required=True, help="state file (HDF5) to write")
     st.add_argument("--force", action="store_true", help="overwrite an existing output")
     st.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -272,10 +253,10 @@ def build_parser() -> argparse.ArgumentParser:
     a.set_defaults(func=cmd_analyze)
 
     rp = sub.add_parser("reproduce", help="the paper at laptop size: pair ensemble + analysis")
-    rp.add_argument("--runs", type=_seed, default=REPRODUCE_RUNS,
+    rp.add_argument("--runs", type=nonneg_int, default=REPRODUCE_RUNS,
                     help=f"onset/decay pairs (default {REPRODUCE_RUNS}: about 10 min on 2 cores; "
                          "the paper averaged 70,000)")
-    rp.add_argument("--seed", type=_seed, default=0, help="ensemble seed (default 0)")
+    rp.add_argument("--seed", type=nonneg_int, default=0, help="ensemble seed (default 0)")
     rp.add_argument("--out", required=True, help="directory: ensemble.h5, figures, summary")
     rp.add_argument("--config", help="TOML file of SI overrides of Table 1 (default: Table 1)")
     rp.add_argument("--resume", action="store_true", help="continue an interrupted reproduce")

@@ -46,6 +46,7 @@ from typing import Callable
 import h5py
 import numpy as np
 
+from .argtypes import nonneg_float, nonneg_int, pos_int
 from .config import Config, load_config
 from .errors import GranchaosError
 from .protocols import KINDS, RunResult, run_protocol
@@ -994,33 +995,6 @@ def _stored_runs(out: Path) -> int:
 
 # ---------------------------------------------------------------------------------- the CLI
 
-def _nonneg_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
-    return value
-
-
-def _pos_int(text: str) -> int:
-    value = _nonneg_int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{text!r} must be >= 1")
-    return value
-
-
-def _nonneg_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not value >= 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
-    return value
-
-
 def cmd_ensemble(args) -> int:
     """Handler of ``granchaos ensemble``: 0 when complete, 130 when interrupted (resumable)."""
     config = load_config(args.config)
@@ -1045,8 +1019,8 @@ def add_ensemble_commands(subparsers) -> argparse.ArgumentParser:
                     "Fig. 2 snapshots (docs/ensemble-format.md).  Checkpointed atomically; "
                     "Ctrl-C stops cleanly and --resume continues.")
     e.add_argument("kind", choices=KINDS, help="protocol of every run")
-    e.add_argument("--runs", type=_pos_int, required=True, help="number of runs M (indices 0..M-1)")
-    e.add_argument("--seed", type=_nonneg_int, default=0, help="ensemble seed S (default 0)")
+    e.add_argument("--runs", type=pos_int, required=True, help="number of runs M (indices 0..M-1)")
+    e.add_argument("--seed", type=nonneg_int, default=0, help="ensemble seed S (default 0)")
     e.add_argument("--out", required=True, help="ensemble HDF5 file to write")
     e.add_argument("--config", help="TOML file of SI overrides of Table 1 (default: Table 1)")
     e.add_argument("--resume", action="store_true",
@@ -1054,14 +1028,14 @@ def add_ensemble_commands(subparsers) -> argparse.ArgumentParser:
     e.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="address of a running Dask scheduler (e.g. tcp://host:8786), or 'serial' to run "
                         "in this process; default: a LocalCluster with one worker per core")
-    e.add_argument("--workers", type=_pos_int, default=None,
+    e.add_argument("--workers", type=pos_int, default=None,
                    help="worker processes of the default LocalCluster (default: os.cpu_count())")
-    e.add_argument("--batch-size", type=_pos_int, default=None,
+    e.add_argument("--batch-size", type=pos_int, default=None,
                    help=f"runs per Dask task (default: ~{BATCHES_PER_THREAD} batches per worker, "
                         f"at most {MAX_BATCH})")
-    e.add_argument("--in-flight", type=_pos_int, default=2,
+    e.add_argument("--in-flight", type=pos_int, default=2,
                    help="batches submitted at a time per worker thread (default 2)")
-    e.add_argument("--checkpoint-every", type=_nonneg_float, default=None, metavar="SECONDS",
+    e.add_argument("--checkpoint-every", type=nonneg_float, default=None, metavar="SECONDS",
                    help="minimum seconds between checkpoints (default: adaptive, <= 1%% of the wall "
                         "time; 0 = after every batch)")
     e.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -50,6 +50,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
 
+from .argtypes import pos_float, pos_int
 from .config import read_toml
 from .errors import ConfigError, GranchaosError
 
@@ -706,9 +707,9 @@ def add_slurm_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--slurm", action="store_true",
                    help="submit Dask worker jobs with sbatch and run the ensemble on them")
     g.add_argument("--slurm-partition", metavar="NAME", help="partition (sbatch -p)")
-    g.add_argument("--slurm-jobs", type=_positive_int, metavar="N",
+    g.add_argument("--slurm-jobs", type=pos_int, metavar="N",
                    help="worker jobs to keep queued or running (default 2)")
-    g.add_argument("--slurm-cores", type=_positive_int, metavar="N",
+    g.add_argument("--slurm-cores", type=pos_int, metavar="N",
                    help="cores per job = single-threaded workers per job (default 1)")
     g.add_argument("--slurm-memory", metavar="SIZE", help="memory per job, e.g. 4GB "
                    "(default 1GB per core)")
@@ -720,32 +721,12 @@ def add_slurm_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--slurm-setup", action="append", metavar="LINE", dest="slurm_setup",
                    help="shell line run in each job before the worker, e.g. "
                         "'source ~/venv/bin/activate' (repeatable)")
-    g.add_argument("--slurm-timeout", type=_positive_number, metavar="SECONDS",
+    g.add_argument("--slurm-timeout", type=pos_float, metavar="SECONDS",
                    help="wait this long for the first worker to start (default 300)")
     g.add_argument("--slurm-interface", metavar="IFACE",
                    help="network interface of scheduler and workers, e.g. ib0")
     g.add_argument("--slurm-log-dir", metavar="DIR",
                    help="directory for the jobs' stdout/stderr (default ./granchaos-slurm-logs)")
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{text!r} must be >= 1")
-    return value
-
-
-def _positive_number(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be > 0")
-    return value
 
 
 def options_from_args(args: argparse.Namespace, config_path: str | Path | None = None
