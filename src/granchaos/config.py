@@ -45,6 +45,9 @@ class ModelParams:
     drum_diameter: float = 0.0  # m, circumscribed diameter; 0 = derived from n and d_w (Table 1)
     overlap_limit: float = 0.25  # 1, blow-up: overlap beyond this fraction of the smaller diameter
     settle_overlap_limit: float = 0.5  # 1, the same while the random fill falls (see docs/model.md)
+    friction: str = "viscous"  # tangential law: "viscous" (Eq. (1)) or "spring" (Cundall-Strack)
+    k_t: float = 100.6  # N/m, tangential spring constant ("spring"): 2/7 k_n (Silbert et al. 2001)
+    rotation: bool = False  # disks rotate (torque, angular velocity; I = m d^2/8)
 
 
 @dataclass(frozen=True)
@@ -119,7 +122,7 @@ FIELD_UNITS = {
               "height": "m", "density": "kg/m^3", "k_n": "N/m", "gamma_n": "kg/s",
               "gamma_t": "kg/s", "mu": "1", "period": "s", "sense": "", "dt": "s",
               "g": "m/s^2", "skin": "m", "drum_diameter": "m", "overlap_limit": "1",
-              "settle_overlap_limit": "1"},
+              "settle_overlap_limit": "1", "friction": "", "k_t": "N/m", "rotation": ""},
     "settle": {"speed": "m/s", "hold": "s", "max_time": "s", "fill_fraction_max": "1"},
     "protocol": {"equilibration_angle": "deg", "onset_duration": "s", "decay_rotating": "s",
                  "decay_total": "s", "decay_spinup": "s", "block": "s",
@@ -139,7 +142,11 @@ def _build_section(name: str, cls, values: dict[str, Any]):
 
 
 def _coerce(label: str, value: Any, kind: type):
-    if kind is bool or isinstance(value, bool):
+    if kind is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{label} = {value!r} must be true or false")
+        return value
+    if isinstance(value, bool):
         raise ConfigError(f"{label} = {value!r} is not a valid value")
     if kind is int:
         if isinstance(value, float) and value.is_integer():
@@ -242,6 +249,12 @@ def validate(cfg: Config) -> None:
         raise ConfigError(f"model.n_mobile = {m.n_mobile} must be at least 1")
     if m.n_wall < 3:
         raise ConfigError(f"model.n_wall = {m.n_wall}: a wall polygon needs at least 3 disks")
+    if m.friction not in ("viscous", "spring"):
+        raise ConfigError(f"model.friction = {m.friction!r} must be 'viscous' or 'spring'")
+    if not (isinstance(m.k_t, (int, float)) and math.isfinite(m.k_t) and m.k_t > 0):
+        raise ConfigError(f"model.k_t = {m.k_t!r} N/m must be positive")
+    if not isinstance(m.rotation, bool):
+        raise ConfigError(f"model.rotation = {m.rotation!r} must be true or false")
     if m.sense not in ("clockwise", "counterclockwise"):
         raise ConfigError(f"model.sense = {m.sense!r} must be 'clockwise' or 'counterclockwise'")
     if m.drum_diameter < 0 or not math.isfinite(m.drum_diameter):

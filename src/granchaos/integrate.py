@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import SimulationError
+from .kernels import frictional as _fr
 from .kernels import integrate as _k
 from .kernels.contact import accumulate_forces
 from .kernels.neighbors import build_pairs
@@ -31,9 +32,16 @@ class Tangent:
     dpos: np.ndarray
     dvel: np.ndarray
     dforce: np.ndarray
+    # Spring/rotation model only (None otherwise): dspin, dtorque (M,) perturbations of the
+    # angular velocities and stored torques; dhistory (P, 2) of the per-pair xi, rows aligned with
+    # the state's pair list (see granchaos.kernels.frictional).
+    dspin: np.ndarray | None = None
+    dtorque: np.ndarray | None = None
+    dhistory: np.ndarray | None = None
 
     def copy(self) -> "Tangent":
-        return Tangent(self.dpos.copy(), self.dvel.copy(), self.dforce.copy())
+        extra = [None if a is None else a.copy() for a in (self.dspin, self.dtorque, self.dhistory)]
+        return Tangent(self.dpos.copy(), self.dvel.copy(), self.dforce.copy(), *extra)
 
 
 @dataclass
@@ -66,6 +74,12 @@ class State:
     pos_at_build: np.ndarray | None = None
     ncontact: np.ndarray | None = None
     n_rebuilds: int = 0
+    # Spring/rotation model only (None for Eq. (1)): spin (M,) angular velocities
+    # [rad per sqrt(d_s/g)], torque (M,) stored z torques [m_s g d_s], history (P, 2) the per-pair
+    # tangential displacement xi [d_s], row k belonging to pairs[k].
+    spin: np.ndarray | None = None
+    torque: np.ndarray | None = None
+    history: np.ndarray | None = None
 
     @property
     def n_disks(self) -> int:
@@ -143,6 +157,9 @@ def packed_params(model: ReducedModel, overlap_limit: float = OVERLAP_LIMIT,
 
 def refresh_forces(state: State, model: ReducedModel) -> None:
     """Rebuild the pair list and recompute the stored contact forces from pos and vel."""
+    if model.frictional:
+        _refresh_frictional(state, model)
+        return
     state.pairs, state.npairs = build_pairs(state.pos, state.diam, state.is_wall, model.skin,
                                             np.zeros((8 * state.n_disks, 2), np.int64))
     state.pos_at_build = state.pos.copy()
@@ -153,9 +170,14 @@ def refresh_forces(state: State, model: ReducedModel) -> None:
 
 
 def zero_tangent(state: State) -> Tangent:
-    """A tangent vector of zeros shaped like the state."""
+    """A tangent vector of zeros shaped like the state (with dspin, dtorque, dhistory for the
+    spring/rotation model)."""
     shape = state.pos.shape
-    return Tangent(np.zeros(shape), np.zeros(shape), np.zeros(shape))
+    if state.history is None:
+        return Tangent(np.zeros(shape), np.zeros(shape), np.zeros(shape))
+    m = state.n_disks
+    return Tangent(np.zeros(shape), np.zeros(shape), np.zeros(shape), np.zeros(m), np.zeros(m),
+                   np.zeros_like(state.history))
 
 
 def advance(state: State, model: ReducedModel, nsteps: int, omega: float,
@@ -179,6 +201,10 @@ def advance(state: State, model: ReducedModel, nsteps: int, omega: float,
     out = StepRecord(np.empty(nsteps), np.empty(nsteps, np.int64), np.empty(nsteps),
                      np.empty(nsteps, np.int64), np.empty(nsteps))
     tangent_on = tangent is not None
+    if model.frictional:
+        status, done, bad, other = _run_frictional(state, model, nsteps, tangent, overlap_limit,
+                                                   renormalize, out)
+        return _finish(state, model, out, status, done, bad, other, overlap_limit)
     t = tangent if tangent_on else _DUMMY
     status, done, bad, other, state.pairs, state.npairs, rebuilds = _k.run_steps(
         state.pos, state.vel, state.force, t.dpos, t.dvel, t.dforce, state.diam, state.is_wall,
@@ -188,6 +214,12 @@ def advance(state: State, model: ReducedModel, nsteps: int, omega: float,
         state.pairs, state.npairs, state.pos_at_build, nsteps, tangent_on,
         out.speed, out.contacts, out.lam, out.rattlers, out.max_overlap, state.ncontact)
     state.n_rebuilds += rebuilds
+    return _finish(state, model, out, status, done, bad, other, overlap_limit)
+
+
+def _finish(state: State, model: ReducedModel, out: StepRecord, status: int, done: int, bad: int,
+            other: int, overlap_limit: float) -> StepRecord:
+    """Advance the clocks by the steps done; raise SimulationError on a blow-up."""
     state.segment_step += done
     state.step += done
     state.theta = state.segment_theta + state.omega * model.dt * state.segment_step
@@ -204,3 +236,82 @@ def advance(state: State, model: ReducedModel, nsteps: int, omega: float,
 
 
 _DUMMY = Tangent(np.zeros((1, 2)), np.zeros((1, 2)), np.zeros((1, 2)))
+
+
+# -- the spring/rotation model (granchaos.kernels.frictional); Eq. (1) never comes here ---------
+
+def frictional_params(model: ReducedModel, overlap_limit: float = OVERLAP_LIMIT,
+                      renormalize: bool = True) -> np.ndarray:
+    """:func:`packed_params` plus (k_t, spring flag, rotation flag) for the frictional kernels."""
+    prm = np.zeros(_fr.N_PARAMS)
+    prm[:_k.N_PARAMS] = packed_params(model, overlap_limit, renormalize)
+    prm[_fr.P_KT] = model.kt
+    prm[_fr.P_SPRING] = 1.0 if model.friction == "spring" else 0.0
+    prm[_fr.P_ROT] = 1.0 if model.rotation else 0.0
+    return prm
+
+
+def inverse_inertia(state: State) -> np.ndarray:
+    """1/I (M,) of uniform disks, I = m d^2/8 [m_s d_s^2]; 0 for walls."""
+    return 8.0 * state.inv_mass / state.diam ** 2
+
+
+def _ensure_frictional(state: State) -> None:
+    m = state.n_disks
+    if state.spin is None:
+        state.spin = np.zeros(m)
+    if state.torque is None:
+        state.torque = np.zeros(m)
+    rows = state.pairs.shape[0]
+    if state.history is None:
+        state.history = np.zeros((rows, 2))
+    elif state.history.shape[0] < rows:
+        grown = np.zeros((rows, 2))
+        grown[: state.history.shape[0]] = state.history
+        state.history = grown
+
+
+def _refresh_frictional(state: State, model: ReducedModel) -> None:
+    """Setup force call of the frictional model (as LAMMPS's setup: xi not advanced).
+
+    A fresh pair list drops any stored history (only new states have none to lose)."""
+    state.pairs, state.npairs = build_pairs(state.pos, state.diam, state.is_wall, model.skin,
+                                            np.zeros((8 * state.n_disks, 2), np.int64))
+    state.pos_at_build = state.pos.copy()
+    state.ncontact = np.zeros(state.n_disks, np.int64)
+    state.history = None
+    _ensure_frictional(state)
+    if model.rotation:
+        state.spin[state.n_mobile:] = state.omega
+    prm = frictional_params(model)
+    _fr.accumulate_frictional(state.pos, state.vel, state.spin, _DUMMY.dpos, _DUMMY.dvel,
+                              np.zeros(1), state.diam, state.pairs, state.npairs, state.history,
+                              np.zeros((1, 2)), prm, state.force, state.torque, np.zeros((1, 2)),
+                              np.zeros(1), state.ncontact, np.zeros(3, np.int64), False, False)
+
+
+def _run_frictional(state: State, model: ReducedModel, nsteps: int, tangent: Tangent | None,
+                    overlap_limit: float, renormalize: bool, out: StepRecord):
+    _ensure_frictional(state)
+    tangent_on = tangent is not None
+    if tangent_on:
+        if tangent.dhistory is None or tangent.dhistory.shape != state.history.shape:
+            raise ValueError("the tangent does not match the state's contact list (make it with "
+                             "zero_tangent or random_perturbation of this state)")
+        t = tangent
+    else:
+        t = Tangent(_DUMMY.dpos, _DUMMY.dvel, _DUMMY.dforce, np.zeros(1), np.zeros(1),
+                    np.zeros((1, 2)))
+    (status, done, bad, other, state.pairs, state.npairs, rebuilds, state.history,
+     dhist) = _fr.run_steps_frictional(
+        state.pos, state.vel, state.force, state.spin, state.torque, state.history,
+        t.dpos, t.dvel, t.dforce, t.dspin, t.dtorque, t.dhistory,
+        state.diam, state.is_wall, state.inv_mass, inverse_inertia(state), state.n_mobile,
+        state.wall_radius, state.wall_phase, state.center, state.segment_theta, state.omega,
+        state.segment_step, frictional_params(model, overlap_limit, renormalize),
+        state.pairs, state.npairs, state.pos_at_build, nsteps, tangent_on,
+        out.speed, out.contacts, out.lam, out.rattlers, out.max_overlap, state.ncontact)
+    if tangent_on:
+        tangent.dhistory = dhist
+    state.n_rebuilds += rebuilds
+    return status, done, bad, other

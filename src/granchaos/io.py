@@ -74,6 +74,13 @@ def write_state(group: h5py.Group, state, config_json: str) -> None:
     group.create_dataset("pairs", data=state.pairs[: state.npairs])
     group.create_dataset("pos_at_build", data=state.pos_at_build)
     group.create_dataset("ncontact", data=state.ncontact)
+    # Spring/rotation model only (additive: Eq. (1) states have none of these): spins, torques
+    # and the per-pair tangential displacement, rows aligned with "pairs".
+    if state.spin is not None:
+        group.create_dataset("spin", data=state.spin)
+        group.create_dataset("torque", data=state.torque)
+    if state.history is not None:
+        group.create_dataset("history", data=state.history[: state.npairs])
 
 
 def read_state(group: h5py.Group):
@@ -91,6 +98,12 @@ def read_state(group: h5py.Group):
     state.pairs[: state.npairs] = pairs
     state.pos_at_build = group["pos_at_build"][()]
     state.ncontact = group["ncontact"][()]
+    if "spin" in group:
+        state.spin = group["spin"][()]
+        state.torque = group["torque"][()]
+    if "history" in group:
+        state.history = np.zeros((state.pairs.shape[0], 2))
+        state.history[: state.npairs] = group["history"][()]
     return state
 
 

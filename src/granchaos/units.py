@@ -118,6 +118,14 @@ class ReducedModel:
     skin: float
     radius: float  # circumradius of the wall polygon
     omega: float  # signed angular velocity of the drum (negative = clockwise)
+    friction: str = "viscous"  # tangential law: "viscous" (Eq. (1)) or "spring" (with history)
+    kt: float = 0.0  # tangential spring constant k_t [m_s g / d_s] (used by "spring")
+    rotation: bool = False  # disks rotate (angular velocity and torque per disk)
+
+    @property
+    def frictional(self) -> bool:
+        """True when the model needs the spring/rotation engine (anything but plain Eq. (1))."""
+        return self.friction != "viscous" or self.rotation
 
     def steps(self, seconds: float) -> int:
         """Number of time steps [1] closest to a duration given in seconds."""
@@ -153,4 +161,7 @@ def reduce_model(model) -> ReducedModel:
         skin=model.skin / L,
         radius=circumradius(model) / L,
         omega=u.to_reduced(angular_velocity(model), "angular_velocity"),
+        friction=model.friction,
+        kt=u.to_reduced(model.k_t, "stiffness"),
+        rotation=bool(model.rotation),
     )

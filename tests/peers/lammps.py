@@ -46,6 +46,8 @@ LMP = os.environ.get("GRANCHAOS_LMP", "lmp")
 __all__ = [
     "lmp_available",
     "lammps_forces",
+    "lammps_frictional_run",
+    "pair_coeff_line_friction",
     "lammps_trajectory",
     "lammps_time_per_step",
     "lammps_timing",
@@ -99,7 +101,7 @@ def _prep(positions, velocities, diameters, masses, is_wall):
     return x, v, d, ms, w
 
 
-def _write_data(path, x, v, d, w, pad):
+def _write_data(path, x, v, d, w, pad, spin=None):
     m = x.shape[0]
     lo = x.min(axis=0) - pad
     hi = x.max(axis=0) + pad
@@ -121,14 +123,15 @@ def _write_data(path, x, v, d, w, pad):
         lines.append(f"{i + 1} {2 if w[i] else 1} {_f(d[i])} 1 {_f(x[i, 0])} {_f(x[i, 1])} 0")
     lines += ["", "Velocities", ""]
     # atom-ID vx vy vz wx wy wz
+    wz = np.zeros(m) if spin is None else np.asarray(spin, dtype=np.float64)
     for i in range(m):
-        lines.append(f"{i + 1} {_f(v[i, 0])} {_f(v[i, 1])} 0 0 0 0")
+        lines.append(f"{i + 1} {_f(v[i, 0])} {_f(v[i, 1])} 0 0 0 {_f(wz[i])}")
     lines.append("")
     with open(path, "w") as fh:
         fh.write("\n".join(lines))
 
 
-def _header(kn, gamma_n, gamma_t, mu, masses, skin):
+def _header(kn, gamma_n, gamma_t, mu, masses, skin, pair_line=None):
     lines = [
         "units lj",
         "dimension 2",
@@ -146,7 +149,7 @@ def _header(kn, gamma_n, gamma_t, mu, masses, skin):
         "group mobile type 1",
         "group walls type 2",
         "pair_style granular",
-        pair_coeff_line(kn, gamma_n, gamma_t, mu),
+        pair_line or pair_coeff_line(kn, gamma_n, gamma_t, mu),
         f"neighbor {_f(skin)} bin",
         "neigh_modify every 1 delay 0 check yes exclude type 2 2",
         "thermo 0",
@@ -470,3 +473,61 @@ def build_lammps_settled_drum(seed=0, nsteps=20000, params=None, n_mobile=736, n
     )
     cfg["positions"], cfg["velocities"] = x, v
     return cfg
+
+
+# --------------------------------------------------------------------------
+# static friction (linear_history) and rotation (fix nve/sphere disc)
+# --------------------------------------------------------------------------
+
+
+def pair_coeff_line_friction(kn, gamma_n, gamma_t, mu, friction="spring", kt=None) -> str:
+    """pair_coeff for granchaos's frictional models (kernels/frictional.py).
+
+    spring:  ``hooke KN GN tangential linear_history KT GT/GN MU damping velocity``
+    viscous: as :func:`pair_coeff_line` (``linear_nohistory``; with rotation the tangential
+    velocity includes spin).  LAMMPS's tangential damping is xgammat * gamma_n = gamma_t.
+    """
+    if friction == "viscous":
+        return pair_coeff_line(kn, gamma_n, gamma_t, mu)
+    if friction != "spring" or kt is None:
+        raise ValueError("friction must be 'viscous' or 'spring' (with kt)")
+    return (
+        f"pair_coeff * * hooke {_f(kn)} {_f(gamma_n)} "
+        f"tangential linear_history {_f(kt)} {_f(gamma_t / gamma_n)} {_f(mu)} damping velocity"
+    )
+
+
+def lammps_frictional_run(positions, velocities, spins, diameters, masses, is_wall, kn, gamma_n,
+                          gamma_t, mu, kt, friction, rotation, dt, nsteps, g, center, omega,
+                          skin):
+    """Run ``nsteps`` of the frictional model; return dict of x, v (M, 2), spin, torque (M,),
+    f (M, 2) (the last contact force; plus m g if g != 0) after the run.
+
+    Mobile disks: ``fix nve/sphere disc`` (I = m r^2 / 2) when ``rotation`` else ``fix nve``.
+    Walls: ``fix move variable`` (x and v only) as in :func:`lammps_trajectory`; their angular
+    velocity is set in the data file (``spins``; granchaos: omega of the drum when rotation is on)
+    and nothing changes it afterwards.  History starts at zero; the setup force call of the run
+    does not advance it (update->setupflag), exactly as granchaos's refresh_forces.
+    """
+    x, v, d, ms, w = _prep(positions, velocities, diameters, masses, is_wall)
+    m = x.shape[0]
+    v = _rigid_wall_velocities(x, v, w, center, omega)
+    spin = np.zeros(m) if spins is None else np.asarray(spins, dtype=np.float64)
+    with _Workdir() as wd:
+        _write_data(os.path.join(wd, "data.lmp"), x, v, d, w, pad=5.0 + 2 * d.max(), spin=spin)
+        lines = _header(kn, gamma_n, gamma_t, mu, ms, skin=skin,
+                        pair_line=pair_coeff_line_friction(kn, gamma_n, gamma_t, mu, friction, kt))
+        lines += _dynamics_lines(dt, g, skin, center, omega, bool(w.any()), bool((~w).any()))
+        if rotation:
+            lines = [ln.replace("fix integ mobile nve", "fix integ mobile nve/sphere disc")
+                     for ln in lines]
+        lines += [
+            f"run {int(nsteps)}",
+            "write_dump all custom final.dump id x y vx vy omegaz fx fy tqz "
+            'modify sort id format float "%.17g"',
+        ]
+        _run_lmp(wd, lines)
+        out = _read_dump(os.path.join(wd, "final.dump"), m,
+                         ["x", "y", "vx", "vy", "omegaz", "fx", "fy", "tqz"])
+    return {"x": out[:, 0:2].copy(), "v": out[:, 2:4].copy(), "spin": out[:, 4].copy(),
+            "f": out[:, 5:7].copy(), "torque": out[:, 7].copy()}

@@ -1,0 +1,411 @@
+"""Static friction (tangential spring with history) and disk rotation, with their exact tangent map.
+
+Compiled with Numba; reduced units throughout (lengths d_s, masses m_s, times sqrt(d_s/g)).  This
+is LAMMPS's ``pair_style granular`` with ``hooke ... damping velocity`` and ``tangential
+linear_history`` (spring) or ``tangential linear_nohistory`` (viscous), term for term and in the
+same order of floating-point operations (29 Sep 2021, ``src/GRANULAR/pair_granular.cpp``), written
+for two dimensions (all z components are exactly zero there).  For pair (i, j), i < j:
+
+    r = |r_i - r_j|, n = (r_i - r_j)/r, touching iff r^2 < (R_i + R_j)^2   (R = d/2)
+    v = v_i - v_j,  v_n = v.n,  v_t = v - v_n n
+    w = R_i omega_i + R_j omega_j,  v_tr = v_t + w (n_y, -n_x)   (relative velocity at the contact)
+    delta = R_i + R_j - r,  F_n = k_n delta - gamma_n v_n,  F_c = mu |F_n|       (Coulomb limit)
+
+Spring (``linear_history``), xi the pair's stored tangential displacement (zero at first touch):
+
+    1. rotate into the current tangent line (only when |xi.n| k_t > 1e-10 F_c, as LAMMPS):
+       xi <- (xi - (xi.n) n) |xi| / |xi - (xi.n) n|      (projection that keeps |xi|)
+    2. xi <- xi + v_tr dt                                  (skipped in a setup force call)
+    3. f_t = -k_t xi - gamma_t v_tr
+    4. slip, if |f_t| > F_c:  xi <- -(F_c f_t/|f_t| + gamma_t v_tr)/k_t,  f_t <- f_t F_c/|f_t|
+       (if |xi| = 0 there, f_t <- 0: LAMMPS's rule, reachable only in a setup call)
+
+Viscous (``linear_nohistory``): f_t = -min(F_c, gamma_t |v_tr|) v_tr/|v_tr| (0 if v_tr = 0); with
+omega = 0 this is Eq. (1) of the paper.
+
+Force on i: F_n n + f_t (on j the opposite).  Torque (z) on i and on j alike:
+-(R - delta/2) (n x f_t)_z with R = R_i resp. R_j (the lever arm to the mid-overlap point, as
+LAMMPS's ``dist_to_contact``).  Breaking a contact erases xi.
+
+Tangent map.  The directional derivative of every line above along (dr, dv, domega, dxi) is computed
+next to it (d n = (dr - (n.dr) n)/r, d|F_n| = sign(F_n) dF_n, ...), in the branch the state takes
+(stick, slip; projection or not).  New contacts start with dxi = 0 and opening contacts drop theirs;
+see docs/friction.md for why this is the derivative of the discrete map.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .history import grown, remap_history
+from .integrate import (P_DT, P_G, P_GN, P_GT, P_KN, P_MU, P_OVERLAP, P_RENORM, P_SKIN,
+                        STATUS_NAN, STATUS_OK, STATUS_OVERLAP, first_bad_disk, growth_rate,
+                        place_walls_rotated)
+from .neighbors import build_pairs, needs_rebuild
+
+# Packed parameters beyond kernels.integrate's first nine.
+P_KT, P_SPRING, P_ROT = 9, 10, 11
+N_PARAMS = 12
+
+STICK = 1  # spring within the Coulomb limit (or the viscous branch of linear_nohistory)
+SLIP = 2  # at the Coulomb limit
+
+FRAME_EPSILON = 1e-10  # LAMMPS's EPSILON in the history-rotation test
+
+
+@njit(cache=True, inline="always")
+def pair_contact(rx, ry, vx, vy, wsum, radi, radj, hx, hy,
+                 drx, dry, dvx, dvy, dwsum, dhx, dhy,
+                 kn, gn, gt, mu, kt, dt, spring, update, jvp):
+    """Force, torques and history of one pair, and (jvp) their derivative along a direction.
+
+    rx, ry = r_i - r_j; vx, vy = v_i - v_j; wsum = R_i omega_i + R_j omega_j; radi, radj radii;
+    (hx, hy) the pair's stored xi (ignored unless spring).  (drx, dry, dvx, dvy, dwsum, dhx, dhy)
+    the direction (ignored unless jvp).  update: advance xi with v_tr dt (False in a setup call).
+
+    Returns (branch, fx, fy, tq_i, tq_j, hx', hy', dfx, dfy, dtq_i, dtq_j, dhx', dhy', delta):
+    force on i (on j: minus it), z torques on i and j, new xi, their derivatives, overlap
+    delta = R_i + R_j - r.  branch 0 = not touching (everything zero, xi erased), STICK or SLIP.
+    """
+    radsum = radi + radj
+    rsq = rx * rx + ry * ry
+    if rsq >= radsum * radsum:
+        return 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, radsum - math.sqrt(rsq)
+    r = math.sqrt(rsq)
+    rinv = 1.0 / r
+    nx = rx * rinv
+    ny = ry * rinv
+    vnnr = vx * nx + vy * ny
+    vt1 = vx - nx * vnnr
+    vt2 = vy - ny * vnnr
+    delta = radsum - r
+    fntot = kn * delta + (-gn * vnnr)
+    fscrit = mu * abs(fntot)
+    vtr1 = vt1 + ny * wsum
+    vtr2 = vt2 - nx * wsum
+    # derivatives of the geometry and of the normal force
+    dnx = dny = d_vtr1 = d_vtr2 = d_fntot = d_fscrit = d_len = 0.0
+    if jvp:
+        d_len = drx * nx + dry * ny
+        dnx = (drx - d_len * nx) * rinv
+        dny = (dry - d_len * ny) * rinv
+        d_vnnr = dvx * nx + dvy * ny + vx * dnx + vy * dny
+        d_vt1 = dvx - dnx * vnnr - nx * d_vnnr
+        d_vt2 = dvy - dny * vnnr - ny * d_vnnr
+        d_vtr1 = d_vt1 + dny * wsum + ny * dwsum
+        d_vtr2 = d_vt2 - dnx * wsum - nx * dwsum
+        d_fntot = -kn * d_len - gn * d_vnnr
+        d_fscrit = mu * d_fntot if fntot > 0.0 else -mu * d_fntot
+    branch = STICK
+    dfs1 = dfs2 = 0.0
+    if spring:
+        if update:
+            rsht = hx * nx + hy * ny
+            if abs(rsht) * kt > FRAME_EPSILON * fscrit:
+                shrmag = math.sqrt(hx * hx + hy * hy)
+                px = hx - rsht * nx
+                py = hy - rsht * ny
+                prjmag = math.sqrt(px * px + py * py)
+                scalefac = shrmag / prjmag if prjmag > 0.0 else 0.0
+                if jvp:
+                    d_rsht = dhx * nx + dhy * ny + hx * dnx + hy * dny
+                    d_shr = (hx * dhx + hy * dhy) / shrmag
+                    dpx = dhx - d_rsht * nx - rsht * dnx
+                    dpy = dhy - d_rsht * ny - rsht * dny
+                    d_sc = 0.0
+                    if prjmag > 0.0:
+                        d_prj = (px * dpx + py * dpy) / prjmag
+                        d_sc = d_shr / prjmag - shrmag * d_prj / (prjmag * prjmag)
+                    dhx = dpx * scalefac + px * d_sc
+                    dhy = dpy * scalefac + py * d_sc
+                hx = px * scalefac
+                hy = py * scalefac
+            hx += vtr1 * dt
+            hy += vtr2 * dt
+            dhx += d_vtr1 * dt
+            dhy += d_vtr2 * dt
+        fs1 = -gt * vtr1 - kt * hx
+        fs2 = -gt * vtr2 - kt * hy
+        dfs1 = -gt * d_vtr1 - kt * dhx
+        dfs2 = -gt * d_vtr2 - kt * dhy
+        fs = math.sqrt(fs1 * fs1 + fs2 * fs2)
+        if fs > fscrit:
+            branch = SLIP
+            shrmag = math.sqrt(hx * hx + hy * hy)
+            if shrmag != 0.0:
+                if jvp:
+                    ux = fs1 / fs
+                    uy = fs2 / fs
+                    d_fs = ux * dfs1 + uy * dfs2
+                    dux = (dfs1 - ux * d_fs) / fs
+                    duy = (dfs2 - uy * d_fs) / fs
+                    dhx = -(d_fscrit * ux + fscrit * dux + gt * d_vtr1) / kt
+                    dhy = -(d_fscrit * uy + fscrit * duy + gt * d_vtr2) / kt
+                    ratio_d = d_fscrit / fs - fscrit * d_fs / (fs * fs)
+                    dfs1 = dfs1 * (fscrit / fs) + fs1 * ratio_d
+                    dfs2 = dfs2 * (fscrit / fs) + fs2 * ratio_d
+                hx = -1.0 / kt * (fscrit * fs1 / fs + gt * vtr1)
+                hy = -1.0 / kt * (fscrit * fs2 / fs + gt * vtr2)
+                fs1 *= fscrit / fs
+                fs2 *= fscrit / fs
+            else:
+                fs1 = fs2 = dfs1 = dfs2 = 0.0
+    else:
+        hx = hy = dhx = dhy = 0.0
+        vrel = math.sqrt(vtr1 * vtr1 + vtr2 * vtr2)
+        fsv = gt * vrel
+        if vrel != 0.0:
+            ft = (fscrit if fscrit < fsv else fsv) / vrel
+        else:
+            ft = 0.0
+        fs1 = -ft * vtr1
+        fs2 = -ft * vtr2
+        if fscrit < fsv:
+            branch = SLIP
+            if jvp:
+                d_vrel = (vtr1 * d_vtr1 + vtr2 * d_vtr2) / vrel
+                d_ft = d_fscrit / vrel - fscrit * d_vrel / (vrel * vrel)
+                dfs1 = -d_ft * vtr1 - ft * d_vtr1
+                dfs2 = -d_ft * vtr2 - ft * d_vtr2
+        elif jvp:
+            dfs1 = -gt * d_vtr1
+            dfs2 = -gt * d_vtr2
+    fx = nx * fntot + fs1
+    fy = ny * fntot + fs2
+    tor3 = nx * fs2 - ny * fs1
+    arm_i = radi - 0.5 * delta
+    arm_j = radj - 0.5 * delta
+    tq_i = -(arm_i * tor3)
+    tq_j = -(arm_j * tor3)
+    dfx = dfy = dtq_i = dtq_j = 0.0
+    if jvp:
+        dfx = dnx * fntot + nx * d_fntot + dfs1
+        dfy = dny * fntot + ny * d_fntot + dfs2
+        d_tor3 = dnx * fs2 + nx * dfs2 - dny * fs1 - ny * dfs1
+        d_arm = 0.5 * d_len  # d(R - delta/2) = (n.dr)/2
+        dtq_i = -(d_arm * tor3 + arm_i * d_tor3)
+        dtq_j = -(d_arm * tor3 + arm_j * d_tor3)
+    return branch, fx, fy, tq_i, tq_j, hx, hy, dfx, dfy, dtq_i, dtq_j, dhx, dhy, delta
+
+
+@njit(cache=True)
+def accumulate_frictional(pos, vel, omg, dpos, dvel, domg, diam, pairs, npairs, hist, dhist, prm,
+                          force, torque, dforce, dtorque, ncontact, branch_count, update,
+                          tangent_on):
+    """Sum the pair law over the pair list: force (M, 2), torque (M,), per-disk contact counts.
+
+    hist (P, 2) is the per-pair xi, updated in place (advanced when update, rescaled at slip,
+    erased for open pairs); with tangent_on also dforce (M, 2), dtorque (M,) along
+    (dpos, dvel, domg, dhist) and dhist updated in place.  omg (M,) angular velocities (zero
+    without rotation).  branch_count (3,) receives the pairs open, stick, slip.  Output arrays are
+    overwritten.  Returns (largest overlap / min(d_i, d_j), its i, its j, number of contacts).
+    """
+    force[:, :] = 0.0
+    torque[:] = 0.0
+    if tangent_on:
+        dforce[:, :] = 0.0
+        dtorque[:] = 0.0
+    ncontact[:] = 0
+    branch_count[:] = 0
+    kn = prm[P_KN]
+    gn = prm[P_GN]
+    gt = prm[P_GT]
+    mu = prm[P_MU]
+    kt = prm[P_KT]
+    dt = prm[P_DT]
+    spring = prm[P_SPRING] != 0.0
+    worst = 0.0
+    wi = -1
+    wj = -1
+    contacts = 0
+    for k in range(npairs):
+        i = pairs[k, 0]
+        j = pairs[k, 1]
+        radi = 0.5 * diam[i]
+        radj = 0.5 * diam[j]
+        if tangent_on:
+            drx = dpos[i, 0] - dpos[j, 0]
+            dry = dpos[i, 1] - dpos[j, 1]
+            dvx = dvel[i, 0] - dvel[j, 0]
+            dvy = dvel[i, 1] - dvel[j, 1]
+            dws = radi * domg[i] + radj * domg[j]
+            dhx = dhist[k, 0]
+            dhy = dhist[k, 1]
+        else:
+            drx = dry = dvx = dvy = dws = dhx = dhy = 0.0
+        (branch, fx, fy, tqi, tqj, hx, hy, dfx, dfy, dtqi, dtqj, dhx, dhy,
+         delta) = pair_contact(
+            pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1],
+            vel[i, 0] - vel[j, 0], vel[i, 1] - vel[j, 1],
+            radi * omg[i] + radj * omg[j], radi, radj, hist[k, 0], hist[k, 1],
+            drx, dry, dvx, dvy, dws, dhx, dhy, kn, gn, gt, mu, kt, dt, spring, update,
+            tangent_on)
+        hist[k, 0] = hx
+        hist[k, 1] = hy
+        branch_count[branch] += 1
+        if tangent_on:
+            dhist[k, 0] = dhx
+            dhist[k, 1] = dhy
+        if branch == 0:
+            continue
+        force[i, 0] += fx
+        force[i, 1] += fy
+        force[j, 0] -= fx
+        force[j, 1] -= fy
+        torque[i] += tqi
+        torque[j] += tqj
+        if tangent_on:
+            dforce[i, 0] += dfx
+            dforce[i, 1] += dfy
+            dforce[j, 0] -= dfx
+            dforce[j, 1] -= dfy
+            dtorque[i] += dtqi
+            dtorque[j] += dtqj
+        ncontact[i] += 1
+        ncontact[j] += 1
+        contacts += 1
+        overlap = delta / min(diam[i], diam[j])
+        if overlap > worst:
+            worst = overlap
+            wi = i
+            wj = j
+    return worst, wi, wj, contacts
+
+
+@njit(cache=True)
+def run_steps_frictional(pos, vel, force, omg, torque, hist,
+                         dpos, dvel, dforce, domg, dtorque, dhist,
+                         diam, is_wall, inv_mass, inv_inertia, n_mobile,
+                         wall_radius, wall_phase, center, theta_start, omega, segment_step, prm,
+                         pairs, npairs, pos_at_build, nsteps, tangent_on,
+                         out_speed, out_contacts, out_lambda, out_rattlers, out_overlap,
+                         ncontact):
+    """As :func:`granchaos.kernels.integrate.run_steps`, for the spring and/or rotation model.
+
+    Extra state: omg, torque (M,) angular velocity [rad per sqrt(d_s/g)] and z torque [m_s g d_s]
+    (used when prm[P_ROT]); hist (P, 2) per-pair xi [d_s]; tangent extras domg, dtorque (M,),
+    dhist (P, 2).  inv_inertia (M,) = 1/I = 8/(m d^2) for mobile disks (uniform disks), 0 for
+    walls.  With rotation the walls spin with the drum (omg = omega), as parts of one rigid body.
+
+    One step: v += (dt/2) F/m - (dt/2) g e_y; omega += (dt/2) T/I; r += dt v; walls placed;
+    list rebuilt if needed (history moved by pair key); F, T (and xi) from the new state;
+    v += (dt/2) F/m - (dt/2) g e_y; omega += (dt/2) T/I.  The tangent follows the same map.
+
+    lambda uses |du|^2 = sum over non-rattler mobile disks of |dr|^2 + |dv|^2 + (d/2)^2 domega^2
+    (rotation on; the last term is the perturbation of the rim speed); dxi and the stored dF, dT
+    do not enter the norm but are renormalised with the whole vector.
+
+    Returns (status, steps_done, bad_disk, other_disk, pairs, npairs, n_rebuilds, hist, dhist).
+    """
+    dt = prm[P_DT]
+    g = prm[P_G]
+    skin = prm[P_SKIN]
+    rotation = prm[P_ROT] != 0.0
+    renormalize = prm[P_RENORM] != 0.0
+    half = 0.5 * dt
+    m = pos.shape[0]
+    before = np.zeros(n_mobile)
+    branch_count = np.zeros(3, dtype=np.int64)
+    n_rebuilds = 0
+    cos_phase = np.cos(wall_phase)
+    sin_phase = np.sin(wall_phase)
+    if rotation:
+        for i in range(n_mobile, m):
+            omg[i] = omega
+    for k in range(nsteps):
+        for i in range(n_mobile):
+            w = half * inv_mass[i]
+            vel[i, 0] += w * force[i, 0]
+            vel[i, 1] += w * force[i, 1] - half * g
+            pos[i, 0] += dt * vel[i, 0]
+            pos[i, 1] += dt * vel[i, 1]
+            if rotation:
+                omg[i] += half * inv_inertia[i] * torque[i]
+            if tangent_on:
+                sq = dpos[i, 0] ** 2 + dpos[i, 1] ** 2 + dvel[i, 0] ** 2 + dvel[i, 1] ** 2
+                if rotation:
+                    sq += (0.5 * diam[i] * domg[i]) ** 2
+                before[i] = sq
+                dvel[i, 0] += w * dforce[i, 0]
+                dvel[i, 1] += w * dforce[i, 1]
+                dpos[i, 0] += dt * dvel[i, 0]
+                dpos[i, 1] += dt * dvel[i, 1]
+                if rotation:
+                    domg[i] += half * inv_inertia[i] * dtorque[i]
+        theta = theta_start + omega * dt * (segment_step + k + 1)
+        place_walls_rotated(pos, vel, n_mobile, wall_radius, cos_phase, sin_phase, center, theta,
+                            omega)
+        if needs_rebuild(pos, pos_at_build, skin):
+            old_n = npairs
+            old_pairs = pairs[:old_n].copy()
+            old_hist = hist[:old_n].copy()
+            old_dhist = dhist[:old_n].copy() if tangent_on else np.zeros((0, 2))
+            pairs, npairs = build_pairs(pos, diam, is_wall, skin, pairs)
+            hist = grown(hist, pairs.shape[0])
+            remap_history(old_pairs, old_n, old_hist, pairs, npairs, hist, m)
+            if tangent_on:
+                dhist = grown(dhist, pairs.shape[0])
+                remap_history(old_pairs, old_n, old_dhist, pairs, npairs, dhist, m)
+            pos_at_build[:, :] = pos
+            n_rebuilds += 1
+        worst, wi, wj, contacts = accumulate_frictional(
+            pos, vel, omg, dpos, dvel, domg, diam, pairs, npairs, hist, dhist, prm, force, torque,
+            dforce, dtorque, ncontact, branch_count, True, tangent_on)
+        v2 = 0.0
+        rattlers = 0
+        num = 0.0
+        den = 0.0
+        total = 0.0
+        for i in range(n_mobile):
+            w = half * inv_mass[i]
+            vel[i, 0] += w * force[i, 0]
+            vel[i, 1] += w * force[i, 1] - half * g
+            if rotation:
+                omg[i] += half * inv_inertia[i] * torque[i]
+            v2 += vel[i, 0] ** 2 + vel[i, 1] ** 2
+            if ncontact[i] <= 1:
+                rattlers += 1
+            if tangent_on:
+                dvel[i, 0] += w * dforce[i, 0]
+                dvel[i, 1] += w * dforce[i, 1]
+                sq = dpos[i, 0] ** 2 + dpos[i, 1] ** 2 + dvel[i, 0] ** 2 + dvel[i, 1] ** 2
+                if rotation:
+                    domg[i] += half * inv_inertia[i] * dtorque[i]
+                    sq += (0.5 * diam[i] * domg[i]) ** 2
+                total += sq
+                if ncontact[i] > 1:
+                    num += sq
+                    den += before[i]
+        out_speed[k] = math.sqrt(v2)
+        out_contacts[k] = contacts
+        out_rattlers[k] = rattlers
+        out_overlap[k] = worst
+        out_lambda[k] = growth_rate(num, den, dt) if tangent_on else math.nan
+        if tangent_on and renormalize and total > 0.0:
+            scale_all(dpos, dvel, dforce, domg, dtorque, dhist, npairs, n_mobile,
+                      1.0 / math.sqrt(total))
+        if not math.isfinite(v2):
+            return (STATUS_NAN, k, first_bad_disk(pos, vel, n_mobile), -1, pairs, npairs,
+                    n_rebuilds, hist, dhist)
+        if worst > prm[P_OVERLAP]:
+            return STATUS_OVERLAP, k, wi, wj, pairs, npairs, n_rebuilds, hist, dhist
+    return STATUS_OK, nsteps, -1, -1, pairs, npairs, n_rebuilds, hist, dhist
+
+
+@njit(cache=True)
+def scale_all(dpos, dvel, dforce, domg, dtorque, dhist, npairs, n_mobile, scale):
+    """Multiply the whole tangent vector (mobile rows, all pairs' dxi) by scale."""
+    for i in range(n_mobile):
+        dpos[i, 0] *= scale
+        dpos[i, 1] *= scale
+        dvel[i, 0] *= scale
+        dvel[i, 1] *= scale
+        dforce[i, 0] *= scale
+        dforce[i, 1] *= scale
+        domg[i] *= scale
+        dtorque[i] *= scale
+    for k in range(npairs):
+        dhist[k, 0] *= scale
+        dhist[k, 1] *= scale

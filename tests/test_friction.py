@@ -1,0 +1,166 @@
+"""Static friction (tangential spring with history) and disk rotation (issue 12).
+
+Reduced units throughout.  LAMMPS peer: ``pair_style granular`` ``hooke ... tangential
+linear_history ... damping velocity`` (``linear_nohistory`` for viscous friction with spin),
+``fix nve/sphere disc`` when disks rotate (tests/peers/lammps.py).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+import reference as ref
+from conftest import D_W, free_model, needs_lmp, random_dense, table1_model
+from granchaos import Config
+from granchaos.config import ModelParams
+from granchaos.errors import ConfigError
+from granchaos.integrate import State, advance, inverse_inertia, refresh_forces, zero_tangent
+from granchaos.kernels import frictional as fr
+from granchaos.kernels.history import remap_history
+from granchaos.units import reduce_model
+from peers import lammps as lmp
+
+MODELS = [("spring", False), ("spring", True), ("viscous", True)]
+IDS = ["spring", "spring+rotation", "viscous+rotation"]
+
+
+def frictional_model(friction, rotation, gravity=0.0, base=None):
+    """Table 1 in reduced units with k_t = 2/7 k_n and the given options (no walls, no g)."""
+    base = base or free_model()
+    return dataclasses.replace(base, friction=friction, rotation=rotation, kt=2.0 / 7.0 * base.kn,
+                               gravity=gravity)
+
+
+def state_from_arrays(x, v, d, w, center=(0.0, 0.0), spin=None, model=None, omega=0.0):
+    """A State holding arbitrary disks, walls moved to the last rows (at rest, or turning about
+    center at omega), setup forces computed.  Returns (state, order), order[k] the input index of
+    row k."""
+    w = np.asarray(w, bool)
+    order = np.concatenate([np.nonzero(~w)[0], np.nonzero(w)[0]])
+    x, v, d, w = x[order], v[order], d[order], w[order]
+    n = int((~w).sum())
+    c = np.asarray(center, float)
+    rel = x[n:] - c
+    inv_mass = np.zeros(len(d))
+    inv_mass[:n] = 1.0 / d[:n] ** 2
+    st = State(pos=x.copy(), vel=v.copy(), force=np.zeros_like(x), diam=d.copy(),
+               inv_mass=inv_mass, is_wall=w.astype(np.uint8), n_mobile=n,
+               wall_radius=np.hypot(rel[:, 0], rel[:, 1]),
+               wall_phase=np.arctan2(rel[:, 1], rel[:, 0]), center=c.copy(), omega=omega)
+    if spin is not None:
+        st.spin = np.asarray(spin, float)[order].copy()
+    refresh_forces(st, model)
+    return st, order
+
+
+def slip_stick_counts(st, model):
+    """(stick, slip) contacts of the last force call, from the stored state: slip pairs hold
+    |k_t xi + gamma_t v_tr| = mu |F_n| (the rescaled history), stick pairs less."""
+    half = 0.5 * model.dt
+    v = st.vel - half * st.inv_mass[:, None] * st.force
+    v[:, 1] += half * model.gravity * (st.inv_mass > 0)
+    w = st.spin - half * inverse_inertia(st) * st.torque if model.rotation else st.spin
+    stick = slip = 0
+    for k in range(st.npairs):
+        i, j = st.pairs[k]
+        r = st.pos[i] - st.pos[j]
+        dist = math.hypot(*r)
+        radsum = 0.5 * (st.diam[i] + st.diam[j])
+        if dist >= radsum:
+            continue
+        n = r / dist
+        vr = v[i] - v[j]
+        vt = vr - n * (vr @ n)
+        ws = 0.5 * st.diam[i] * w[i] + 0.5 * st.diam[j] * w[j]
+        vtr = vt + ws * np.array([n[1], -n[0]])
+        fn = model.kn * (radsum - dist) - model.gamma_n * (vr @ n)
+        cap = model.mu * abs(fn)
+        if model.friction == "spring":
+            ft = np.hypot(*(model.kt * st.history[k] + model.gamma_t * vtr))
+        else:
+            ft = model.gamma_t * np.hypot(*vtr)
+        if ft >= cap * (1 - 1e-9):
+            slip += 1
+        else:
+            stick += 1
+    return stick, slip
+
+
+# ---------------------------------------------------------------------------------------------
+# LAMMPS: forces and torques with history; 1000-step trajectories
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.mark.lammps
+@needs_lmp
+@pytest.mark.parametrize("friction,rotation", MODELS, ids=IDS)
+@pytest.mark.parametrize("nsteps", [1, 30])
+def test_lammps_forces_with_history(friction, rotation, nsteps):
+    """Dense random disks (deep overlaps, speeds 0.1..10, walls at rest), no gravity: after
+    nsteps steps (history built, rotated and rescaled) forces and torques agree with LAMMPS to
+    1e-12 of max |F| (torques of max |T|)."""
+    model = frictional_model(friction, rotation)
+    x, v, d, w = random_dense(0)
+    v[w] = 0.0  # walls at rest (they are placed, with zero velocity, every step)
+    rng = np.random.default_rng(5)
+    spin = np.where(w, 0.0, rng.normal(0.0, 3.0, len(d))) if rotation else None
+    st, order = state_from_arrays(x, v, d, w, spin=spin, model=model)
+    advance(st, model, nsteps, 0.0, overlap_limit=10.0)
+    stick, slip = slip_stick_counts(st, model)
+    assert stick >= 10 and slip >= 10, (stick, slip)
+    out = lmp.lammps_frictional_run(x, v, spin, d, d**2, w, model.kn, model.gamma_n, model.gamma_t,
+                                    model.mu, model.kt, friction, rotation, model.dt, nsteps, 0.0,
+                                    (0.0, 0.0), 0.0, model.skin)
+    f_l = out["f"][order]
+    t_l = out["torque"][order]
+    assert np.abs(st.force - f_l).max() <= 1e-12 * np.abs(f_l).max()
+    assert np.abs(st.torque - t_l).max() <= 1e-12 * np.abs(t_l).max()
+    assert np.abs(st.pos - out["x"][order]).max() <= 1e-12
+    if rotation:
+        assert np.abs(st.spin - out["spin"][order]).max() <= 1e-12 * np.abs(out["spin"]).max()
+
+
+def small_drum(seed, n_wall=30, n_mobile=25, spread=0.5):
+    rng = np.random.default_rng(seed)
+    center = np.array([0.3, -0.2])
+    xw, R = ref.drum_walls(n_wall, D_W, center=center)
+    xm = ref.hex_pile(n_mobile, 1.05, R - 0.5 * D_W - 0.55, rng=rng, center=center, jitter=0.03)
+    dm = ref.bidisperse_diameters(n_mobile, rng=rng)
+    x = np.concatenate([xm, xw])
+    d = np.concatenate([dm, np.full(n_wall, D_W)])
+    w = np.concatenate([np.zeros(n_mobile, bool), np.ones(n_wall, bool)])
+    v = np.zeros_like(x)
+    v[:n_mobile] = rng.normal(0.0, spread, size=(n_mobile, 2))
+    return x, v, d, w, center
+
+
+@pytest.mark.lammps
+@needs_lmp
+@pytest.mark.parametrize("friction,rotation", MODELS, ids=IDS)
+def test_lammps_trajectory_1000_steps(friction, rotation):
+    """A small turning drum with gravity: after 1000 steps positions agree with LAMMPS to 1e-9,
+    velocities (and spins) to 1e-9 of their largest value."""
+    omega = 0.4
+    model = frictional_model(friction, rotation, gravity=1.0)
+    x, v, d, w, c = small_drum(0)
+    spin = np.where(w, omega, 0.0) if rotation else None
+    v = lmp._rigid_wall_velocities(x, v, w, c, omega)
+    st, order = state_from_arrays(x, v, d, w, center=c, spin=spin, model=model, omega=omega)
+    n = 1000
+    advance(st, model, n, omega)
+    assert st.n_rebuilds >= 3
+    assert np.abs(st.history).max() > 0 if friction == "spring" else True
+    out = lmp.lammps_frictional_run(x, v, spin, d, d**2, w, model.kn, model.gamma_n,
+                                    model.gamma_t, model.mu, model.kt, friction, rotation,
+                                    model.dt, n, 1.0, c, omega, model.skin)
+    mob = ~w[order]
+    assert np.abs(st.pos[mob] - x[order][mob]).max() > 0.05  # they moved
+    assert np.abs(st.pos - out["x"][order]).max() <= 1e-9
+    assert np.abs(st.vel - out["v"][order]).max() <= 1e-9 * np.abs(out["v"]).max()
+    if rotation:
+        s_l = out["spin"][order]
+        np.testing.assert_array_equal(s_l[~mob], omega)  # walls spin with the drum
+        assert np.abs(st.spin - s_l).max() <= 1e-9 * np.abs(s_l).max()
