@@ -164,3 +164,165 @@ def test_lammps_trajectory_1000_steps(friction, rotation):
         s_l = out["spin"][order]
         np.testing.assert_array_equal(s_l[~mob], omega)  # walls spin with the drum
         assert np.abs(st.spin - s_l).max() <= 1e-9 * np.abs(s_l).max()
+
+
+# ---------------------------------------------------------------------------------------------
+# tangent map: pair JVP and step JVP against central differences; a small perturbation
+# ---------------------------------------------------------------------------------------------
+#
+# Step sizes as in tests/test_tangent.py: h = 1e-6 for one pair (O(1) inputs: truncation ~h^2,
+# rounding ~1e-16/h = 1e-10), eps = 1e-7 for the step map (positions ~5, forces ~1e3 here).
+
+PAIR_ARGS = dict(kn=565.97, gn=8.7308, gt=6.8927, mu=0.44, kt=161.7, dt=1.14e-3)
+
+
+def _pair(inp, dirn, spring=True, update=True, jvp=True):
+    p = PAIR_ARGS
+    return fr.pair_contact(*inp[:4], inp[4], 0.5, 0.55, inp[5], inp[6], *dirn,
+                           p["kn"], p["gn"], p["gt"], p["mu"], p["kt"], p["dt"], spring, update,
+                           jvp)
+
+
+@pytest.mark.parametrize("case", ["stick", "slip", "viscous-stick", "viscous-slip", "setup"])
+def test_pair_jvp_matches_central_differences(case):
+    """d(force, torques, new xi) of one contact along a random direction of (r, v, w, xi)."""
+    rng = np.random.default_rng(["stick", "slip", "viscous-stick", "viscous-slip",
+                                 "setup"].index(case))
+    spring = not case.startswith("viscous")
+    update = case != "setup"
+    h = 1e-6
+    for _ in range(20):
+        # r_ij ~ 0.97 (overlap 0.08), xi roughly tangential with a small normal part
+        ang = rng.uniform(0, 2 * np.pi)
+        n = np.array([math.cos(ang), math.sin(ang)])
+        t = np.array([-n[1], n[0]])
+        r = 0.97 * n
+        vt_scale = {"stick": 0.05, "slip": 8.0, "viscous-stick": 0.2, "viscous-slip": 8.0,
+                    "setup": 0.05}[case]
+        v = rng.normal(0, 0.3) * n + rng.normal(0, vt_scale) * t
+        xi = rng.normal(0, 0.05 if case in ("stick", "setup") else 0.2) * t + 1e-3 * n
+        inp = np.array([*r, *v, rng.normal(0, 0.5), *xi])
+        dirn = rng.normal(size=7)
+        out = _pair(inp, dirn, spring, update)
+        branch = out[0]
+        want = 1 if case in ("stick", "viscous-stick", "setup") else 2
+        if branch != want:
+            continue
+        plus = _pair(inp + h * dirn, dirn, spring, update, False)
+        minus = _pair(inp - h * dirn, dirn, spring, update, False)
+        assert plus[0] == minus[0] == branch
+        vals = [1, 2, 3, 4, 5, 6]  # fx, fy, tq_i, tq_j, xi_x, xi_y
+        fd = np.array([(plus[k] - minus[k]) / (2 * h) for k in vals])
+        jvp = np.array([out[k + 6] for k in vals])
+        assert np.abs(fd - jvp).max() <= 1e-6 * max(1.0, np.abs(jvp).max()), (case, fd, jvp)
+        return
+    pytest.fail(f"no {case} contact drawn")
+
+
+def _perturbed(st, tan, h):
+    s = st.copy()
+    s.pos[: s.n_mobile] += h * tan.dpos[: s.n_mobile]
+    s.vel[: s.n_mobile] += h * tan.dvel[: s.n_mobile]
+    s.force[: s.n_mobile] += h * tan.dforce[: s.n_mobile]
+    s.spin[: s.n_mobile] += h * tan.dspin[: s.n_mobile]
+    s.torque[: s.n_mobile] += h * tan.dtorque[: s.n_mobile]
+    s.history += h * tan.dhistory
+    return s
+
+
+def _flat(st, n):
+    """The map's state as one vector: mobile r, v, F, omega, T and every pair's xi."""
+    return np.concatenate([st.pos[:n].ravel(), st.vel[:n].ravel(), st.force[:n].ravel(),
+                           st.spin[:n], st.torque[:n], st.history[: st.npairs].ravel()])
+
+
+def _flat_tangent(t, n, npairs):
+    return np.concatenate([t.dpos[:n].ravel(), t.dvel[:n].ravel(), t.dforce[:n].ravel(),
+                           t.dspin[:n], t.dtorque[:n], t.dhistory[:npairs].ravel()])
+
+
+def _random_tangent(st, rng, rotation):
+    tan = zero_tangent(st)
+    n = st.n_mobile
+    tan.dpos[:n] = rng.normal(size=(n, 2))
+    tan.dvel[:n] = rng.normal(size=(n, 2))
+    tan.dforce[:n] = 10 * rng.normal(size=(n, 2))
+    if rotation:
+        tan.dspin[:n] = rng.normal(size=n)
+        tan.dtorque[:n] = rng.normal(size=n)
+    touching = np.any(st.history[: st.npairs] != 0, axis=1)
+    tan.dhistory[: st.npairs][touching] = 1e-2 * rng.normal(size=(int(touching.sum()), 2))
+    return tan
+
+
+@pytest.mark.parametrize("friction,rotation", MODELS, ids=IDS)
+@pytest.mark.parametrize("nsteps", [1, 10])
+def test_step_jvp_matches_central_differences(friction, rotation, nsteps):
+    """The engine's tangent (renormalisation off) of nsteps steps = central difference of the
+    nsteps-step map, to 1e-6 of its norm, from a dense state where stick and slip contacts both
+    carry history (and spin)."""
+    model = frictional_model(friction, rotation)
+    x, v, d, w = random_dense(1)
+    v[w] = 0.0
+    rng = np.random.default_rng(7)
+    spin = np.where(w, 0.0, rng.normal(0.0, 3.0, len(d))) if rotation else None
+    st, _ = state_from_arrays(x, v, d, w, spin=spin, model=model)
+    advance(st, model, 30, 0.0, overlap_limit=10.0)
+    stick, slip = slip_stick_counts(st, model)
+    assert stick >= 10 and slip >= 10, (stick, slip)
+    tan = _random_tangent(st, rng, rotation)
+    eps = 1e-7
+    outs = []
+    for h in (eps, -eps):
+        s = _perturbed(st, tan, h)
+        advance(s, model, nsteps, 0.0, overlap_limit=10.0)
+        outs.append(s)
+    s0 = st.copy()
+    t0 = tan.copy()
+    advance(s0, model, nsteps, 0.0, t0, overlap_limit=10.0, renormalize=False)
+    assert all(np.array_equal(o.pairs[: o.npairs], s0.pairs[: s0.npairs]) for o in outs)
+    n = st.n_mobile
+    fd = (_flat(outs[0], n) - _flat(outs[1], n)) / (2 * eps)
+    jvp = _flat_tangent(t0, n, s0.npairs)
+    assert np.linalg.norm(fd - jvp) <= 1e-6 * np.linalg.norm(jvp)
+
+
+def turning_drum(friction, rotation, seed=0, steps=3000):
+    """The small drum of the trajectory test with gravity, after `steps` steps at omega = 0.4."""
+    omega = 0.4
+    model = frictional_model(friction, rotation, gravity=1.0)
+    x, v, d, w, c = small_drum(seed)
+    spin = np.where(w, omega, 0.0) if rotation else None
+    v = lmp._rigid_wall_velocities(x, v, w, c, omega)
+    st, _ = state_from_arrays(x, v, d, w, center=c, spin=spin, model=model, omega=omega)
+    advance(st, model, steps, omega)
+    return st, model, omega
+
+
+@pytest.mark.parametrize("friction,rotation", MODELS, ids=IDS)
+def test_small_perturbation_follows_tangent_1000_steps(friction, rotation):
+    """A perturbation of size eps of the real dynamics (gravity, turning walls, contacts forming
+    and breaking, list rebuilds) stays equal to eps times the tangent over 1000 steps.
+
+    The remainder is rounding, not nonlinearity: it grows as eps shrinks (measured: 5e-7..3e-6 at
+    eps = 1e-6, 5e-5..6e-4 at 1e-8, 1e-3..1e-2 at 1e-9), i.e. ~ulp(state) times the growth of
+    the dynamics (|J| ~ 8e3 here) divided by eps.  Hence 2e-5 at 1e-6 and 2e-3 at 1e-8."""
+    st, model, omega = turning_drum(friction, rotation)
+    rng = np.random.default_rng(3)
+    tan = _random_tangent(st, rng, rotation)
+    scale = np.linalg.norm(_flat_tangent(tan, st.n_mobile, st.npairs))
+    base = st.copy()
+    t0 = tan.copy()
+    rebuilds = base.n_rebuilds
+    advance(base, model, 1000, omega, t0, renormalize=False)
+    assert base.n_rebuilds > rebuilds
+    n = st.n_mobile
+    jvp = _flat_tangent(t0, n, base.npairs)
+    assert np.linalg.norm(jvp) > 10 * scale  # the dynamics amplify perturbations
+    for size, tol in ((1e-6, 2e-5), (1e-8, 2e-3)):
+        eps = size / scale
+        pert = _perturbed(st, tan, eps)
+        advance(pert, model, 1000, omega)
+        assert np.array_equal(pert.pairs[: pert.npairs], base.pairs[: base.npairs])
+        diff = (_flat(pert, n) - _flat(base, n)) / eps
+        assert np.linalg.norm(diff - jvp) <= tol * np.linalg.norm(jvp), size
