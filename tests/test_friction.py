@@ -326,3 +326,185 @@ def test_small_perturbation_follows_tangent_1000_steps(friction, rotation):
         assert np.array_equal(pert.pairs[: pert.npairs], base.pairs[: base.npairs])
         diff = (_flat(pert, n) - _flat(base, n)) / eps
         assert np.linalg.norm(diff - jvp) <= tol * np.linalg.norm(jvp), size
+
+
+# ---------------------------------------------------------------------------------------------
+# a disk on an incline: static friction holds below tan(theta) = mu; closed-form accelerations
+# ---------------------------------------------------------------------------------------------
+
+D_BIG = 2e6  # the incline: one fixed wall disk so large that a run bends the path by < 1e-5 rad
+
+
+def incline(theta, friction="spring", rotation=False):
+    """A small disk (d = m = 1) resting at its equilibrium overlap on the top of a fixed wall disk
+    of diameter D_BIG, where the surface is inclined by theta; gravity g = 1 along -y."""
+    model = frictional_model(friction, rotation, gravity=1.0)
+    delta0 = math.cos(theta) / model.kn
+    dist = 0.5 * (D_BIG + 1.0) - delta0
+    x = np.array([[dist * math.sin(theta), dist * math.cos(theta)], [0.0, 0.0]])
+    st, _ = state_from_arrays(x, np.zeros((2, 2)), np.array([1.0, D_BIG]),
+                              np.array([False, True]), model=model)
+    return st, model
+
+
+def _downhill(st, theta):
+    return np.array([math.cos(theta), -math.sin(theta)])
+
+
+def test_incline_sticks_below_friction_angle():
+    """Non-rotating: tan(theta) = 0.8 mu holds, the spring stretched to k_t xi = m g sin(theta).
+    (A rotating disk rolls instead: see the rolling tests below.)"""
+    theta = math.atan(0.8 * 0.44)
+    st, model = incline(theta)
+    advance(st, model, 20000, 0.0)
+    assert abs(st.vel[0] @ _downhill(st, theta)) < 1e-8
+    xi = np.hypot(*st.history[0])
+    assert model.kt * xi == pytest.approx(math.sin(theta), rel=1e-6)
+    assert np.hypot(*(st.pos[0] - incline(theta)[0].pos[0])) < 2 * xi  # it crept by ~xi only
+
+
+def _acceleration(st, model, theta, steps=4000, skip=1000):
+    """Downhill acceleration from a least-squares line through the downhill velocity (after
+    `skip` steps of transient) and the state at the end."""
+    advance(st, model, skip, 0.0)
+    v = np.empty(steps)
+    w = np.empty(steps)
+    for k in range(steps):  # one step per call: the velocity after every step
+        advance(st, model, 1, 0.0)
+        v[k] = st.vel[0] @ _downhill(st, theta)
+        w[k] = st.spin[0]
+    t = model.dt * np.arange(steps)
+    return np.polyfit(t, v, 1)[0], np.polyfit(t, w, 1)[0]
+
+
+@pytest.mark.parametrize("ratio", [1.2, 2.0])
+def test_incline_slides_above_friction_angle(ratio):
+    """Non-rotating, tan(theta) = ratio mu: Coulomb sliding, a = g (sin(theta) - mu cos(theta))."""
+    theta = math.atan(ratio * 0.44)
+    st, model = incline(theta)
+    a, _ = _acceleration(st, model, theta)
+    assert a == pytest.approx(math.sin(theta) - 0.44 * math.cos(theta), rel=1e-4)
+
+
+def test_incline_rolls_without_slipping_below_three_mu():
+    """Rotating uniform disk (I = m d^2/8), tan(theta) = 2 mu < 3 mu: static friction makes it
+    roll, a = (2/3) g sin(theta), angular acceleration -a/R (clockwise going right-down)."""
+    theta = math.atan(2.0 * 0.44)
+    st, model = incline(theta, rotation=True)
+    a, alpha = _acceleration(st, model, theta)
+    assert a == pytest.approx(2.0 / 3.0 * math.sin(theta), rel=1e-3)
+    assert alpha == pytest.approx(-a / 0.5, rel=1e-3)
+
+
+def test_incline_rolls_and_slides_above_three_mu():
+    """Rotating disk, tan(theta) = 4 mu > 3 mu: sliding, a = g (sin - mu cos), and the friction
+    torque mu m g cos(theta) R spins it up at alpha = -2 mu g cos(theta)/R (I = m R^2/2)."""
+    theta = math.atan(4.0 * 0.44)
+    st, model = incline(theta, rotation=True)
+    a, alpha = _acceleration(st, model, theta)
+    assert a == pytest.approx(math.sin(theta) - 0.44 * math.cos(theta), rel=1e-4)
+    # lever arm R - delta/2 (LAMMPS's dist_to_contact): a relative 1e-3 correction at this overlap
+    delta = math.cos(theta) / model.kn
+    assert alpha == pytest.approx(-0.44 * math.cos(theta) * (0.5 - 0.5 * delta) / 0.125, rel=1e-4)
+
+
+# ---------------------------------------------------------------------------------------------
+# history across list rebuilds and restarts; config; protocols
+# ---------------------------------------------------------------------------------------------
+
+
+def test_remap_history_moves_rows_by_pair_key():
+    rng = np.random.default_rng(0)
+    m = 50
+    old = np.array(sorted({(int(i), int(j)) for i, j in rng.integers(0, m, (300, 2)) if i < j}))
+    hist = rng.normal(size=(len(old), 2))
+    keep = rng.random(len(old)) < 0.7
+    fresh = np.array([(i, j) for i in range(m) for j in range(i + 1, m)
+                      if (i, j) not in set(map(tuple, old))][:40])
+    new = np.concatenate([old[keep], fresh])
+    perm = rng.permutation(len(new))
+    new = new[perm]
+    out = np.full((len(new) + 5, 2), np.nan)
+    remap_history(old, len(old), hist, new, len(new), out, m)
+    lookup = {tuple(p): h for p, h in zip(old, hist)}
+    for k, p in enumerate(new):
+        want = lookup.get(tuple(p), np.zeros(2))
+        np.testing.assert_array_equal(out[k], want)
+    assert np.isnan(out[len(new):]).all()  # rows past the list untouched
+
+
+@pytest.mark.parametrize("friction,rotation", MODELS[:2], ids=IDS[:2])
+def test_history_survives_list_rebuilds(friction, rotation):
+    """The same 1000 steps with skins 0.2 and 0.01 (about 8 times more rebuilds, other pair
+    orders) agree to rounding: history is carried by pair, not by list index.  Losing it at a
+    rebuild would change forces by k_t xi ~ 1e-1 at once."""
+    st, model, omega = turning_drum(friction, rotation)
+    other = st.copy()
+    fine = dataclasses.replace(model, skin=0.01)
+    r0 = st.n_rebuilds
+    advance(st, model, 1000, omega)
+    advance(other, fine, 1000, omega)
+    assert other.n_rebuilds - r0 > 5 * (st.n_rebuilds - r0) > 0
+    assert np.abs(st.history).max() > 1e-3
+    assert np.abs(st.pos - other.pos).max() <= 1e-11
+    assert np.abs(st.vel - other.vel).max() <= 1e-10
+
+
+def small_config(**model):
+    base = dict(n_mobile=40, n_wall=30, period=9.0)
+    base.update(model)
+    return Config.from_dict({
+        "model": base,
+        "settle": {"hold": 0.2},
+        "protocol": {"equilibration_angle": 1.0, "onset_duration": 0.05, "decay_rotating": 0.03,
+                     "decay_total": 0.06, "block": 0.01}})
+
+
+@pytest.mark.parametrize("friction,rotation", MODELS, ids=IDS)
+def test_restart_continues_bit_for_bit(friction, rotation, tmp_path):
+    """Run, save the state (history, spins, torques as additive datasets), load, run on: the
+    same arrays bit for bit as one uninterrupted run (a list rebuild happens after the load)."""
+    from granchaos import Simulation
+    from granchaos.io import load_state, save_state
+    sim = Simulation.from_seed(small_config(friction=friction, rotation=rotation), 4)
+    sim.run(steps=3000, rotating=False)
+    sim.run(steps=200, rotating=True)
+    path = tmp_path / "s.h5"
+    save_state(path, sim)
+    again = load_state(path)
+    r0 = sim.state.n_rebuilds
+    sim.run(steps=1500, rotating=True)
+    again.run(steps=1500, rotating=True)
+    assert sim.state.n_rebuilds > r0
+    for name in ("pos", "vel", "force", "spin", "torque"):
+        np.testing.assert_array_equal(getattr(sim.state, name), getattr(again.state, name))
+    n = sim.state.npairs
+    np.testing.assert_array_equal(sim.state.history[:n], again.state.history[:n])
+    if friction == "spring":
+        assert np.abs(sim.state.history).max() > 0
+
+
+def test_config_fields_and_errors():
+    cfg = small_config(friction="spring", rotation=True, k_t=50.0)
+    assert Config.from_json(cfg.to_json()) == cfg
+    m = reduce_model(cfg.model)
+    assert m.kt == pytest.approx(50.0 / 352.1 * m.kn, rel=1e-12) and m.rotation and m.frictional
+    assert not reduce_model(Config().model).frictional
+    assert Config().model.k_t == pytest.approx(2.0 / 7.0 * Config().model.k_n, rel=1e-12)
+    for bad, msg in [({"friction": "coulomb"}, "model.friction"), ({"k_t": -1.0}, "model.k_t"),
+                     ({"k_t": 0.0}, "model.k_t"), ({"rotation": 1}, "model.rotation"),
+                     ({"rotation": "yes"}, "model.rotation")]:
+        with pytest.raises(ConfigError, match=msg) as exc:
+            Config.from_dict({"model": bad})
+        assert "\n" not in str(exc.value)
+
+
+@pytest.mark.parametrize("friction,rotation", MODELS, ids=IDS)
+def test_protocol_pair_runs_with_friction(friction, rotation):
+    """settle -> onset -> stop -> decay runs unchanged; lambda(t) is recorded and finite."""
+    from granchaos.protocols import run_protocol
+    res = run_protocol("pair", small_config(friction=friction, rotation=rotation), 2)
+    for name in ("onset", "decay"):
+        lam = res.records[name].lam
+        assert len(lam) > 0 and np.isfinite(lam).mean() > 0.9
+    assert res.settle_time > 0
