@@ -327,8 +327,16 @@ def lammps_timing(
     omega,
     skin,
     warmup=None,
+    *,
+    pair_line=None,
+    rotation=False,
+    spins=None,
 ):
     """Single-core LAMMPS timing (after a warm-up run of ``warmup`` steps).
+
+    ``pair_line`` replaces the Eq. (1) pair_coeff (e.g. :func:`pair_coeff_line_friction`);
+    ``rotation`` integrates mobile disks with ``fix nve/sphere disc``; ``spins`` (M,) initial
+    angular velocities (walls: the drum's).
 
     Returns a dict: ``per_step`` (s/step, from the 'Loop time' line) and
     ``sections`` ({'Pair': s/step, 'Neigh': ..., 'Modify': ...}, from the MPI
@@ -339,9 +347,12 @@ def lammps_timing(
     v = _rigid_wall_velocities(x, v, w, center, omega)
     warmup = max(100, int(nsteps) // 5) if warmup is None else int(warmup)
     with _Workdir() as wd:
-        _write_data(os.path.join(wd, "data.lmp"), x, v, d, w, pad=5.0 + 2 * d.max())
-        lines = _header(kn, gamma_n, gamma_t, mu, ms, skin=skin)
+        _write_data(os.path.join(wd, "data.lmp"), x, v, d, w, pad=5.0 + 2 * d.max(), spin=spins)
+        lines = _header(kn, gamma_n, gamma_t, mu, ms, skin=skin, pair_line=pair_line)
         lines += _dynamics_lines(dt, g, skin, center, omega, bool(w.any()), bool((~w).any()))
+        if rotation:
+            lines = [ln.replace("fix integ mobile nve", "fix integ mobile nve/sphere disc")
+                     for ln in lines]
         lines += [f"run {warmup}", f"run {int(nsteps)}"]
         log = _run_lmp(wd, lines)
     loops = list(_LOOP_RE.finditer(log))
