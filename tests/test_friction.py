@@ -123,7 +123,10 @@ def test_lammps_forces_with_history(friction, rotation, nsteps):
         assert np.abs(st.spin - out["spin"][order]).max() <= 1e-12 * np.abs(out["spin"]).max()
 
 
-def small_drum(seed, n_wall=30, n_mobile=25, spread=0.5):
+def small_drum(seed, n_wall=30, n_mobile=60, spread=0.2):
+    """30 wall disks, 60 mobile disks packed (slightly overlapping) at the bottom, random
+    velocities: the pile bursts, falls back and flows in the turning drum, with tens of stick and
+    slip contacts at every step."""
     rng = np.random.default_rng(seed)
     center = np.array([0.3, -0.2])
     xw, R = ref.drum_walls(n_wall, D_W, center=center)
@@ -150,9 +153,14 @@ def test_lammps_trajectory_1000_steps(friction, rotation):
     v = lmp._rigid_wall_velocities(x, v, w, c, omega)
     st, order = state_from_arrays(x, v, d, w, center=c, spin=spin, model=model, omega=omega)
     n = 1000
-    advance(st, model, n, omega)
+    counts = []
+    for _ in range(10):
+        advance(st, model, n // 10, omega)
+        counts.append(slip_stick_counts(st, model))
+    assert min(c[0] for c in counts) >= 10 and min(c[1] for c in counts) >= 3, counts
     assert st.n_rebuilds >= 3
-    assert np.abs(st.history).max() > 0 if friction == "spring" else True
+    if friction == "spring":
+        assert np.abs(st.history).max() > 1e-3
     out = lmp.lammps_frictional_run(x, v, spin, d, d**2, w, model.kn, model.gamma_n,
                                     model.gamma_t, model.mu, model.kt, friction, rotation,
                                     model.dt, n, 1.0, c, omega, model.skin)
@@ -304,9 +312,9 @@ def test_small_perturbation_follows_tangent_1000_steps(friction, rotation):
     """A perturbation of size eps of the real dynamics (gravity, turning walls, contacts forming
     and breaking, list rebuilds) stays equal to eps times the tangent over 1000 steps.
 
-    The remainder is rounding, not nonlinearity: it grows as eps shrinks (measured: 5e-7..3e-6 at
-    eps = 1e-6, 5e-5..6e-4 at 1e-8, 1e-3..1e-2 at 1e-9), i.e. ~ulp(state) times the growth of
-    the dynamics (|J| ~ 8e3 here) divided by eps.  Hence 2e-5 at 1e-6 and 2e-3 at 1e-8."""
+    The remainder is rounding, not nonlinearity: it grows as eps shrinks (measured: 1e-6..3e-6 at
+    eps = 1e-6, 6e-5..3e-4 at 1e-8, ~1e-3..1e-2 at 1e-9), i.e. ~ulp(state) times the growth of
+    the dynamics (|J| ~ 5e3..1.4e4 here) divided by eps.  Hence 2e-5 at 1e-6 and 2e-3 at 1e-8."""
     st, model, omega = turning_drum(friction, rotation)
     rng = np.random.default_rng(3)
     tan = _random_tangent(st, rng, rotation)
