@@ -516,3 +516,21 @@ def test_protocol_pair_runs_with_friction(friction, rotation):
         lam = res.records[name].lam
         assert len(lam) > 0 and np.isfinite(lam).mean() > 0.9
     assert res.settle_time > 0
+
+
+def test_default_model_takes_the_eq1_path(monkeypatch):
+    """friction = "viscous", rotation = false never enters the frictional kernels and keeps no
+    spin, torque or history (its results are those of kernels/integrate.run_steps, bit for bit)."""
+    import granchaos.integrate as gi
+    from granchaos import Simulation
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("the Eq. (1) model entered the frictional engine")
+
+    monkeypatch.setattr(gi._fr, "run_steps_frictional", refuse)
+    monkeypatch.setattr(gi._fr, "accumulate_frictional", refuse)
+    sim = Simulation.from_seed(small_config(), 3)
+    sim.init_perturbation()
+    sim.run(steps=200, rotating=True)
+    assert sim.state.spin is None and sim.state.torque is None and sim.state.history is None
+    assert sim.tangent.dhistory is None
