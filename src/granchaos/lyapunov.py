@@ -8,6 +8,9 @@ advanced by the exact Jacobian of the engine's velocity-Verlet step (see
 Metric.  Norms |du| are taken in reduced units, positions in d_s and velocities in sqrt(g d_s):
 |du|^2 = sum_i |dr_i|^2 + |dv_i|^2.  Local (finite-time) exponents depend on this choice of metric;
 the global exponent (the long-time limit) does not.  The local exponent is reported in 1/s.
+With ``model.rotation`` the tangent also carries d omega_i and the metric adds (d_i/2)^2 d omega_i^2
+(the rim-speed perturbation); with ``model.friction = "spring"`` it carries d xi per contact,
+which is renormalised with the vector but not part of the norm (docs/friction.md).
 
 Growth rate (Section II.3): lambda(t) = (1/dt) ln(|du(t)| / |du(t - dt)|), both norms restricted to
 the mobile disks that are not rattlers at step t (a rattler has 0 or 1 contacts, wall contacts
