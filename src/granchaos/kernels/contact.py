@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit
 
 VISCOUS = 1
@@ -91,85 +92,109 @@ def pair_force_jvp(rx, ry, vx, vy, drx, dry, dvx, dvy, contact_distance, kn, gam
     return fx, fy, dfx, dfy, delta, branch
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def accumulate_forces(pos, vel, diam, pairs, npairs, kn, gamma_n, gamma_t, mu, force, ncontact):
     """Sum Eq. (1) over the pair list into force (M, 2) and per-disk contact counts ncontact (M,).
 
     Each pair is computed once and applied to both disks (Newton's third law).  Arrays are
     overwritten.  Returns (largest overlap -delta/min(d_i, d_j), its disk i, its disk j, number of
-    contacts).
+    contacts).  See :func:`_flat` for the indexing.
     """
-    force[:, :] = 0.0
+    p, v, f, pr = _flat(pos), _flat(vel), _flat(force), _flat(pairs)
+    f[:] = 0.0
     ncontact[:] = 0
     worst = 0.0
     wi = -1
     wj = -1
     contacts = 0
     for k in range(npairs):
-        i = pairs[k, 0]
-        j = pairs[k, 1]
+        i = np.uint64(pr[2 * k])
+        j = np.uint64(pr[2 * k + 1])
+        xi = 2 * i
+        xj = 2 * j
         fx, fy, delta, branch = pair_force(
-            pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1],
-            vel[i, 0] - vel[j, 0], vel[i, 1] - vel[j, 1],
+            p[xi] - p[xj], p[xi + 1] - p[xj + 1], v[xi] - v[xj], v[xi + 1] - v[xj + 1],
             0.5 * (diam[i] + diam[j]), kn, gamma_n, gamma_t, mu)
         if branch == 0:
             continue
-        force[i, 0] += fx
-        force[i, 1] += fy
-        force[j, 0] -= fx
-        force[j, 1] -= fy
+        f[xi] += fx
+        f[xi + 1] += fy
+        f[xj] -= fx
+        f[xj + 1] -= fy
         ncontact[i] += 1
         ncontact[j] += 1
         contacts += 1
         overlap = -delta / min(diam[i], diam[j])
         if overlap > worst:
             worst = overlap
-            wi = i
-            wj = j
+            wi = np.int64(i)
+            wj = np.int64(j)
     return worst, wi, wj, contacts
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def accumulate_forces_jvp(pos, vel, dpos, dvel, diam, pairs, npairs, kn, gamma_n, gamma_t, mu,
                           force, dforce, ncontact, branch_count):
     """As :func:`accumulate_forces`, plus the tangent force dforce (M, 2) along (dpos, dvel).
 
     branch_count (3,) receives the number of pairs out of contact, viscous and Coulomb.
     """
-    force[:, :] = 0.0
-    dforce[:, :] = 0.0
+    p, v, dp, dv, pr = _flat(pos), _flat(vel), _flat(dpos), _flat(dvel), _flat(pairs)
+    f, df = _flat(force), _flat(dforce)
+    f[:] = 0.0
+    df[:] = 0.0
     ncontact[:] = 0
-    branch_count[:] = 0
+    n_open = 0
+    n_viscous = 0
+    n_coulomb = 0
     worst = 0.0
     wi = -1
     wj = -1
     contacts = 0
     for k in range(npairs):
-        i = pairs[k, 0]
-        j = pairs[k, 1]
+        i = np.uint64(pr[2 * k])
+        j = np.uint64(pr[2 * k + 1])
+        xi = 2 * i
+        xj = 2 * j
         fx, fy, dfx, dfy, delta, branch = pair_force_jvp(
-            pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1],
-            vel[i, 0] - vel[j, 0], vel[i, 1] - vel[j, 1],
-            dpos[i, 0] - dpos[j, 0], dpos[i, 1] - dpos[j, 1],
-            dvel[i, 0] - dvel[j, 0], dvel[i, 1] - dvel[j, 1],
+            p[xi] - p[xj], p[xi + 1] - p[xj + 1], v[xi] - v[xj], v[xi + 1] - v[xj + 1],
+            dp[xi] - dp[xj], dp[xi + 1] - dp[xj + 1], dv[xi] - dv[xj], dv[xi + 1] - dv[xj + 1],
             0.5 * (diam[i] + diam[j]), kn, gamma_n, gamma_t, mu)
-        branch_count[branch] += 1
         if branch == 0:
+            n_open += 1
             continue
-        force[i, 0] += fx
-        force[i, 1] += fy
-        force[j, 0] -= fx
-        force[j, 1] -= fy
-        dforce[i, 0] += dfx
-        dforce[i, 1] += dfy
-        dforce[j, 0] -= dfx
-        dforce[j, 1] -= dfy
+        if branch == VISCOUS:
+            n_viscous += 1
+        else:
+            n_coulomb += 1
+        f[xi] += fx
+        f[xi + 1] += fy
+        f[xj] -= fx
+        f[xj + 1] -= fy
+        df[xi] += dfx
+        df[xi + 1] += dfy
+        df[xj] -= dfx
+        df[xj + 1] -= dfy
         ncontact[i] += 1
         ncontact[j] += 1
         contacts += 1
         overlap = -delta / min(diam[i], diam[j])
         if overlap > worst:
             worst = overlap
-            wi = i
-            wj = j
+            wi = np.int64(i)
+            wj = np.int64(j)
+    branch_count[0] = n_open
+    branch_count[1] = n_viscous
+    branch_count[2] = n_coulomb
     return worst, wi, wj, contacts
+
+
+@njit(cache=True, inline="always")
+def _flat(a):
+    """A C-contiguous (M, 2) array as a flat (2M,) view.
+
+    The pair loops index flat views with unsigned indices: Numba then emits neither the
+    negative-index wrap-around nor the stride arithmetic of 2-D indexing (about 10 % of the
+    loop).  The arithmetic is unchanged, so results are bitwise those of 2-D indexing.
+    """
+    return a.reshape(a.size)
