@@ -27,7 +27,7 @@ import numpy as np
 from numba import njit
 
 from .contact import accumulate_forces, accumulate_forces_jvp
-from .neighbors import build_pairs, needs_rebuild
+from .neighbors import build_pairs
 
 # Indices into the packed parameter vector `prm`.
 P_KN, P_GN, P_GT, P_MU, P_DT, P_G, P_SKIN, P_OVERLAP, P_RENORM = 0, 1, 2, 3, 4, 5, 6, 7, 8
@@ -92,7 +92,7 @@ def compute_forces(pos, vel, dpos, dvel, diam, pairs, npairs, prm, force, dforce
                              prm[P_MU], force, ncontact)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mobile,
               wall_radius, wall_phase, center, theta_start, omega, segment_step, prm,
               pairs, npairs, pos_at_build, nsteps, tangent_on,
@@ -109,11 +109,17 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     ncontact (M,) int64 holds the last step's per-disk contact counts.  The run stops early on a
     non-finite speed or an overlap beyond prm[P_OVERLAP] times the smaller diameter of a pair.
 
+    The per-disk loops index flat (2M,) views with unsigned indices, like the pair loops
+    (kernels/contact.py), and the Verlet-list test of :func:`needs_rebuild` is evaluated inside
+    the drift loop and the wall placement instead of in a pass of its own; the arithmetic is
+    that of the plain (M, 2) form, so results are bitwise the same.
+
     Returns (status, steps_done, bad_disk, other_disk, pairs, npairs, n_rebuilds).
     """
     dt = prm[P_DT]
     g = prm[P_G]
     skin = prm[P_SKIN]
+    limit = 0.25 * skin * skin
     renormalize = prm[P_RENORM] != 0.0
     half = 0.5 * dt
     before = np.zeros(n_mobile)
@@ -121,29 +127,56 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     n_rebuilds = 0
     cos_phase = np.cos(wall_phase)
     sin_phase = np.sin(wall_phase)
+    p = pos.reshape(pos.size)
+    v = vel.reshape(vel.size)
+    f = force.reshape(force.size)
+    pb = pos_at_build.reshape(pos_at_build.size)
+    dp = dpos.reshape(dpos.size)
+    dv = dvel.reshape(dvel.size)
+    df = dforce.reshape(dforce.size)
+    n_wall = wall_radius.shape[0]
     # Renormalisation is applied lazily, fused into the next step's first pass.
     scale = 1.0
     for k in range(nsteps):
-        for i in range(n_mobile):
+        moved = False
+        for ii in range(n_mobile):
+            i = np.uint64(ii)
+            x = 2 * i
             w = half * inv_mass[i]
-            vel[i, 0] += w * force[i, 0]
-            vel[i, 1] += w * force[i, 1] - half * g
-            pos[i, 0] += dt * vel[i, 0]
-            pos[i, 1] += dt * vel[i, 1]
+            v[x] += w * f[x]
+            v[x + 1] += w * f[x + 1] - half * g
+            p[x] += dt * v[x]
+            p[x + 1] += dt * v[x + 1]
+            ex = p[x] - pb[x]
+            ey = p[x + 1] - pb[x + 1]
+            if ex * ex + ey * ey > limit:
+                moved = True
             if tangent_on:
                 if scale != 1.0:
-                    scale_row(dpos, dvel, dforce, i, scale)
-                before[i] = (dpos[i, 0] ** 2 + dpos[i, 1] ** 2
-                             + dvel[i, 0] ** 2 + dvel[i, 1] ** 2)
-                dvel[i, 0] += w * dforce[i, 0]
-                dvel[i, 1] += w * dforce[i, 1]
-                dpos[i, 0] += dt * dvel[i, 0]
-                dpos[i, 1] += dt * dvel[i, 1]
+                    dp[x] *= scale
+                    dp[x + 1] *= scale
+                    dv[x] *= scale
+                    dv[x + 1] *= scale
+                    df[x] *= scale
+                    df[x + 1] *= scale
+                before[i] = dp[x] ** 2 + dp[x + 1] ** 2 + dv[x] ** 2 + dv[x + 1] ** 2
+                dv[x] += w * df[x]
+                dv[x + 1] += w * df[x + 1]
+                dp[x] += dt * dv[x]
+                dp[x + 1] += dt * dv[x + 1]
         scale = 1.0
         theta = theta_start + omega * dt * (segment_step + k + 1)
         place_walls_rotated(pos, vel, n_mobile, wall_radius, cos_phase, sin_phase, center, theta,
                             omega)
-        if needs_rebuild(pos, pos_at_build, skin):
+        if not moved:
+            for kk in range(n_wall):
+                x = 2 * np.uint64(n_mobile + kk)
+                ex = p[x] - pb[x]
+                ey = p[x + 1] - pb[x + 1]
+                if ex * ex + ey * ey > limit:
+                    moved = True
+                    break
+        if moved:
             pairs, npairs = build_pairs(pos, diam, is_wall, skin, pairs)
             pos_at_build[:, :] = pos
             n_rebuilds += 1
@@ -154,17 +187,19 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
         num = 0.0
         den = 0.0
         total = 0.0
-        for i in range(n_mobile):
+        for ii in range(n_mobile):
+            i = np.uint64(ii)
+            x = 2 * i
             w = half * inv_mass[i]
-            vel[i, 0] += w * force[i, 0]
-            vel[i, 1] += w * force[i, 1] - half * g
-            v2 += vel[i, 0] ** 2 + vel[i, 1] ** 2
+            v[x] += w * f[x]
+            v[x + 1] += w * f[x + 1] - half * g
+            v2 += v[x] ** 2 + v[x + 1] ** 2
             if ncontact[i] <= 1:
                 rattlers += 1
             if tangent_on:
-                dvel[i, 0] += w * dforce[i, 0]
-                dvel[i, 1] += w * dforce[i, 1]
-                sq = dpos[i, 0] ** 2 + dpos[i, 1] ** 2 + dvel[i, 0] ** 2 + dvel[i, 1] ** 2
+                dv[x] += w * df[x]
+                dv[x + 1] += w * df[x + 1]
+                sq = dp[x] ** 2 + dp[x + 1] ** 2 + dv[x] ** 2 + dv[x + 1] ** 2
                 total += sq
                 if ncontact[i] > 1:
                     num += sq
