@@ -172,10 +172,7 @@ def advance(state: State, model: ReducedModel, nsteps: int, omega: float,
     nsteps = int(nsteps)
     if nsteps < 0:
         raise ValueError(f"nsteps = {nsteps} must be >= 0")
-    if omega != state.omega:
-        state.segment_theta = state.theta
-        state.segment_step = 0
-        state.omega = float(omega)
+    _start_segment(state, omega)
     out = StepRecord(np.empty(nsteps), np.empty(nsteps, np.int64), np.empty(nsteps),
                      np.empty(nsteps, np.int64), np.empty(nsteps))
     tangent_on = tangent is not None
@@ -187,6 +184,13 @@ def advance(state: State, model: ReducedModel, nsteps: int, omega: float,
         packed_params(model, overlap_limit, renormalize),
         state.pairs, state.npairs, state.pos_at_build, nsteps, tangent_on,
         out.speed, out.contacts, out.lam, out.rattlers, out.max_overlap, state.ncontact)
+    _finish_call(state, model, status, done, bad, other, rebuilds, overlap_limit)
+    return out
+
+
+def _finish_call(state: State, model: ReducedModel, status: int, done: int, bad: int, other: int,
+                 rebuilds: int, overlap_limit: float) -> None:
+    """Advance the state's clocks by the steps done; raise SimulationError on a blow-up."""
     state.n_rebuilds += rebuilds
     state.segment_step += done
     state.step += done
@@ -200,7 +204,79 @@ def advance(state: State, model: ReducedModel, nsteps: int, omega: float,
         raise SimulationError(
             f"blow-up at step {when} (t = {seconds:.6g} s): disks {bad} and {other} overlap by more "
             f"than {100 * overlap_limit:.0f} % of a diameter")
-    return out
+
+
+def _start_segment(state: State, omega: float) -> None:
+    """A change of omega starts a new segment of constant drum angular velocity here."""
+    if omega != state.omega:
+        state.segment_theta = state.theta
+        state.segment_step = 0
+        state.omega = float(omega)
 
 
 _DUMMY = Tangent(np.zeros((1, 2)), np.zeros((1, 2)), np.zeros((1, 2)))
+
+
+@dataclass
+class TangentSet:
+    """K tangent vectors of the engine's state, reduced units, arrays (K, M, 2) (wall rows zero).
+
+    Row q of dpos, dvel is vector q's ({dr_i}, {dv_i}); dforce its stored-force perturbation (see
+    :class:`Tangent`).  qr_phase counts the steps since the last QR decomposition.
+    """
+
+    dpos: np.ndarray
+    dvel: np.ndarray
+    dforce: np.ndarray
+    qr_phase: int = 0
+
+    @property
+    def k(self) -> int:
+        return self.dpos.shape[0]
+
+    def vector(self, q: int) -> Tangent:
+        """Vector q as a :class:`Tangent` (views, not copies)."""
+        return Tangent(self.dpos[q], self.dvel[q], self.dforce[q])
+
+    def copy(self) -> "TangentSet":
+        return TangentSet(self.dpos.copy(), self.dvel.copy(), self.dforce.copy(), self.qr_phase)
+
+
+@dataclass
+class SpectrumStepRecord(StepRecord):
+    """A :class:`StepRecord` plus local exponents (K', K) [1/sqrt(d_s/g)]: ln(R_qq)/(m dt) on the
+    steps that end with a QR decomposition (every m = qr_every steps), NaN on the others.  lam is
+    the growth rate of vector 0 over non-rattlers (Section II.3)."""
+
+    local: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 0)))
+
+
+def advance_k(state: State, model: ReducedModel, nsteps: int, omega: float,
+              tangents: TangentSet, qr_every: int = 1,
+              overlap_limit: float = OVERLAP_LIMIT) -> SpectrumStepRecord:
+    """As :func:`advance`, with K tangent vectors re-orthonormalised by QR every qr_every steps.
+
+    The vectors are advanced by the exact Jacobian of each step (kernels/spectrum.py) and
+    orthonormalised in the reduced metric over the mobile disks' (dr, dv).  Updated in place.
+    """
+    from .kernels.spectrum import run_steps_k
+
+    nsteps = int(nsteps)
+    if nsteps < 0:
+        raise ValueError(f"nsteps = {nsteps} must be >= 0")
+    if int(qr_every) < 1:
+        raise ValueError(f"qr_every = {qr_every} must be >= 1")
+    _start_segment(state, omega)
+    out = SpectrumStepRecord(np.empty(nsteps), np.empty(nsteps, np.int64), np.empty(nsteps),
+                             np.empty(nsteps, np.int64), np.empty(nsteps),
+                             np.empty((nsteps, tangents.k)))
+    (status, done, bad, other, state.pairs, state.npairs, rebuilds,
+     tangents.qr_phase) = run_steps_k(
+        state.pos, state.vel, state.force, tangents.dpos, tangents.dvel, tangents.dforce,
+        state.diam, state.is_wall, state.inv_mass, state.n_mobile, state.wall_radius,
+        state.wall_phase, state.center, state.segment_theta, state.omega, state.segment_step,
+        packed_params(model, overlap_limit), state.pairs, state.npairs, state.pos_at_build,
+        nsteps, int(qr_every), int(tangents.qr_phase), out.speed, out.contacts, out.lam,
+        out.rattlers, out.max_overlap, out.local, state.ncontact)
+    _finish_call(state, model, status, done, bad, other, rebuilds, overlap_limit)
+    return out

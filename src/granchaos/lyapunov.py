@@ -13,12 +13,20 @@ Growth rate (Section II.3): lambda(t) = (1/dt) ln(|du(t)| / |du(t - dt)|), both 
 the mobile disks that are not rattlers at step t (a rattler has 0 or 1 contacts, wall contacts
 included); the whole vector is renormalised to unit norm after every step, so it can neither
 overflow nor underflow.
+
+Spectrum (beyond the paper): :func:`lyapunov_spectrum` advances k vectors with the same exact
+tangent map and re-orthonormalises them by QR every ``qr_every`` steps; the local exponents are
+ln(R_qq) / (qr_every dt) in the same reduced metric over all mobile disks (no rattler exclusion).
+Vector 0 starts as the paper's perturbation, so lambda_1 is the full-norm counterpart of the
+paper's lambda(t); both are recorded (docs/lyapunov.md).
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
-from .integrate import State, StepRecord, Tangent, advance, zero_tangent
+from .integrate import State, StepRecord, Tangent, TangentSet, advance, advance_k, zero_tangent
 from .units import ReducedModel
 
 
@@ -72,3 +80,119 @@ def tangent_step(state: State, tangent: Tangent, model: ReducedModel, omega: flo
     t = tangent.copy()
     rec = advance(s, model, nsteps, s.omega if omega is None else omega, t, renormalize=renormalize)
     return s, t, rec
+
+
+# ---------------------------------------------------------------------------------------------
+# k vectors: the local Lyapunov spectrum by QR re-orthonormalisation
+# ---------------------------------------------------------------------------------------------
+
+
+def random_tangent_set(state: State, rng: np.random.Generator, k: int,
+                       fraction: float = 0.1) -> TangentSet:
+    """k orthonormal tangent vectors: vector 0 is the paper's perturbation (drawn first from rng,
+    so it equals :func:`random_perturbation` with the same generator), vectors 1..k-1 are
+    Gaussian; then orthonormalised by QR in the reduced metric (arrays (k, M, 2), reduced units).
+    """
+    from .kernels.spectrum import qr_orthonormalize
+
+    k = int(k)
+    n = state.n_mobile
+    if not 1 <= k <= 4 * n:
+        raise ValueError(f"vectors = {k} must lie in 1..4N = {4 * n}")
+    first = random_perturbation(state, rng, fraction)
+    shape = (k,) + state.pos.shape
+    out = TangentSet(np.zeros(shape), np.zeros(shape), np.zeros(shape))
+    out.dpos[0], out.dvel[0] = first.dpos, first.dvel
+    if k > 1:
+        out.dpos[1:, :n] = rng.standard_normal((k - 1, n, 2))
+        out.dvel[1:, :n] = rng.standard_normal((k - 1, n, 2))
+    qr_orthonormalize(out.dpos, out.dvel, out.dforce, n, np.zeros(k))
+    return out
+
+
+def basis_tangent_set(state: State) -> TangentSet:
+    """All 4N unit vectors of the mobile disks' (dr, dv), in the order dr_0x, dr_0y, dv_0x,
+    dv_0y, dr_1x, ... (arrays (4N, M, 2)): the full spectrum from the identity."""
+    n = state.n_mobile
+    shape = (4 * n,) + state.pos.shape
+    out = TangentSet(np.zeros(shape), np.zeros(shape), np.zeros(shape))
+    for i in range(n):
+        for c in range(2):
+            out.dpos[4 * i + c, i, c] = 1.0
+            out.dvel[4 * i + 2 + c, i, c] = 1.0
+    return out
+
+
+@dataclass
+class Spectrum:
+    """Local Lyapunov spectrum of a run, SI units.
+
+    t (K,) [s] end time of each step; local (K, k) [1/s] the local exponents ln(R_qq)/(m dt) on
+    the steps that end with a QR decomposition (every m = qr_every steps; NaN on the others);
+    lam (K,) [1/s] the paper's growth rate of vector 0 over non-rattlers (Section II.3);
+    V (K,) [m/s] the global speed.  :attr:`exponents` are the time averages over the run.
+    """
+
+    t: np.ndarray
+    local: np.ndarray
+    lam: np.ndarray
+    V: np.ndarray
+    qr_every: int
+
+    @property
+    def exponents(self) -> np.ndarray:
+        """Time averages of the local exponents over the run, (k,) [1/s]."""
+        return np.nanmean(self.local, axis=0)
+
+    def running_average(self) -> np.ndarray:
+        """Running time averages of the local exponents, (K, k) [1/s] (NaN before the first QR)."""
+        finite = np.isfinite(self.local)
+        sums = np.cumsum(np.where(finite, self.local, 0.0), axis=0)
+        counts = np.cumsum(finite, axis=0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
+
+
+def lyapunov_spectrum(sim, k: int | None = None, duration: float | None = None, *,
+                      steps: int | None = None, rotating: bool = True, qr_every: int = 1,
+                      tangents: TangentSet | None = None) -> tuple[Spectrum, TangentSet]:
+    """The local Lyapunov spectrum of a :class:`granchaos.Simulation` over `duration` [s] (or
+    `steps`), the drum turning or at rest (in the manner of ChaosTools.jl's lyapunovspectrum).
+
+    Starts from `tangents` if given (continued in place), else from k vectors drawn by
+    :func:`random_tangent_set` from child 1 of the simulation's seed (vector 0 is then the
+    paper's perturbation of :meth:`Simulation.init_perturbation`).  The state advances in place.
+    Returns the Spectrum (SI) and the tangent set, ready to continue.
+    """
+    from .simulation import CHUNK_STEPS, child_seed
+
+    if (duration is None) == (steps is None):
+        raise ValueError("give exactly one of duration (s) or steps")
+    n = sim.steps_for(duration) if steps is None else int(steps)
+    if n < 0:
+        raise ValueError(f"steps = {n} must be >= 0")
+    if tangents is None:
+        if k is None:
+            raise ValueError("give the number of vectors k or a TangentSet")
+        if sim.seed is None:
+            raise ValueError("this simulation has no seed; pass tangents=")
+        rng = np.random.default_rng(child_seed(sim.seed, 1))
+        tangents = random_tangent_set(sim.state, rng, k, sim.config.protocol.perturbation_fraction)
+    model = sim.model
+    u = model.units
+    omega = model.omega if rotating else 0.0
+    local = np.empty((n, tangents.k))
+    lam = np.empty(n)
+    speed = np.empty(n)
+    done = 0
+    while done < n:
+        m = min(CHUNK_STEPS, n - done)
+        part = advance_k(sim.state, model, m, omega, tangents, qr_every,
+                         overlap_limit=sim.config.model.overlap_limit)
+        local[done:done + m] = part.local
+        lam[done:done + m] = part.lam
+        speed[done:done + m] = part.speed
+        done += m
+    t = u.to_si(np.arange(1, n + 1) * model.dt, "time")
+    return Spectrum(t, u.to_si(local, "rate"), u.to_si(lam, "rate"), u.to_si(speed, "velocity"),
+                    int(qr_every)), tangents

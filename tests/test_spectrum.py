@@ -1,0 +1,183 @@
+"""k tangent vectors with QR (issue 11): the pair Jacobian, an analytic two-disk spectrum, the
+volume law of a small pile against the one-vector engine, and independence of lambda_1 from k.
+
+Reduced units throughout.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from conftest import D_S, free_model, table1_model
+from granchaos.integrate import TangentSet, advance, advance_k, new_state, zero_tangent
+from granchaos.kernels.contact import COULOMB, VISCOUS, pair_force_jvp
+from granchaos.kernels.spectrum import apply_linearization, pair_linearization
+from granchaos.lyapunov import basis_tangent_set, random_tangent_set, tangent_step
+
+
+def _pair_samples(rng, n=400):
+    """Random overlapping pairs in both tangential branches: (r, v, dr, dv, contact distance)."""
+    out = []
+    for _ in range(n):
+        cd = rng.choice([1.0, 13.0 / 12.0, 1.1923])
+        angle = rng.uniform(0, 2 * np.pi)
+        dist = cd * rng.uniform(0.9, 1.0)
+        r = dist * np.array([math.cos(angle), math.sin(angle)])
+        v = rng.normal(scale=rng.choice([0.01, 1.0, 10.0]), size=2)
+        out.append((r, v, rng.normal(size=2), rng.normal(size=2), cd))
+    return out
+
+
+def test_pair_linearization_equals_jvp_in_both_branches():
+    """The eight Jacobian coefficients applied to (dr, dv) give pair_force_jvp's tangent force
+    (same formulae regrouped: agreement to a few ulps of the largest term)."""
+    kn, gn, gt, mu = table1_model().contact_params
+    rng = np.random.default_rng(3)
+    coef = np.zeros(10)
+    seen = set()
+    for r, v, dr, dv, cd in _pair_samples(rng):
+        fx, fy, dfx, dfy, delta, branch = pair_force_jvp(*r, *v, *dr, *dv, cd, kn, gn, gt, mu)
+        gx, gy, delta2, branch2 = pair_linearization(*r, *v, cd, kn, gn, gt, mu, coef)
+        assert (branch2, delta2, gx, gy) == (branch, delta, fx, fy)
+        ex, ey = apply_linearization(coef, *dr, *dv)
+        scale = kn * np.abs(dr).max() + (gn + gt) * np.abs(dv).max() + abs(fx) + abs(fy) * 10
+        assert abs(ex - dfx) <= 1e-14 * scale and abs(ey - dfy) <= 1e-14 * scale
+        seen.add(branch)
+    assert seen == {VISCOUS, COULOMB}
+
+
+def _two_disks_at_contact():
+    """Two small disks exactly touching (delta = 0), at rest, no gravity, no walls: a fixed
+    point of the dynamics whose tangent map is constant."""
+    model = free_model()
+    pos = np.array([[0.0, 0.0], [D_S, 0.0]])
+    state = new_state(model, pos, np.array([D_S, D_S]))
+    return model, state
+
+
+def test_two_disk_spectrum_equals_closed_form():
+    """At the contact fixed point the step map's tangent is constant; its invariant blocks are
+    the centre of mass (two Jordan blocks of eigenvalue 1), the relative tangential position
+    (eigenvalue 1), the relative tangential velocity (1 - gamma_t dt / m_ij) and the relative
+    normal damped oscillation (a complex pair of modulus sqrt(1 - gamma_n dt / m_ij): the
+    determinant of the (x, w) map x' = x + dt w', w' = w + dt (-k x - gamma w)/m).
+
+    Once the span of the leading vectors has converged to an invariant subspace, the sum of
+    their ln R_qq per step is exactly ln |det| of the map on it (a volume ratio): checked per step
+    to 1e-9 for the neutral block (5 vectors), the oscillation (vectors 6-7) and the last vector.
+    Individual exponents of a complex pair oscillate and those of a Jordan block decay like
+    ln(T)/T, so their time averages are checked against the log-moduli to within 2 ln(T)/T.
+    """
+    model, state = _two_disks_at_contact()
+    kn, gn, gt, _ = model.contact_params
+    m_ij = 0.5  # two unit masses
+    dt = model.dt
+    tangents = random_tangent_set(state, np.random.default_rng(0), 8)
+    steps = 20_000
+    rec = advance_k(state, model, steps, 0.0, tangents)
+    assert np.all(rec.contacts == 1) and np.all(state.vel == 0.0)
+    local = rec.local * dt  # ln R_qq per step
+    settled = slice(steps // 2, None)
+    neutral = local[settled, :5].sum(axis=1)
+    oscill = local[settled, 5:7].sum(axis=1)
+    last = local[settled, 7]
+    ln_osc = math.log(1.0 - gn * dt / m_ij)
+    ln_visc = math.log(1.0 - gt * dt / m_ij)
+    assert np.max(np.abs(neutral)) <= 1e-9 * abs(ln_osc)
+    assert np.max(np.abs(oscill - ln_osc)) <= 1e-9 * abs(ln_osc)
+    assert np.max(np.abs(last - ln_visc)) <= 1e-9 * abs(ln_visc)
+    expected = np.sort([0.0] * 5 + [0.5 * ln_osc] * 2 + [ln_visc])[::-1] / dt
+    averages = np.mean(rec.local, axis=0)
+    bound = 2.0 * math.log(steps) / (steps * dt)
+    assert np.all(np.abs(averages - expected) <= bound), (averages, expected, bound)
+
+
+def _small_pile(seed=2, n=20):
+    """A small drum (24 wall disks, radius ~5 d_s) with n mobile disks fallen to its bottom,
+    under gravity: contacts between disks and with the walls, and rattlers."""
+    from granchaos import Config, Simulation
+
+    cfg = Config.from_dict({"model": {"n_mobile": n, "n_wall": 24}})
+    sim = Simulation.from_seed(cfg, seed)
+    advance(sim.state, sim.model, 3000, 0.0, overlap_limit=0.5)
+    return sim.model, sim.state
+
+
+def test_full_spectrum_sum_equals_log_determinant_of_the_step_map():
+    """The sum of all 4N exponents over T steps equals ln |det| of the engine's T-step tangent
+    map, i.e. the sum over steps of ln |det J_n| (J_n the step's Jacobian in the coordinates
+    (dr_i, dv_i) of the mobile disks, with the stored-force perturbation starting at zero as in
+    the paper).  The map is built column by column with the one-vector engine (an independent
+    code path: kernels/integrate.py with the JVP of kernels/contact.py) from the 4N unit vectors.
+    """
+    model, state = _single_pile_state()
+    n = state.n_mobile
+    steps = 150
+    basis = basis_tangent_set(state)
+    columns = []
+    for q in range(4 * n):
+        t = zero_tangent(state)
+        t.dpos[:], t.dvel[:] = basis.dpos[q], basis.dvel[q]
+        _, t1, _ = tangent_step(state, t, model, omega=0.0, nsteps=steps)
+        columns.append(np.concatenate([t1.dpos[:n], t1.dvel[:n]], axis=1).ravel())
+    phi = np.array(columns).T
+    sign, logdet = np.linalg.slogdet(phi)
+    assert sign != 0
+    s = state.copy()
+    rec = advance_k(s, model, steps, 0.0, basis)
+    total = float(np.sum(rec.local) * model.dt)
+    assert abs(total - logdet) <= 1e-10 * abs(logdet), (total, logdet)
+    assert logdet < 0  # dissipative contacts contract phase-space volume
+
+
+def _single_pile_state():
+    return _small_pile()
+
+
+def test_lambda_1_does_not_depend_on_k():
+    """Vector 0 and its QR diagonal are computed independently of the later vectors (modified
+    Gram-Schmidt processes vectors in order), so lambda_1 is bitwise the same for every k; so is
+    lambda_2 for every k >= 2 from the same first two vectors."""
+    model, state = _single_pile_state()
+    full = random_tangent_set(state, np.random.default_rng(5), 6)
+    results = {}
+    for k in (1, 2, 6):
+        sub = TangentSet(full.dpos[:k].copy(), full.dvel[:k].copy(), full.dforce[:k].copy())
+        s = state.copy()
+        results[k] = advance_k(s, model, 300, 0.0, sub)
+    for k in (2, 6):
+        assert np.array_equal(results[k].local[:, 0], results[1].local[:, 0])
+        assert np.array_equal(results[k].lam, results[1].lam)
+    assert np.array_equal(results[6].local[:, 1], results[2].local[:, 1])
+
+
+@pytest.mark.parametrize("qr_every", [1, 3])
+def test_vector_0_growth_matches_the_one_vector_engine(qr_every):
+    """Section II.3's lambda from vector 0 of the QR engine equals the one-vector engine's
+    lambda from the same initial vector (the same tangent map; the JVP regrouped, so equal to
+    rounding amplified by the dynamics), also when the QR runs only every few steps."""
+    model, state = _single_pile_state()
+    tangents = random_tangent_set(state, np.random.default_rng(9), 3)
+    one = zero_tangent(state)
+    one.dpos[:], one.dvel[:] = tangents.dpos[0], tangents.dvel[0]
+    s1, s2 = state.copy(), state.copy()
+    ref = advance(s1, model, 500, 0.0, one)
+    rec = advance_k(s2, model, 500, 0.0, tangents, qr_every=qr_every)
+    finite = np.isfinite(ref.lam)
+    assert finite.sum() > 400
+    assert np.array_equal(finite, np.isfinite(rec.lam))
+    np.testing.assert_allclose(rec.lam[finite], ref.lam[finite], rtol=1e-9, atol=1e-9)
+    qr_steps = np.isfinite(rec.local[:, 0])
+    assert qr_steps.sum() == 500 // qr_every
+    assert np.array_equal(np.nonzero(qr_steps)[0] % qr_every, np.full(qr_steps.sum(), qr_every - 1))
+
+
+def test_tangent_set_rejects_bad_sizes():
+    model, state = _two_disks_at_contact()
+    with pytest.raises(ValueError, match="vectors"):
+        random_tangent_set(state, np.random.default_rng(0), 9)
+    with pytest.raises(ValueError, match="qr_every"):
+        advance_k(state, model, 10, 0.0, random_tangent_set(state, np.random.default_rng(0), 2),
+                  qr_every=0)
