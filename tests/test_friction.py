@@ -534,3 +534,13 @@ def test_default_model_takes_the_eq1_path(monkeypatch):
     sim.run(steps=200, rotating=True)
     assert sim.state.spin is None and sim.state.torque is None and sim.state.history is None
     assert sim.tangent.dhistory is None
+
+
+def test_spectrum_refuses_the_frictional_models():
+    """advance_k (k vectors, QR) implements Eq. (1) only; it must not silently drop friction."""
+    from granchaos.integrate import TangentSet, advance_k
+    st, model, omega = turning_drum("spring", False, steps=10)
+    m = st.n_disks
+    ts = TangentSet(np.zeros((2, m, 2)), np.zeros((2, m, 2)), np.zeros((2, m, 2)))
+    with pytest.raises(ValueError, match="Eq. \\(1\\) only"):
+        advance_k(st, model, 5, omega, ts)
