@@ -9,7 +9,8 @@ zero, walls spinning with the drum when disks rotate), turns for 0.2 s, and is t
 turns: granchaos state, granchaos state + tangent (lambda every step), and LAMMPS with the
 matching input (``tangential linear_history`` / ``linear_nohistory``, ``fix nve`` or
 ``fix nve/sphere disc``; walls by ``fix move variable``).  Timings are interleaved over the
-repeats; medians are printed with the ratios to the viscous model.
+repeats; medians (and, on a loaded machine the more robust, minima) are printed with the ratios
+to the viscous model.
 """
 from __future__ import annotations
 
@@ -94,20 +95,26 @@ def main(argv=None) -> int:
             t["tangent"].append(time_granchaos(sims[name], a.steps, True))
             if have_lmp:
                 t["lammps"].append(time_lammps(sims[name], a.steps, friction, rotation))
-    med = {name: {k: (statistics.median(v) * 1e6 if v else float("nan")) for k, v in t.items()}
-           for name, t in times.items()}
-    base = med["viscous (Eq. 1)"]
-    print(f"drum: {settled.state.n_mobile} mobile + {settled.state.n_disks - settled.state.n_mobile}"
-          f" wall disks, rotating; {a.steps} steps x {a.repeats} repeats (medians, one core), us/step")
-    print(f"{'model':22s} {'state':>8s} {'tangent':>8s} {'LAMMPS':>8s} {'state/visc':>11s} "
-          f"{'tang/visc':>10s} {'state/LAMMPS':>13s} {'tang/LAMMPS':>12s}")
-    for name, r in med.items():
-        print(f"{name:22s} {r['state']:8.2f} {r['tangent']:8.2f} {r['lammps']:8.2f} "
-              f"{r['state'] / base['state']:11.2f} {r['tangent'] / base['tangent']:10.2f} "
-              f"{r['state'] / r['lammps']:13.2f} {r['tangent'] / r['lammps']:12.2f}")
+    stats = {"median": statistics.median, "min": min}
+    result = {}
+    for label, fn in stats.items():
+        tab = {name: {k: (fn(v) * 1e6 if v else float("nan")) for k, v in t.items()}
+               for name, t in times.items()}
+        result[label] = tab
+        base = tab["viscous (Eq. 1)"]
+        print(f"drum: {settled.state.n_mobile} mobile + "
+              f"{settled.state.n_disks - settled.state.n_mobile} wall disks, rotating; {a.steps} "
+              f"steps x {a.repeats} repeats ({label}s, one core), us/step")
+        print(f"{'model':22s} {'state':>8s} {'tangent':>8s} {'LAMMPS':>8s} {'state/visc':>11s} "
+              f"{'tang/visc':>10s} {'state/LAMMPS':>13s} {'tang/LAMMPS':>12s}")
+        for name, r in tab.items():
+            print(f"{name:22s} {r['state']:8.2f} {r['tangent']:8.2f} {r['lammps']:8.2f} "
+                  f"{r['state'] / base['state']:11.2f} {r['tangent'] / base['tangent']:10.2f} "
+                  f"{r['state'] / r['lammps']:13.2f} {r['tangent'] / r['lammps']:12.2f}")
     if a.json:
         with open(a.json, "w") as fh:
-            json.dump({"steps": a.steps, "repeats": a.repeats, "us_per_step": med}, fh, indent=2)
+            json.dump({"steps": a.steps, "repeats": a.repeats, "us_per_step": result}, fh,
+                      indent=2)
     return 0
 
 

@@ -55,7 +55,7 @@ SLIP = 2  # at the Coulomb limit
 FRAME_EPSILON = 1e-10  # LAMMPS's EPSILON in the history-rotation test
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def pair_contact(rx, ry, vx, vy, wsum, radi, radj, hx, hy,
                  drx, dry, dvx, dvy, dwsum, dhx, dhy,
                  kn, gn, gt, mu, kt, dt, spring, update, jvp):
@@ -67,12 +67,13 @@ def pair_contact(rx, ry, vx, vy, wsum, radi, radj, hx, hy,
 
     Returns (branch, fx, fy, tq_i, tq_j, hx', hy', dfx, dfy, dtq_i, dtq_j, dhx', dhy', delta):
     force on i (on j: minus it), z torques on i and j, new xi, their derivatives, overlap
-    delta = R_i + R_j - r.  branch 0 = not touching (everything zero, xi erased), STICK or SLIP.
+    delta = R_i + R_j - r.  branch 0 = not touching (everything zero, xi erased, delta not
+    computed), STICK or SLIP.
     """
     radsum = radi + radj
     rsq = rx * rx + ry * ry
     if rsq >= radsum * radsum:
-        return 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, radsum - math.sqrt(rsq)
+        return 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     r = math.sqrt(rsq)
     rinv = 1.0 / r
     nx = rx * rinv
@@ -190,7 +191,7 @@ def pair_contact(rx, ry, vx, vy, wsum, radi, radj, hx, hy,
     return branch, fx, fy, tq_i, tq_j, hx, hy, dfx, dfy, dtq_i, dtq_j, dhx, dhy, delta
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def accumulate_frictional(pos, vel, omg, dpos, dvel, domg, diam, pairs, npairs, hist, dhist, prm,
                           force, torque, dforce, dtorque, ncontact, branch_count, update,
                           tangent_on):
@@ -274,7 +275,7 @@ def accumulate_frictional(pos, vel, omg, dpos, dvel, domg, diam, pairs, npairs, 
     return worst, wi, wj, contacts
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def run_steps_frictional(pos, vel, force, omg, torque, hist,
                          dpos, dvel, dforce, domg, dtorque, dhist,
                          diam, is_wall, inv_mass, inv_inertia, n_mobile,
@@ -394,7 +395,7 @@ def run_steps_frictional(pos, vel, force, omg, torque, hist,
     return STATUS_OK, nsteps, -1, -1, pairs, npairs, n_rebuilds, hist, dhist
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def scale_all(dpos, dvel, dforce, domg, dtorque, dhist, npairs, n_mobile, scale):
     """Multiply the whole tangent vector (mobile rows, all pairs' dxi) by scale."""
     for i in range(n_mobile):
