@@ -307,3 +307,75 @@ def bidisperse_diameters(n_mobile, rng=None, d_small=1.0, d_large=14.0 / 12.0):
     d = np.where(np.arange(n_mobile) < n_mobile // 2, d_small, d_large).astype(np.float64)
     rng.shuffle(d)
     return d
+
+
+# --------------------------------------------------------------------------
+# Static friction (tangential spring with history) and rotation: one force call
+# --------------------------------------------------------------------------
+
+
+def reference_frictional_forces(positions, velocities, spins, diameters, is_wall, history,
+                                kn, gamma_n, gamma_t, mu, kt, dt, spring=True, update=True):
+    """Forces (M, 2), z torques (M,) and the new history {(i, j): xi (2,)} of one force call of
+    granchaos's frictional model (docs/friction.md), by an explicit O(M^2) loop over i < j.
+
+    ``history`` maps pairs (i, j), i < j, to their stored tangential displacement (absent = 0).
+    spring=False is the viscous law with spin (LAMMPS linear_nohistory).  update=False is a setup
+    call (xi not advanced by v_tr dt).
+    """
+    x = np.asarray(positions, dtype=np.float64)
+    v = np.asarray(velocities, dtype=np.float64)
+    w = np.asarray(spins, dtype=np.float64)
+    rad = 0.5 * np.asarray(diameters, dtype=np.float64)
+    m = x.shape[0]
+    wall = np.zeros(m, bool) if is_wall is None else np.asarray(is_wall, bool)
+    forces = np.zeros((m, 2))
+    torques = np.zeros(m)
+    new_history = {}
+    for i in range(m):
+        for j in range(i + 1, m):
+            if wall[i] and wall[j]:
+                continue
+            rij = x[i] - x[j]
+            radsum = rad[i] + rad[j]
+            if rij @ rij >= radsum * radsum:
+                continue  # open: no force, history erased
+            r = math.sqrt(rij @ rij)
+            n = rij / r
+            t_hat = np.array([-n[1], n[0]])
+            delta = radsum - r
+            vij = v[i] - v[j]
+            v_t = vij - (vij @ n) * n
+            # contact-point velocities: v_i - R_i w_i t_hat and v_j + R_j w_j t_hat
+            v_tr = v_t - (rad[i] * w[i] + rad[j] * w[j]) * t_hat
+            f_n = kn * delta - gamma_n * (vij @ n)
+            f_c = mu * abs(f_n)
+            if spring:
+                xi = np.array(history.get((i, j), np.zeros(2)), dtype=np.float64)
+                if update:
+                    along_n = xi @ n
+                    if abs(along_n) * kt > 1e-10 * f_c:
+                        size = np.linalg.norm(xi)
+                        proj = xi - along_n * n
+                        pm = np.linalg.norm(proj)
+                        xi = proj * (size / pm) if pm > 0 else np.zeros(2)
+                    xi = xi + v_tr * dt
+                f_t = -kt * xi - gamma_t * v_tr
+                mag = np.linalg.norm(f_t)
+                if mag > f_c:
+                    if np.linalg.norm(xi) != 0.0:
+                        xi = -(f_c * f_t / mag + gamma_t * v_tr) / kt
+                        f_t = f_t * (f_c / mag)
+                    else:
+                        f_t = np.zeros(2)
+                new_history[(i, j)] = xi
+            else:
+                vrel = np.linalg.norm(v_tr)
+                f_t = np.zeros(2) if vrel == 0 else -min(f_c, gamma_t * vrel) * v_tr / vrel
+            f = f_n * n + f_t
+            forces[i] += f
+            forces[j] -= f
+            cross = n[0] * f_t[1] - n[1] * f_t[0]
+            torques[i] -= (rad[i] - 0.5 * delta) * cross
+            torques[j] -= (rad[j] - 0.5 * delta) * cross
+    return forces, torques, new_history

@@ -544,3 +544,38 @@ def test_spectrum_refuses_the_frictional_models():
     ts = TangentSet(np.zeros((2, m, 2)), np.zeros((2, m, 2)), np.zeros((2, m, 2)))
     with pytest.raises(ValueError, match="Eq. \\(1\\) only"):
         advance_k(st, model, 5, omega, ts)
+
+
+@pytest.mark.parametrize("friction,rotation", MODELS, ids=IDS)
+def test_kernel_force_call_matches_numpy_reference(friction, rotation):
+    """One force call of the engine (history advanced, rotated, rescaled; spin) equals the O(M^2)
+    NumPy reference of tests/reference.py to 1e-12 of max |F|, |T|, |xi| (no LAMMPS needed)."""
+    model = frictional_model(friction, rotation)
+    x, v, d, w = random_dense(2)
+    v[w] = 0.0
+    rng = np.random.default_rng(9)
+    spin = np.where(w, 0.0, rng.normal(0.0, 3.0, len(d))) if rotation else None
+    st, _ = state_from_arrays(x, v, d, w, spin=spin, model=model)
+    advance(st, model, 20, 0.0, overlap_limit=10.0)
+    before = {tuple(p): st.history[k].copy() for k, p in enumerate(st.pairs[: st.npairs])}
+    # the state the next force call sees: half kick and drift (walls at rest, placed by the step)
+    half = 0.5 * model.dt
+    vel = st.vel + half * st.inv_mass[:, None] * st.force
+    pos = st.pos + model.dt * vel
+    spins = st.spin + (half * inverse_inertia(st) * st.torque if rotation else 0.0)
+    advance(st, model, 1, 0.0, overlap_limit=10.0)
+    n = st.n_mobile
+    pos[n:] = st.pos[n:]
+    vel[n:] = 0.0
+    f, tq, hist = ref.reference_frictional_forces(
+        pos, vel, spins, st.diam, st.is_wall.astype(bool), before, model.kn, model.gamma_n,
+        model.gamma_t, model.mu, model.kt, model.dt, spring=friction == "spring")
+    assert np.abs(st.pos - pos).max() <= 1e-13
+    assert np.abs(st.force - f).max() <= 1e-12 * np.abs(f).max()
+    assert np.abs(st.torque - tq).max() <= 1e-12 * np.abs(tq).max()
+    if friction == "spring":
+        xi_max = max(np.abs(h).max() for h in hist.values())
+        for k, p in enumerate(st.pairs[: st.npairs]):
+            want = hist.get(tuple(p), np.zeros(2))
+            assert np.abs(st.history[k] - want).max() <= 1e-12 * xi_max, tuple(p)
+        assert len(hist) == st.ncontact.sum() // 2
