@@ -39,6 +39,7 @@ import math
 import numpy as np
 from numba import njit
 
+from .contact import _flat
 from .history import grown, remap_history
 from .integrate import (P_DT, P_G, P_GN, P_GT, P_KN, P_MU, P_OVERLAP, P_RENORM, P_SKIN,
                         STATUS_NAN, STATUS_OK, STATUS_OVERLAP, first_bad_disk, growth_rate,
@@ -191,6 +192,89 @@ def pair_contact(rx, ry, vx, vy, wsum, radi, radj, hx, hy,
     return branch, fx, fy, tq_i, tq_j, hx, hy, dfx, dfy, dtq_i, dtq_j, dhx, dhy, delta
 
 
+@njit(cache=True, inline="always", error_model="numpy")
+def _accumulate(pos, vel, omg, dpos, dvel, domg, diam, pairs, npairs, hist, dhist, prm,
+                force, torque, dforce, dtorque, ncontact, branch_count, update, tangent_on,
+                spring):
+    """Body of :func:`accumulate_frictional`, inlined there with constant flags.  (M, 2) and
+    (P, 2) arrays are indexed as flat views with unsigned indices (see kernels.contact._flat)."""
+    p, v, f, pr, h = _flat(pos), _flat(vel), _flat(force), _flat(pairs), _flat(hist)
+    dp, dv, df, dh = _flat(dpos), _flat(dvel), _flat(dforce), _flat(dhist)
+    f[:] = 0.0
+    torque[:] = 0.0
+    if tangent_on:
+        df[:] = 0.0
+        dtorque[:] = 0.0
+    ncontact[:] = 0
+    branch_count[:] = 0
+    kn = prm[P_KN]
+    gn = prm[P_GN]
+    gt = prm[P_GT]
+    mu = prm[P_MU]
+    kt = prm[P_KT]
+    dt = prm[P_DT]
+    worst = 0.0
+    wi = -1
+    wj = -1
+    contacts = 0
+    for kk in range(npairs):
+        k = np.uint64(kk)
+        i = np.uint64(pr[2 * k])
+        j = np.uint64(pr[2 * k + 1])
+        xi = 2 * i
+        xj = 2 * j
+        xk = 2 * k
+        radi = 0.5 * diam[i]
+        radj = 0.5 * diam[j]
+        if tangent_on:
+            drx = dp[xi] - dp[xj]
+            dry = dp[xi + 1] - dp[xj + 1]
+            dvx = dv[xi] - dv[xj]
+            dvy = dv[xi + 1] - dv[xj + 1]
+            dws = radi * domg[i] + radj * domg[j]
+            dhx = dh[xk]
+            dhy = dh[xk + 1]
+        else:
+            drx = dry = dvx = dvy = dws = dhx = dhy = 0.0
+        (branch, fx, fy, tqi, tqj, hx, hy, dfx, dfy, dtqi, dtqj, dhx, dhy,
+         delta) = pair_contact(
+            p[xi] - p[xj], p[xi + 1] - p[xj + 1], v[xi] - v[xj], v[xi + 1] - v[xj + 1],
+            radi * omg[i] + radj * omg[j], radi, radj, h[xk], h[xk + 1],
+            drx, dry, dvx, dvy, dws, dhx, dhy, kn, gn, gt, mu, kt, dt, spring, update,
+            tangent_on)
+        h[xk] = hx
+        h[xk + 1] = hy
+        branch_count[branch] += 1
+        if tangent_on:
+            dh[xk] = dhx
+            dh[xk + 1] = dhy
+        if branch == 0:
+            continue
+        f[xi] += fx
+        f[xi + 1] += fy
+        f[xj] -= fx
+        f[xj + 1] -= fy
+        torque[i] += tqi
+        torque[j] += tqj
+        if tangent_on:
+            df[xi] += dfx
+            df[xi + 1] += dfy
+            df[xj] -= dfx
+            df[xj + 1] -= dfy
+            dtorque[i] += dtqi
+            dtorque[j] += dtqj
+        ncontact[i] += 1
+        ncontact[j] += 1
+        contacts += 1
+        overlap = delta / min(diam[i], diam[j])
+        if overlap > worst:
+            worst = overlap
+            wi = np.int64(i)
+            wj = np.int64(j)
+    return worst, wi, wj, contacts
+
+
+
 @njit(cache=True, error_model="numpy")
 def accumulate_frictional(pos, vel, omg, dpos, dvel, domg, diam, pairs, npairs, hist, dhist, prm,
                           force, torque, dforce, dtorque, ncontact, branch_count, update,
@@ -203,76 +287,24 @@ def accumulate_frictional(pos, vel, omg, dpos, dvel, domg, diam, pairs, npairs, 
     without rotation).  branch_count (3,) receives the pairs open, stick, slip.  Output arrays are
     overwritten.  Returns (largest overlap / min(d_i, d_j), its i, its j, number of contacts).
     """
-    force[:, :] = 0.0
-    torque[:] = 0.0
-    if tangent_on:
-        dforce[:, :] = 0.0
-        dtorque[:] = 0.0
-    ncontact[:] = 0
-    branch_count[:] = 0
-    kn = prm[P_KN]
-    gn = prm[P_GN]
-    gt = prm[P_GT]
-    mu = prm[P_MU]
-    kt = prm[P_KT]
-    dt = prm[P_DT]
     spring = prm[P_SPRING] != 0.0
-    worst = 0.0
-    wi = -1
-    wj = -1
-    contacts = 0
-    for k in range(npairs):
-        i = pairs[k, 0]
-        j = pairs[k, 1]
-        radi = 0.5 * diam[i]
-        radj = 0.5 * diam[j]
-        if tangent_on:
-            drx = dpos[i, 0] - dpos[j, 0]
-            dry = dpos[i, 1] - dpos[j, 1]
-            dvx = dvel[i, 0] - dvel[j, 0]
-            dvy = dvel[i, 1] - dvel[j, 1]
-            dws = radi * domg[i] + radj * domg[j]
-            dhx = dhist[k, 0]
-            dhy = dhist[k, 1]
-        else:
-            drx = dry = dvx = dvy = dws = dhx = dhy = 0.0
-        (branch, fx, fy, tqi, tqj, hx, hy, dfx, dfy, dtqi, dtqj, dhx, dhy,
-         delta) = pair_contact(
-            pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1],
-            vel[i, 0] - vel[j, 0], vel[i, 1] - vel[j, 1],
-            radi * omg[i] + radj * omg[j], radi, radj, hist[k, 0], hist[k, 1],
-            drx, dry, dvx, dvy, dws, dhx, dhy, kn, gn, gt, mu, kt, dt, spring, update,
-            tangent_on)
-        hist[k, 0] = hx
-        hist[k, 1] = hy
-        branch_count[branch] += 1
-        if tangent_on:
-            dhist[k, 0] = dhx
-            dhist[k, 1] = dhy
-        if branch == 0:
-            continue
-        force[i, 0] += fx
-        force[i, 1] += fy
-        force[j, 0] -= fx
-        force[j, 1] -= fy
-        torque[i] += tqi
-        torque[j] += tqj
-        if tangent_on:
-            dforce[i, 0] += dfx
-            dforce[i, 1] += dfy
-            dforce[j, 0] -= dfx
-            dforce[j, 1] -= dfy
-            dtorque[i] += dtqi
-            dtorque[j] += dtqj
-        ncontact[i] += 1
-        ncontact[j] += 1
-        contacts += 1
-        overlap = delta / min(diam[i], diam[j])
-        if overlap > worst:
-            worst = overlap
-            wi = i
-            wj = j
-    return worst, wi, wj, contacts
+    # One loop per flag combination, the flags constants there: the compiler drops the JVP and
+    # the unused friction law from the loops that do not need them.
+    if tangent_on:
+        if spring:
+            return _accumulate(pos, vel, omg, dpos, dvel, domg, diam, pairs, npairs, hist, dhist,
+                               prm, force, torque, dforce, dtorque, ncontact, branch_count,
+                               update, True, True)
+        return _accumulate(pos, vel, omg, dpos, dvel, domg, diam, pairs, npairs, hist, dhist,
+                           prm, force, torque, dforce, dtorque, ncontact, branch_count, update,
+                           True, False)
+    if spring:
+        return _accumulate(pos, vel, omg, dpos, dvel, domg, diam, pairs, npairs, hist, dhist,
+                           prm, force, torque, dforce, dtorque, ncontact, branch_count, update,
+                           False, True)
+    return _accumulate(pos, vel, omg, dpos, dvel, domg, diam, pairs, npairs, hist, dhist, prm,
+                       force, torque, dforce, dtorque, ncontact, branch_count, update, False,
+                       False)
 
 
 @njit(cache=True, error_model="numpy")
