@@ -2,7 +2,9 @@
 
     granchaos run --config FILE --seed S --duration SECONDS --out FILE.h5
     granchaos run --ensemble-seed S --index I [--kind pair] --out FILE.h5
-    granchaos settle --seed S --out STATE.h5
+    granchaos settle --seed S --out STATE.h5 [--lammps-data PILE.data]
+    granchaos run --from-lammps-data PILE.data --trajectory TRAJ.h5md --every SECONDS --out FILE.h5
+    granchaos export TRAJ.h5md --format lammps-dump|xyz --out FILE
     granchaos snapshot FILE.h5 --out PNG
     granchaos ensemble onset|decay|pair --runs M --seed S --out FILE.h5 [--slurm ...]
     granchaos analyze FILE.h5 --out DIR
@@ -17,7 +19,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from .argtypes import nonneg_float, nonneg_int
+from .argtypes import nonneg_float, nonneg_int, pos_float
 from .errors import GranchaosError
 
 
@@ -41,6 +43,18 @@ def _settled_simulation(args):
     from .io import load_state
     from .simulation import Simulation
 
+    if getattr(args, "from_lammps_data", None):
+        from .config import load_config
+        from .formats import simulation_from_lammps_data
+
+        if args.from_state:
+            raise GranchaosError("--from-state and --from-lammps-data exclude each other")
+        sim = simulation_from_lammps_data(args.from_lammps_data,
+                                          load_config(args.config) if args.config else None,
+                                          seed=args.seed)
+        _print_contact_time(sim)
+        print(f"loaded LAMMPS data file {args.from_lammps_data} (t = {sim.time:.3f} s)")
+        return sim
     if getattr(args, "from_state", None):
         if args.config:
             raise GranchaosError("--config and --from-state exclude each other "
@@ -62,12 +76,17 @@ def _print_contact_time(sim) -> None:
 
 
 def cmd_settle(args) -> int:
+    from .formats import write_lammps_data
     from .io import save_state
 
-    out = _check_out(args.out, args.force)
+    if not (args.out or args.lammps_data):
+        raise GranchaosError("give --out STATE.h5 and/or --lammps-data FILE")
+    outs = [_check_out(p, args.force) if p else None for p in (args.out, args.lammps_data)]
     sim = _settled_simulation(args)
-    save_state(out, sim)
-    print(f"wrote {out}")
+    for out, write in zip(outs, (save_state, write_lammps_data)):
+        if out:
+            write(out, sim)
+            print(f"wrote {out}")
     return 0
 
 
@@ -77,15 +96,51 @@ def cmd_run(args) -> int:
     out = _check_out(args.out, args.force)
     if args.ensemble_seed is not None or args.index is not None:
         return _run_ensemble_member(args, out)
+    if args.every is not None and not args.trajectory:
+        raise GranchaosError("--every needs --trajectory FILE")
+    traj_out = _check_out(args.trajectory, args.force) if args.trajectory else None
     sim = _settled_simulation(args)
     sim.init_perturbation()
     first = sim.snapshot()
-    rec = sim.run(args.duration, rotating=True, progress=not args.quiet,
-                  snapshot_every=args.snapshot_every or args.duration or None, desc="rotate")
+    rec = _rotate(args, sim, traj_out)
+    if rec is None:
+        return 130
     rec.snapshots.insert(0, first)
     write_run(out, sim.config, rec, seed=args.seed, state=sim.state)
     print(f"wrote {out}: {len(rec.t)} steps, V(end) = {rec.V[-1]:.4g} m/s, "
           f"mean lambda = {float(_nanmean(rec.lam)):.4g} 1/s")
+    return 0
+
+
+def _rotate(args, sim, traj_out):
+    """The rotation of `granchaos run`, streaming an H5MD trajectory when asked; None after
+    Ctrl-C (the trajectory then holds every complete frame)."""
+    from contextlib import nullcontext
+
+    from .trajectory import H5MDWriter
+
+    every = args.every or args.duration or 1.0
+    with H5MDWriter(traj_out, sim, every) if traj_out else nullcontext() as traj:
+        writers = [traj] if traj else []
+        for w in writers:
+            w.write(sim)
+        try:
+            return sim.run(args.duration, rotating=True, progress=not args.quiet,
+                           snapshot_every=args.snapshot_every or args.duration or None,
+                           desc="rotate", writers=writers)
+        except KeyboardInterrupt:
+            frames = f"; {traj_out} holds {traj.n_frames} complete frames" if traj else ""
+            print(f"interrupted at t = {sim.time:.4f} s{frames}; no run file written",
+                  file=sys.stderr)
+            return None
+
+
+def cmd_export(args) -> int:
+    from .formats import export_trajectory
+
+    out = _check_out(args.out, args.force)
+    n = export_trajectory(args.file, args.format, out)
+    print(f"wrote {out}: {n} frames ({args.format})")
     return 0
 
 
@@ -97,8 +152,9 @@ def _run_ensemble_member(args, out: Path) -> int:
 
     if args.ensemble_seed is None or args.index is None:
         raise GranchaosError("--ensemble-seed and --index go together")
-    if args.from_state:
-        raise GranchaosError("--from-state cannot be combined with --ensemble-seed/--index")
+    if args.from_state or args.from_lammps_data or args.trajectory:
+        raise GranchaosError("--from-state, --from-lammps-data and --trajectory cannot be combined "
+                             "with --ensemble-seed/--index")
     cfg = load_config(args.config)
     result = run_single(args.kind, cfg, args.ensemble_seed, args.index, progress=not args.quiet)
     write_run(out, cfg, result.records, seed=f"ensemble {args.ensemble_seed} run {args.index}",
@@ -217,6 +273,13 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--snapshot-every", type=nonneg_float, default=None,
                    help="seconds between snapshots (default: only at start and end)")
     r.add_argument("--from-state", help="start from a settled state written by `granchaos settle`")
+    r.add_argument("--from-lammps-data", metavar="FILE",
+                   help="start from a LAMMPS data file (atom_style sphere, units lj = reduced; "
+                        "docs/formats.md)")
+    r.add_argument("--trajectory", metavar="FILE.h5md",
+                   help="stream an H5MD trajectory of the rotation (docs/formats.md)")
+    r.add_argument("--every", type=pos_float, default=None, metavar="SECONDS",
+                   help="seconds between trajectory frames (default: start and end only)")
     r.add_argument("--ensemble-seed", type=nonneg_int, default=None,
                    help="recompute one run of an ensemble alone: the ensemble seed S")
     r.add_argument("--index", type=nonneg_int, default=None, help="... and the run index i")
@@ -230,7 +293,9 @@ def build_parser() -> argparse.ArgumentParser:
     st = sub.add_parser("settle", help="fill and settle one drum; save the settled state")
     st.add_argument("--config", help="TOML file of SI overrides of Table 1 (default: Table 1)")
     st.add_argument("--seed", type=nonneg_int, default=0, help="run seed (SeedSequence entropy)")
-    st.add_argument("--out", required=True, help="state file (HDF5) to write")
+    st.add_argument("--out", help="state file (HDF5) to write")
+    st.add_argument("--lammps-data", metavar="FILE",
+                    help="also (or instead) write the settled pile as a LAMMPS data file")
     st.add_argument("--force", action="store_true", help="overwrite an existing output")
     st.add_argument("--quiet", action="store_true", help="no progress bars")
     st.set_defaults(func=cmd_settle)
@@ -241,6 +306,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--index", type=int, default=-1, help="which snapshot (default: the last)")
     s.add_argument("--dpi", type=int, default=150)
     s.set_defaults(func=cmd_snapshot)
+
+    ex = sub.add_parser("export", help="convert an H5MD trajectory to a LAMMPS dump or XYZ")
+    ex.add_argument("file", help="H5MD trajectory written by `granchaos run --trajectory`")
+    ex.add_argument("--format", required=True, choices=("lammps-dump", "xyz"))
+    ex.add_argument("--out", required=True, help="file to write")
+    ex.add_argument("--force", action="store_true", help="overwrite an existing output")
+    ex.set_defaults(func=cmd_export)
 
     from .slurm import add_ensemble_commands  # ensemble's command plus the --slurm options
 

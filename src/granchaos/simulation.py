@@ -200,12 +200,16 @@ class Simulation:
 
     def run(self, duration: float | None = None, *, steps: int | None = None,
             rotating: bool = True, progress: bool = False, snapshot_every: float | None = None,
-            desc: str = "run") -> Recording:
+            desc: str = "run", writers=()) -> Recording:
         """Advance by `duration` seconds (or `steps`), the drum turning or at rest.
 
         Starting or stopping the rotation relative to the previous call is abrupt, at this step.
         With a perturbation initialised, lambda(t) is computed every step.  snapshot_every [s]
-        stores snapshots along the way (and at the end).  Returns the per-step Recording (SI).
+        stores snapshots along the way (and at the end).  writers: objects with ``period_steps``
+        (int) and ``write(sim)`` (e.g. :class:`granchaos.trajectory.H5MDWriter`), called at the
+        chunk boundaries every period_steps steps of this run and at its end; they only read the
+        state, so a run with writers is bitwise the run without.  Returns the per-step
+        Recording (SI).
         """
         if (duration is None) == (steps is None):
             raise ValueError("give exactly one of duration (s) or steps")
@@ -220,8 +224,9 @@ class Simulation:
         with tqdm(total=n, desc=desc, unit="step", disable=not progress, leave=False) as bar:
             while done < n:
                 k = min(CHUNK_STEPS, n - done)
-                if every is not None:
-                    k = min(k, every - (done % every))
+                for period in [every] + [w.period_steps for w in writers]:
+                    if period is not None:
+                        k = min(k, period - (done % period))
                 part = advance(self.state, self.model, k, omega, self.tangent,
                                overlap_limit=self.config.model.overlap_limit)
                 sl = slice(done, done + k)
@@ -233,6 +238,9 @@ class Simulation:
                 done += k
                 if every is not None and (done % every == 0 or done == n):
                     rec.snapshots.append(self.snapshot())
+                for w in writers:
+                    if done % w.period_steps == 0 or done == n:
+                        w.write(self)
                 bar.update(k)
         rec.t[:] = u.to_si((np.arange(1, n + 1)) * self.model.dt, "time")
         return rec
