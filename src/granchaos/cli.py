@@ -114,16 +114,18 @@ def cmd_run(args) -> int:
 
 def _rotate(args, sim, traj_out):
     """The rotation of `granchaos run`, streaming an H5MD trajectory when asked; None after
-    Ctrl-C (the trajectory then holds every complete frame)."""
+    Ctrl-C, which ends the run at the next chunk boundary (the trajectory then holds every
+    frame up to there)."""
     from contextlib import nullcontext
 
     from .trajectory import H5MDWriter
 
     every = args.every or args.duration or 1.0
-    with H5MDWriter(traj_out, sim, every) if traj_out else nullcontext() as traj:
-        writers = [traj] if traj else []
-        for w in writers:
-            w.write(sim)
+    with H5MDWriter(traj_out, sim, every) if traj_out else nullcontext() as traj, \
+            _StopOnSigint() as stop:
+        writers = [traj, stop] if traj else [stop]
+        if traj:
+            traj.write(sim)
         try:
             return sim.run(args.duration, rotating=True, progress=not args.quiet,
                            snapshot_every=args.snapshot_every or args.duration or None,
@@ -133,6 +135,39 @@ def _rotate(args, sim, traj_out):
             print(f"interrupted at t = {sim.time:.4f} s{frames}; no run file written",
                   file=sys.stderr)
             return None
+
+
+class _StopOnSigint:
+    """A run writer that turns the first SIGINT into a KeyboardInterrupt at the next chunk
+    boundary (after the other writers), never in the middle of writing a frame; a second
+    SIGINT interrupts at once."""
+
+    def __init__(self):
+        from .simulation import CHUNK_STEPS
+
+        self.period_steps = CHUNK_STEPS
+        self.requested = False
+
+    def _handler(self, signum, frame):
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def write(self, sim) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+
+    def __enter__(self):
+        import signal
+
+        self._previous = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def __exit__(self, *exc) -> bool:
+        import signal
+
+        signal.signal(signal.SIGINT, self._previous)
+        return False
 
 
 def cmd_export(args) -> int:

@@ -53,6 +53,8 @@ __all__ = [
     "build_lammps_settled_drum",
     "LammpsError",
     "pair_coeff_line",
+    "lammps_continue_from_data",
+    "lammps_read_data_dump",
 ]
 
 
@@ -470,3 +472,72 @@ def build_lammps_settled_drum(seed=0, nsteps=20000, params=None, n_mobile=736, n
     )
     cfg["positions"], cfg["velocities"] = x, v
     return cfg
+
+
+# --------------------------------------------------------------------------
+# files written by granchaos (src/granchaos/formats.py): types 1 small, 2 large, 3 wall
+# --------------------------------------------------------------------------
+
+
+def _data_header(data_path, skin):
+    return [
+        "units lj",
+        "dimension 2",
+        "atom_style sphere",
+        "atom_modify map array sort 0 0",
+        "boundary f f p",
+        "comm_modify vel yes",
+        "newton on",
+        f"read_data {os.path.abspath(data_path)}",  # masses from its densities, no 'set mass'
+        "group mobile type 1 2",
+        "group walls type 3",
+        f"neighbor {_f(skin)} bin",
+        "neigh_modify every 1 delay 0 check yes exclude type 3 3",
+        "thermo 0",
+    ]
+
+
+_STATE_COLS = ["x", "y", "z", "vx", "vy", "vz", "radius", "mass", "type", "omegaz"]
+
+
+def _state_dump_line(name):
+    return (f"write_dump all custom {name} id {' '.join(_STATE_COLS)} "
+            'modify sort id format float "%.17g"')
+
+
+def lammps_read_data_dump(data_path, n_atoms, dump_path=None, dump_step=None, rewrite=None):
+    """LAMMPS reads a data file (and, optionally, frame ``dump_step`` of a dump with
+    ``read_dump ... x y vx vy box no``) and writes its atoms back: dict of arrays (M,) / (M, 2)
+    sorted by id (x, v, radius, mass, type).  ``rewrite``: also ``write_data`` to that path."""
+    with _Workdir() as wd:
+        lines = _data_header(data_path, 0.3)
+        if dump_path is not None:
+            lines.append(f"read_dump {os.path.abspath(dump_path)} {int(dump_step)} x y vx vy box no")
+        lines.append(_state_dump_line("state.dump"))
+        if rewrite is not None:
+            lines.append(f"write_data {os.path.abspath(rewrite)}")
+        _run_lmp(wd, lines)
+        out = _read_dump(os.path.join(wd, "state.dump"), n_atoms, _STATE_COLS)
+    return {"x": out[:, 0:2].copy(), "z": out[:, 2].copy(), "v": out[:, 3:5].copy(),
+            "vz": out[:, 5].copy(), "radius": out[:, 6].copy(), "mass": out[:, 7].copy(),
+            "type": out[:, 8].astype(np.int64), "omegaz": out[:, 9].copy()}
+
+
+def lammps_continue_from_data(data_path, n_atoms, kn, gamma_n, gamma_t, mu, dt, nsteps, g, omega,
+                              skin):
+    """Continue a granchaos LAMMPS data file for ``nsteps``: the model of
+    :func:`lammps_trajectory` (fix nve, gravity on the mobile disks, walls rotating rigidly about
+    the origin at ``omega`` from the file's wall positions).  Returns positions and velocities
+    (M, 2), sorted by id."""
+    with _Workdir() as wd:
+        lines = _data_header(data_path, skin)
+        lines.insert(lines.index("group walls type 3") + 1, "pair_style granular")
+        lines.insert(lines.index("pair_style granular") + 1,
+                     pair_coeff_line(kn, gamma_n, gamma_t, mu))
+        lines += _dynamics_lines(dt, g, skin, (0.0, 0.0), omega, True, True)
+        lines += [f"run {int(nsteps)}", _state_dump_line("final.dump")]
+        _run_lmp(wd, lines)
+        out = _read_dump(os.path.join(wd, "final.dump"), n_atoms, _STATE_COLS)
+    if np.any(out[:, 9] != 0.0):
+        raise LammpsError("disks acquired angular velocity")
+    return out[:, 0:2].copy(), out[:, 3:5].copy()
