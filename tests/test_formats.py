@@ -119,6 +119,7 @@ def test_h5md_layout(turning, tmp_path):
         assert f["parameters"].attrs["git_commit"]
 
 
+@pytest.mark.filterwarnings("ignore:there is no reference attributes:UserWarning")
 def test_mdanalysis_reads_the_h5md_trajectory(turning, tmp_path):
     """MDAnalysis 2.x knows no metre as a length unit: register it, read without conversion.
     Its coordinates are float32, so they equal granchaos's values rounded to float32."""

@@ -129,7 +129,7 @@ class LammpsData:
     granchaos: dict = field(default_factory=dict)
 
 
-_HEADER_KEYS = ("atoms", "atom types", "xlo xhi", "ylo yhi", "zlo zhi")
+_HEADER_KEYWORDS = ("atom types", "xlo xhi", "ylo yhi", "zlo zhi", "xy xz yz")
 _IGNORED_SECTIONS = ("Masses",)
 
 
@@ -153,8 +153,8 @@ def read_lammps_data(path) -> LammpsData:
         elif body:
             if body.endswith(" atoms"):
                 n_atoms = int(body.split()[0])
-            elif not any(body.endswith(key) for key in _HEADER_KEYS[1:]) and not _is_count(body):
-                break  # the first section keyword ends the header
+            elif not (body.endswith(_HEADER_KEYWORDS) or _is_count(body)):
+                break  # the first section keyword ("Atoms", "Velocities", ...) ends the header
         k += 1
     if n_atoms is None:
         raise GranchaosError(f"{path}: no 'N atoms' line in the header of the data file")
@@ -183,9 +183,9 @@ def read_lammps_data(path) -> LammpsData:
 
 
 def _is_count(body: str) -> bool:
-    """Header lines such as '0 bonds' or '3 atom types' (a number then words)."""
+    """Other header lines: a count then words, such as '0 bonds' or '2 extra bond per atom'."""
     parts = body.split()
-    return len(parts) >= 2 and parts[0].lstrip("+-").replace(".", "", 1).replace("e", "", 1).isdigit()
+    return len(parts) >= 2 and parts[0].isdigit()
 
 
 def _sections(path, lines: list[str], n_atoms: int) -> dict[str, np.ndarray]:
