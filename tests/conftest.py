@@ -176,3 +176,23 @@ def flowing_path(settled_path, state_dir):
 def flowing(flowing_path):
     """A fresh Simulation of the flowing drum (state.omega = the drum's angular velocity)."""
     return load_state(flowing_path)
+
+
+# ---------------------------------------------------------------------- tiny ensembles
+SMALL_ENSEMBLE = {
+    "model": {"n_mobile": 60, "n_wall": 40, "period": 36.0},
+    "settle": {"speed": 5e-3, "hold": 0.05, "max_time": 10.0},
+    "protocol": {"equilibration_angle": 1.0, "onset_duration": 0.1, "decay_rotating": 0.05,
+                 "decay_total": 0.1, "block": 0.01},
+}
+"""A drum of 60 disks with 0.1 s records: a pair run takes ~0.1-0.3 s (ensemble tests)."""
+
+
+def write_toml(path, tables: dict):
+    """Write a config dict {section: {key: value}} as TOML to path; returns path."""
+    lines = []
+    for section, values in tables.items():
+        lines.append(f"[{section}]")
+        lines += [f"{k} = {v!r}" for k, v in values.items()]
+    path.write_text("\n".join(lines) + "\n")
+    return path

@@ -402,16 +402,18 @@ def test_a_run_that_raises_is_recorded_not_fatal(cfg, tmp_path, monkeypatch):
     assert prog.runs_new == 0 and prog.runs_failed == 1
 
 
-def test_checkpoints_do_not_grow_the_file(cfg, tmp_path):
+@pytest.mark.parametrize("bin_s", [None, 0.01])
+def test_checkpoints_do_not_grow_the_file(cfg, tmp_path, bin_s):
     """Rewriting runs_done and the provenance attributes at every checkpoint reuses their space
-    (a 70,000-run ensemble checkpoints thousands of times)."""
+    (a 70,000-run ensemble checkpoints thousands of times), per-step and binned files alike."""
     import copy
 
-    from granchaos.ensemble import _Accumulated, _checkpoint, _Meta
+    from granchaos.ensemble_file import Accumulated, Meta, checkpoint
+    from granchaos.io import provenance
 
-    res = run_batch("pair", cfg, SEED, [0])
-    out, acc = tmp_path / "grow.h5", _Accumulated()
-    meta = _Meta("pair", cfg, SEED, 1000)
+    res = run_batch("pair", cfg, SEED, [0], bin_s=bin_s)
+    out, acc = tmp_path / "grow.h5", Accumulated()
+    meta = Meta("pair", cfg, SEED, 1000, bin_s=bin_s)
     sizes = []
     for i in range(60):
         r = copy.deepcopy(res)
@@ -419,7 +421,7 @@ def test_checkpoints_do_not_grow_the_file(cfg, tmp_path):
         for part in r.records.values():
             part.block_run_index = [i]
         acc.merge(r)
-        _checkpoint(out, meta, acc, i > 0, [{"runs": i}])
+        checkpoint(out, meta, acc, i > 0, [{"runs": i}], provenance())
         sizes.append(out.stat().st_size)
     assert sizes[-1] - sizes[1] < 40_000, sizes[::10]  # a leak costs >= 4 KiB per checkpoint
     assert read_ensemble(out).records["decay"].block_V.shape == (60, 10)

@@ -271,8 +271,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    import shlex
+
     parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = parser.parse_args(argv)
+    args.command_line = shlex.join(["granchaos", *argv])  # provenance of the files written
     try:
         return args.func(args)
     except GranchaosError as exc:

@@ -46,25 +46,23 @@ from typing import Callable
 import h5py
 import numpy as np
 
-from .argtypes import nonneg_float, nonneg_int, pos_int
+from .argtypes import nonneg_float, nonneg_int, pos_float, pos_int
 from .config import Config, load_config
 from .errors import GranchaosError
 from .protocols import KINDS, RunResult, run_protocol
 from .simulation import child_seed
-from .stats import RunningStats, block_means, steps_per_block
+from .ensemble_file import (BLOCK_QUANTITIES, FORMAT, OBSERVABLES, RECORDS_OF_KIND,
+                            STEP_OBSERVABLES, Accumulated, Meta, RecordPart, checkpoint, load,
+                            record_times as _record_times, remove_stale_temps, steps_per_bin)
+from .stats import block_means, steps_per_block
 
-FORMAT = "granchaos-ensemble/1"
-"""Root attribute ``format`` of an ensemble file (docs/ensemble-format.md)."""
+__all__ = ["FORMAT", "RECORDS_OF_KIND", "QUANTITIES", "BLOCK_QUANTITIES", "run_seed", "run_single",
+           "run_blocks", "run_batch", "run_ensemble", "record_times", "warm_numba_cache",
+           "default_batch_size", "BatchResult", "EnsembleProgress"]
 
-RECORDS_OF_KIND = {"onset": ("onset",), "decay": ("decay",), "pair": ("onset", "decay")}
-"""The records (HDF5 groups) each protocol kind produces."""
-
-QUANTITIES = {"lambda": ("lam", "1/s", "1/s^2"), "V": ("V", "m/s", "m^2/s^2"),
-              "rattlers": ("rattlers", "1", "1")}
-"""Per-step statistics kept: file name -> (Recording attribute, unit of mean, unit of variance)."""
-
-BLOCK_QUANTITIES = ("lambda", "V")
-"""Quantities whose per-run block averages are stored (blocks/lambda, blocks/V)."""
+QUANTITIES = {q: (OBSERVABLES[q].attr, OBSERVABLES[q].unit, OBSERVABLES[q].var_unit)
+              for q in STEP_OBSERVABLES}
+"""Per-step statistics of a per-step file: name -> (Recording attribute, unit, unit of variance)."""
 
 MAX_BATCH = 16
 """Largest default batch: a worker that dies loses at most this many runs."""
@@ -74,14 +72,6 @@ CHECKPOINT_OVERHEAD = 0.01
 writing checkpoints: it writes after a finished batch unless the last write was less than
 (write time / CHECKPOINT_OVERHEAD) ago; small files are therefore written after (nearly) every
 batch, a 70,000-run pair file (~0.5 GB, ~1.5 s per write) every ~2.5 minutes."""
-
-_INDEX_CHUNK = 4096
-_LIBVER = ("v108", "latest")  # dense attribute storage: runs_done may exceed 64 KiB
-# Files are created with a persistent free-space manager, so that the space of the attributes and
-# snapshots rewritten at every checkpoint is reused (otherwise each checkpoint would leak the old
-# runs_done, ~0.5 MB at 70,000 runs).
-_BLOCK_CHUNK_ROWS = 256
-
 
 # ------------------------------------------------------------------------------ single runs
 
@@ -129,31 +119,6 @@ def _check_seed(seed) -> int:
 # ------------------------------------------------------------------------ batch (on a worker)
 
 @dataclass
-class RecordPart:
-    """What a set of runs contributes to one record: the per-step statistics of each quantity,
-    and the block averages of each run (rows in the order of `run_index`)."""
-
-    t: np.ndarray
-    dt: float
-    stop_time: float | None
-    stats: dict[str, RunningStats]
-    block_t: np.ndarray
-    block_steps: int
-    block_run_index: list[int] = field(default_factory=list)
-    blocks: dict[str, list[np.ndarray]] = field(default_factory=dict)
-
-    def merge(self, other: "RecordPart") -> None:
-        if other.t.shape != self.t.shape:
-            raise GranchaosError(f"record lengths differ ({other.t.size} vs {self.t.size} steps): "
-                                 "runs of one ensemble must share one config")
-        for q, s in self.stats.items():
-            s.merge(other.stats[q])
-        self.block_run_index += other.block_run_index
-        for q in BLOCK_QUANTITIES:
-            self.blocks[q] += other.blocks[q]
-
-
-@dataclass
 class BatchResult:
     """Merged contribution of a batch of runs (what a worker sends back; no per-step series).
 
@@ -176,20 +141,9 @@ class BatchResult:
 
 
 def record_times(rec, config: Config) -> np.ndarray:
-    """The stored time axis of a record: t0 + dt * arange(K) [s] with t0 = rec.t[0] (the end of
-    its first step) and dt = model.dt; equal to rec.t up to rounding."""
-    k = rec.t.size
-    t0 = float(rec.t[0]) if k else 0.0
-    return t0 + float(config.model.dt) * np.arange(k)
-
-
-def _record_part(rec, config: Config, stop_time) -> RecordPart:
-    steps = steps_per_block(config.protocol.block, config.model.dt)
-    t = record_times(rec, config)
-    return RecordPart(t=t, dt=float(config.model.dt), stop_time=stop_time,
-                      stats={q: RunningStats.empty(rec.t.size) for q in QUANTITIES},
-                      block_t=block_means(t, steps), block_steps=steps,
-                      blocks={q: [] for q in BLOCK_QUANTITIES})
+    """The stored time axis of a per-step record: t0 + dt * arange(K) [s] with t0 = rec.t[0]
+    (the end of its first step) and dt = model.dt; equal to rec.t up to rounding."""
+    return _record_times(rec, config.model.dt)
 
 
 def _single_numba_thread() -> None:
@@ -201,13 +155,16 @@ def _single_numba_thread() -> None:
         pass
 
 
-def run_batch(kind: str, config: Config, ensemble_seed: int, indices) -> BatchResult:
+def run_batch(kind: str, config: Config, ensemble_seed: int, indices,
+              bin_s: float | None = None) -> BatchResult:
     """Run the runs `indices` of an ensemble one after the other and fold them into one
-    BatchResult (what a Dask task computes)."""
+    BatchResult (what a Dask task computes): per-step statistics, or with `bin_s` [s] the
+    statistics of each run's bin averages (see granchaos.ensemble_file.run_series)."""
     _single_numba_thread()
     started = time.time()
     t_start = time.perf_counter()
     steps = steps_per_block(config.protocol.block, config.model.dt)
+    bin_steps = None if bin_s is None else steps_per_bin(bin_s, config.model.dt)
     records: dict[str, RecordPart] = {}
     done, failed = [], {}
     snap_index, snaps = None, {}
@@ -218,18 +175,12 @@ def run_batch(kind: str, config: Config, ensemble_seed: int, indices) -> BatchRe
             failed[index] = " ".join(str(exc).split())
             continue
         for name, rec in result.records.items():
-            stop = result.stop_time if name == "decay" else None
             part = records.get(name)
             if part is None:
-                part = records[name] = _record_part(rec, config, stop)
-            elif rec.t.size != part.t.size:
-                raise GranchaosError(f"run {index}: {name} record has {rec.t.size} steps, "
-                                     f"expected {part.t.size}")
-            for q, (attr, _, _) in QUANTITIES.items():
-                part.stats[q].add(np.asarray(getattr(rec, attr), np.float64))
-            part.block_run_index.append(index)
-            for q in BLOCK_QUANTITIES:
-                part.blocks[q].append(block_means(getattr(rec, QUANTITIES[q][0]), steps))
+                stop = result.stop_time if name == "decay" else None
+                part = records[name] = RecordPart.for_record(rec, config.model.dt, steps, stop,
+                                                             bin_steps)
+            part.add_run(index, rec)
         done.append(index)
         if snap_index is None:
             snap_index, snaps = index, _fig2_snapshots(kind, result, config)
@@ -256,261 +207,6 @@ def _fig2_snapshots(kind: str, result: RunResult, config: Config) -> dict[str, d
             snap["record_time"] = float(result.stop_time)
         out[name] = snap
     return out
-
-
-# ------------------------------------------------------------------------- client accumulator
-
-@dataclass
-class _Accumulated:
-    """Everything merged so far: statistics (all runs), blocks not yet written, bookkeeping."""
-
-    records: dict[str, RecordPart] = field(default_factory=dict)
-    runs_done: list[int] = field(default_factory=list)
-    unwritten: int = 0  # runs merged since the last checkpoint
-    failed: dict[int, str] = field(default_factory=dict)
-    snapshot_index: int | None = None
-    snapshots: dict[str, dict] = field(default_factory=dict)
-    snapshots_dirty: bool = False
-
-    def check(self, res: BatchResult) -> None:
-        """Raise (before anything is changed) if `res` cannot be merged."""
-        for name, part in res.records.items():
-            mine = self.records.get(name)
-            if mine is not None and (part.t.shape != mine.t.shape
-                                     or part.block_t.shape != mine.block_t.shape):
-                raise GranchaosError(f"{name} record of runs {res.indices[0]}..{res.indices[-1]} "
-                                     f"has {part.t.size} steps, the ensemble {mine.t.size}")
-        twice = set(res.indices) & set(self.runs_done)
-        if twice:
-            raise GranchaosError(f"runs {sorted(twice)} were merged already")
-
-    def merge(self, res: BatchResult) -> None:
-        self.check(res)
-        for name, part in res.records.items():
-            mine = self.records.get(name)
-            if mine is None:
-                self.records[name] = part
-            else:
-                mine.merge(part)
-        self.runs_done += res.indices
-        self.unwritten += len(res.indices) + len(res.failed)
-        self.failed.update(res.failed)
-        if res.snapshot_index is not None and (self.snapshot_index is None
-                                               or res.snapshot_index < self.snapshot_index):
-            self.snapshot_index, self.snapshots = res.snapshot_index, res.snapshots
-            self.snapshots_dirty = True
-
-
-# ------------------------------------------------------------------------------- HDF5 layout
-
-def _seed_attr(seed: int):
-    return seed if seed <= np.iinfo(np.int64).max else str(seed)
-
-
-def _write_record(g: h5py.Group, part: RecordPart) -> None:
-    g.attrs["dt"] = part.dt
-    g.attrs["t0"] = float(part.t[0])
-    if part.stop_time is not None:
-        g.attrs["stop_time"] = float(part.stop_time)
-    g.create_dataset("t", data=part.t).attrs["units"] = "s"
-    for q, (_, unit, var_unit) in QUANTITIES.items():
-        g.create_dataset(f"{q}_mean", shape=part.t.shape, dtype="f8").attrs["units"] = unit
-        g.create_dataset(f"{q}_var", shape=part.t.shape, dtype="f8").attrs["units"] = var_unit
-        # Chan's M2 itself, so that --resume continues the sums bit for bit (var * count is not).
-        g.create_dataset(f"{q}_m2", shape=part.t.shape, dtype="f8").attrs["units"] = var_unit
-    g.create_dataset("lambda_count", shape=part.t.shape, dtype="i8").attrs["units"] = "1"
-    g.create_dataset("count", shape=part.t.shape, dtype="i8").attrs["units"] = "1"
-    b = g.create_group("blocks")
-    b.attrs["steps_per_block"] = int(part.block_steps)
-    b.create_dataset("t", data=part.block_t).attrs["units"] = "s"
-    nb = part.block_t.size
-    b.create_dataset("run_index", shape=(0,), maxshape=(None,), dtype="i8",
-                     chunks=(_INDEX_CHUNK,)).attrs["units"] = "1"
-    for q in BLOCK_QUANTITIES:
-        b.create_dataset(q, shape=(0, nb), maxshape=(None, nb), dtype="f8",
-                         chunks=(_BLOCK_CHUNK_ROWS, max(nb, 1))).attrs["units"] = QUANTITIES[q][1]
-
-
-def _update_record(g: h5py.Group, part: RecordPart) -> None:
-    """Overwrite the statistics (same shapes) and append the blocks not yet written."""
-    for q, s in part.stats.items():
-        g[f"{q}_mean"][...] = s.mean_or_nan()
-        g[f"{q}_var"][...] = s.variance(ddof=0)
-        g[f"{q}_m2"][...] = s.m2
-    g["lambda_count"][...] = part.stats["lambda"].count
-    g["count"][...] = part.stats["V"].count
-    if part.block_run_index:
-        b = g["blocks"]
-        n0, n1 = b["run_index"].shape[0], len(part.block_run_index)
-        b["run_index"].resize((n0 + n1,))
-        b["run_index"][n0:] = np.asarray(part.block_run_index, np.int64)
-        for q in BLOCK_QUANTITIES:
-            b[q].resize((n0 + n1, b[q].shape[1]))
-            b[q][n0:] = np.stack(part.blocks[q])
-
-
-def _write_snapshots(f: h5py.File, index: int, snaps: dict[str, dict]) -> None:
-    if "snapshots" in f:
-        del f["snapshots"]
-    g = f.create_group("snapshots")
-    g.attrs["run_index"] = int(index)
-    units = {"positions": "m", "velocities": "m/s", "diameters": "m", "is_wall": "1"}
-    for name, snap in snaps.items():
-        s = g.create_group(name)
-        for key, unit in units.items():
-            s.create_dataset(key, data=snap[key]).attrs["units"] = unit
-        s.attrs["time"] = float(snap["record_time"])
-        s.attrs["time_units"] = "s"
-        s.attrs["simulation_time"] = float(snap["time"])
-        s.attrs["angle_deg"] = float(snap["angle_deg"])
-        s.attrs["run_index"] = int(index)
-
-
-@dataclass
-class _Meta:
-    kind: str
-    config: Config
-    seed: int
-    runs: int
-
-
-def _fixed(text: str) -> np.bytes_:
-    """A fixed-length UTF-8 string attribute value (the reader decodes bytes)."""
-    return np.bytes_(text.encode("utf-8"))
-
-
-def _fsync(path: Path) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-    except OSError:
-        pass
-
-
-def _tmp_path(out: Path) -> Path:
-    return out.with_name(f".{out.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
-
-
-def _remove_stale_temps(out: Path) -> None:
-    """Delete temporary checkpoints of `out` left by a process that was killed while writing."""
-    for tmp in out.parent.glob(f".{out.name}.tmp-*"):
-        try:
-            pid = int(tmp.name[len(out.name) + 6:].split("-")[0])
-            os.kill(pid, 0)
-        except ProcessLookupError:
-            tmp.unlink(missing_ok=True)
-        except (ValueError, OSError):
-            pass
-
-
-def _checkpoint(out: Path, meta: _Meta, acc: _Accumulated, exists: bool,
-                history: list[dict]) -> None:
-    """Write everything merged so far into `out` atomically: build the new version in a temporary
-    sibling (a copy of the current file updated in place, or a fresh file) and os.replace it."""
-    tmp = _tmp_path(out)
-    try:
-        if exists:
-            shutil.copyfile(out, tmp)
-        with (h5py.File(tmp, "r+", libver=_LIBVER) if exists else
-              h5py.File(tmp, "w", libver=_LIBVER, fs_strategy="fsm", fs_persist=True)) as f:
-            prov = _provenance()
-            if not exists:
-                f.attrs["format"] = FORMAT
-                f.attrs["kind"] = meta.kind
-                f.attrs["config"] = meta.config.to_json()
-                f.attrs["seed"] = _seed_attr(meta.seed)
-            # Rewritten at every checkpoint: fixed-length (bytes) strings, because every new
-            # variable-length string costs a fresh 4 KiB global-heap collection that is never
-            # reused.
-            f.attrs["package_version"] = _fixed(prov["package_version"])
-            f.attrs["git_commit"] = _fixed(prov["git_commit"])
-            f.attrs["created"] = _fixed(prov["created"])  # time of the last write
-            f.attrs["runs_done"] = np.sort(np.asarray(acc.runs_done, np.int64))
-            f.attrs["n_runs_requested"] = int(meta.runs)
-            f.attrs["runs_failed"] = _fixed(json.dumps({str(k): v for k, v in
-                                                        sorted(acc.failed.items())}))
-            f.attrs["sessions"] = _fixed(json.dumps(history))
-            for name, part in acc.records.items():
-                if name not in f:
-                    _write_record(f.create_group(name), part)
-                _update_record(f[name], part)
-            if acc.snapshots_dirty:
-                _write_snapshots(f, acc.snapshot_index, acc.snapshots)
-        _fsync(tmp)
-        os.replace(tmp, out)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    for part in acc.records.values():  # the blocks are in the file now
-        part.block_run_index = []
-        part.blocks = {q: [] for q in BLOCK_QUANTITIES}
-    acc.unwritten = 0
-    acc.snapshots_dirty = False
-
-
-def _load(out: Path, meta: _Meta) -> tuple[_Accumulated, list[dict]]:
-    """Read an ensemble file back for --resume; refuse one of another kind, config or seed."""
-    try:
-        f = h5py.File(out, "r")
-    except OSError as exc:
-        raise GranchaosError(f"cannot open {out} to resume: {' '.join(str(exc).split())}") from None
-    with f:
-        if f.attrs.get("format") != FORMAT:
-            raise GranchaosError(f"{out} is not a granchaos ensemble file; cannot resume it")
-        kind = str(f.attrs["kind"])
-        seed = int(f.attrs["seed"])
-        config = str(f.attrs["config"])
-        if kind != meta.kind:
-            raise GranchaosError(f"cannot resume {out}: it holds a {kind} ensemble, not {meta.kind}")
-        if seed != meta.seed:
-            raise GranchaosError(f"cannot resume {out}: it was made with --seed {seed}, not {meta.seed}")
-        if config != meta.config.to_json():
-            diff = _config_diff(json.loads(config), meta.config.to_dict())
-            raise GranchaosError(f"cannot resume {out}: its config differs ({diff})")
-        acc = _Accumulated()
-        done = f.attrs["runs_done"] if "runs_done" in f.attrs else f["runs_done"][()]
-        acc.runs_done = [int(i) for i in np.atleast_1d(done)]
-        if len(set(acc.runs_done)) != len(acc.runs_done):
-            raise GranchaosError(f"{out} lists a run twice in runs_done; the file is inconsistent")
-        acc.failed = {int(k): v for k, v in json.loads(f.attrs.get("runs_failed", "{}")).items()}
-        history = json.loads(f.attrs.get("sessions", "[]"))
-        for name in RECORDS_OF_KIND[kind]:
-            if name not in f:
-                continue
-            g = f[name]
-            t = g["t"][()]
-            stats = {}
-            for q in QUANTITIES:
-                count = g["lambda_count" if q == "lambda" else "count"][()].astype(np.int64)
-                mean = np.where(count > 0, g[f"{q}_mean"][()], 0.0)
-                m2 = g[f"{q}_m2"][()]
-                stats[q] = RunningStats(count, mean, m2)
-            acc.records[name] = RecordPart(
-                t=t, dt=float(g.attrs["dt"]),
-                stop_time=float(g.attrs["stop_time"]) if "stop_time" in g.attrs else None,
-                stats=stats, block_t=g["blocks"]["t"][()],
-                block_steps=int(g["blocks"].attrs.get("steps_per_block", 0)),
-                blocks={q: [] for q in BLOCK_QUANTITIES})
-            n_blocks = g["blocks"]["run_index"].shape[0]
-            if n_blocks != len(acc.runs_done):
-                raise GranchaosError(f"{out}: {name}/blocks holds {n_blocks} runs but runs_done "
-                                     f"{len(acc.runs_done)}; the file is inconsistent")
-        if "snapshots" in f:
-            acc.snapshot_index = int(f["snapshots"].attrs["run_index"])
-    return acc, history
-
-
-def _config_diff(a: dict, b: dict) -> str:
-    out = []
-    for section in sorted(set(a) | set(b)):
-        sa, sb = a.get(section, {}), b.get(section, {})
-        for key in sorted(set(sa) | set(sb)):
-            if sa.get(key) != sb.get(key):
-                out.append(f"{section}.{key} = {sa.get(key)!r} in the file, {sb.get(key)!r} now")
-    return "; ".join(out[:3]) + ("; ..." if len(out) > 3 else "") if out else "canonical JSON differs"
 
 
 # ------------------------------------------------------------------------------ engines
@@ -795,8 +491,16 @@ def run_ensemble(kind: str, config: Config, seed: int, runs: int, out, *, resume
                  batch_size: int | None = None, in_flight_per_worker: int = 2,
                  checkpoint_every: float | None = None, retries: int = 2,
                  progress: bool = True, max_batches: int | None = None,
-                 on_batch: Callable[[EnsembleProgress], None] | None = None) -> EnsembleProgress:
-    """Run (or continue) the ensemble (kind, config, seed) of `runs` runs into the file `out`.
+                 on_batch: Callable[[EnsembleProgress], None] | None = None, first: int = 0,
+                 bin_s: float | None = None, command: str = "") -> EnsembleProgress:
+    """Run (or continue) runs first .. first+runs-1 of the ensemble (kind, config, seed) into the
+    file `out`.
+
+    first: index of the first run (run i is always child i of SeedSequence(seed), so files of
+    disjoint ranges are pieces of one ensemble and merge exactly).  bin_s: store the statistics
+    over runs of each run's bin averages over bins of bin_s seconds (a whole number of model.dt)
+    instead of per-step statistics (docs/ensemble-format.md).  command: the command line, kept in
+    the file's provenance.
 
     scheduler: None = a LocalCluster of n_workers (default os.cpu_count()) single-threaded worker
     processes; "serial" = in this process without Dask; anything else = the address of a running
@@ -821,31 +525,37 @@ def run_ensemble(kind: str, config: Config, seed: int, runs: int, out, *, resume
         raise GranchaosError(f"--batch-size {batch_size} must be >= 1")
     if in_flight_per_worker < 1:
         raise GranchaosError(f"--in-flight {in_flight_per_worker} must be >= 1")
+    if isinstance(first, bool) or int(first) != first or first < 0:
+        raise GranchaosError(f"--first {first!r} must be a non-negative integer")
+    meta = Meta(kind, config, seed, runs, int(first), None if bin_s is None else float(bin_s),
+                command)
+    if meta.bin_s is not None:
+        _check_bin_fits(config, meta.bin_steps)
     out = Path(out)
-    meta = _Meta(kind, config, seed, runs)
-    _remove_stale_temps(out)
+    remove_stale_temps(out)
     if out.exists():
         if not resume:
             raise GranchaosError(f"{out} exists; pass --resume to continue it, or choose another --out")
-        acc, history = _load(out, meta)
+        acc, history = load(out, meta)
         exists = True
     else:
         if not out.parent.exists():
             out.parent.mkdir(parents=True, exist_ok=True)
-        acc, history = _Accumulated(), []
+        acc, history = Accumulated(), []
         exists = False
     processed = set(acc.runs_done) | set(acc.failed)
-    todo = [i for i in range(runs) if i not in processed]
+    todo = [i for i in meta.requested if i not in processed]
     prog = EnsembleProgress(out=out, kind=kind, runs=runs, runs_done=len(acc.runs_done),
                             runs_failed=len(acc.failed))
+    initial = len(set(meta.requested) & processed)
     if not todo:
         prog.engine = "nothing to do"
-        if exists and runs != _stored_runs(out):
-            history.append(_session_entry(0))
-            _checkpoint(out, meta, acc, True, history)
+        if exists and len(set(meta.requested) | processed) != _stored_runs(out):
+            history.append(_session_entry(0, command))
+            checkpoint(out, meta, acc, True, history, _provenance())
         return prog
 
-    session = _session_entry(0)
+    session = _session_entry(0, command)
     history.append(session)
     warm_numba_cache()
     engine = _SerialEngine() if scheduler == "serial" else _DaskEngine(scheduler, n_workers, retries)
@@ -864,7 +574,7 @@ def run_ensemble(kind: str, config: Config, seed: int, runs: int, out, *, resume
         in_flight = 0
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=runs, initial=prog.runs_done + prog.runs_failed, unit="run",
+        bar = tqdm(total=runs, initial=initial, unit="run",
                    desc=f"ensemble {kind}", disable=not progress, dynamic_ncols=True,
                    bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} runs [{elapsed}<{remaining}{postfix}]")
         t_start = time.perf_counter()
@@ -874,7 +584,7 @@ def run_ensemble(kind: str, config: Config, seed: int, runs: int, out, *, resume
                 limit = max(1, engine.threads) * in_flight_per_worker
                 while pending and in_flight < limit:
                     batch = pending.popleft()
-                    engine.submit(batch, (kind, config, seed, batch))
+                    engine.submit(batch, (kind, config, seed, batch, meta.bin_s))
                     in_flight += 1
                 for batch, res, err in engine.ready(0.05):
                     in_flight -= 1
@@ -905,7 +615,7 @@ def run_ensemble(kind: str, config: Config, seed: int, runs: int, out, *, resume
                            else last_write_cost / CHECKPOINT_OVERHEAD)
                     if now - last_write_end >= due:
                         _update_session(session, prog)
-                        _checkpoint(out, meta, acc, exists, history)
+                        checkpoint(out, meta, acc, exists, history, _provenance())
                         exists = True
                         last_write_end = time.perf_counter()
                         last_write_cost = last_write_end - now
@@ -922,7 +632,7 @@ def run_ensemble(kind: str, config: Config, seed: int, runs: int, out, *, resume
             if acc.unwritten or acc.snapshots_dirty or not exists:
                 t0 = time.perf_counter()
                 _update_session(session, prog)
-                _checkpoint(out, meta, acc, exists, history)
+                checkpoint(out, meta, acc, exists, history, _provenance())
                 exists = True
                 prog.checkpoint_s += time.perf_counter() - t0
                 prog.checkpoints += 1
@@ -930,7 +640,7 @@ def run_ensemble(kind: str, config: Config, seed: int, runs: int, out, *, resume
         # A batch that cannot be computed (or merged): keep everything merged before it.
         if acc.unwritten or acc.snapshots_dirty:
             try:
-                _checkpoint(out, meta, acc, exists, history)
+                checkpoint(out, meta, acc, exists, history, _provenance())
             except Exception:  # noqa: BLE001 - the original error is the one to report
                 pass
         raise
@@ -975,10 +685,23 @@ def _provenance() -> dict[str, str]:
 _PROVENANCE: dict | None = None
 
 
-def _session_entry(runs: int) -> dict:
+def _session_entry(runs: int, command: str = "") -> dict:
     p = _provenance()
-    return {"package_version": p["package_version"], "git_commit": p["git_commit"],
-            "started": p["created"], "runs": runs, "compute_s": 0.0}
+    entry = {"package_version": p["package_version"], "git_commit": p["git_commit"],
+             "started": p["created"], "runs": runs, "compute_s": 0.0}
+    if command:
+        entry["command"] = command
+    return entry
+
+
+def _check_bin_fits(config: Config, bin_steps: int) -> None:
+    """A one-line error before any work if a bin is longer than a record of the protocol."""
+    p, dt = config.protocol, config.model.dt
+    for name, seconds in (("onset", p.onset_duration), ("decay", p.decay_total)):
+        if bin_steps > int(round(seconds / dt)):
+            raise GranchaosError(f"--bin {bin_steps * dt:g} s is longer than the {name} record "
+                                 f"(protocol.{'onset_duration' if name == 'onset' else 'decay_total'}"
+                                 f" = {seconds:g} s)")
 
 
 def _update_session(session: dict, prog: EnsembleProgress) -> None:
@@ -1001,7 +724,8 @@ def cmd_ensemble(args) -> int:
     prog = run_ensemble(args.kind, config, args.seed, args.runs, args.out, resume=args.resume,
                         scheduler=args.scheduler, n_workers=args.workers,
                         batch_size=args.batch_size, in_flight_per_worker=args.in_flight,
-                        checkpoint_every=args.checkpoint_every, progress=not args.quiet)
+                        checkpoint_every=args.checkpoint_every, progress=not args.quiet,
+                        first=args.first, bin_s=args.bin, command=getattr(args, "command_line", ""))
     print(prog.line())
     if prog.interrupted:
         print(f"interrupted: {prog.runs_done} runs are saved in {prog.out}; continue with the same "
@@ -1019,7 +743,15 @@ def add_ensemble_commands(subparsers) -> argparse.ArgumentParser:
                     "Fig. 2 snapshots (docs/ensemble-format.md).  Checkpointed atomically; "
                     "Ctrl-C stops cleanly and --resume continues.")
     e.add_argument("kind", choices=KINDS, help="protocol of every run")
-    e.add_argument("--runs", type=pos_int, required=True, help="number of runs M (indices 0..M-1)")
+    e.add_argument("--runs", type=pos_int, required=True,
+                   help="number of runs M (indices FIRST..FIRST+M-1)")
+    e.add_argument("--first", type=nonneg_int, default=0, metavar="I",
+                   help="index of the first run (default 0); run i is child i of the ensemble "
+                        "seed, so files of disjoint ranges merge into one ensemble")
+    e.add_argument("--bin", type=pos_float, default=None, metavar="SECONDS",
+                   help="store the statistics over runs of each run's bin averages over bins of "
+                        "SECONDS (a whole number of model.dt, e.g. 0.01) instead of every step: "
+                        "a 400-run pair file is a few MB instead of ~100 MB")
     e.add_argument("--seed", type=nonneg_int, default=0, help="ensemble seed S (default 0)")
     e.add_argument("--out", required=True, help="ensemble HDF5 file to write")
     e.add_argument("--config", help="TOML file of SI overrides of Table 1 (default: Table 1)")
