@@ -20,8 +20,9 @@ import pytest
 
 from granchaos.config import Config
 from granchaos.errors import GranchaosError
-from granchaos.ensemble import (FORMAT, QUANTITIES, add_ensemble_commands, main, run_batch,
-                                run_blocks, run_ensemble, run_seed, run_single)
+from granchaos.cli import add_ensemble_commands, main as cli_main
+from granchaos.ensemble import (FORMAT, QUANTITIES, run_batch, run_blocks, run_ensemble, run_seed,
+                                run_single)
 from granchaos.report import FORMAT as READER_FORMAT, read_ensemble
 from granchaos.simulation import Simulation
 
@@ -32,6 +33,11 @@ SMALL = {
                  "decay_total": 0.1, "block": 0.01},
 }
 SEED = 11
+
+
+def main(argv):
+    """``granchaos ensemble ARGV``."""
+    return cli_main(["ensemble", *argv])
 
 
 @pytest.fixture(scope="module")
@@ -266,7 +272,7 @@ def test_interrupted_client_then_resume(sig, dask_cluster, serial8, config_toml,
     """The CLI stopped mid-ensemble (Ctrl-C: clean stop; SIGKILL: no chance to clean up) leaves a
     valid file; --resume completes it, repeating no run, equal to the uninterrupted ensemble."""
     out = tmp_path / "stopped.h5"
-    cmd = [sys.executable, "-m", "granchaos.ensemble", "pair", "--runs", "8", "--seed", str(SEED),
+    cmd = [sys.executable, "-m", "granchaos", "ensemble", "pair", "--runs", "8", "--seed", str(SEED),
            "--out", str(out), "--config", str(config_toml), "--scheduler", dask_cluster,
            "--batch-size", "1", "--in-flight", "1", "--checkpoint-every", "0", "--quiet"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

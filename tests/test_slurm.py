@@ -98,7 +98,7 @@ def test_no_sbatch_is_one_line(monkeypatch, tmp_path):
 def test_cli_no_sbatch_exit_2(tmp_path):
     env = dict(os.environ, PATH=f"{tmp_path}:{os.path.dirname(sys.executable)}")
     env.pop("PYTHONPATH", None)
-    r = subprocess.run([sys.executable, "-m", "granchaos.slurm", "pair", "--runs", "2",
+    r = subprocess.run([sys.executable, "-m", "granchaos", "ensemble", "pair", "--runs", "2",
                         "--out", str(tmp_path / "e.h5"), "--slurm", "--quiet"],
                        capture_output=True, text=True, env=env, timeout=120)
     assert r.returncode == 2, r.stderr
@@ -392,7 +392,7 @@ def test_ctrl_c_while_waiting_for_workers(partition, tmp_path):
     left.  (dask_jobqueue's import replaces the SIGINT handler by sys.exit(); slurm.py undoes it.)"""
     cfg = tmp_path / "c.toml"
     cfg.write_text('[cluster]\npartition = "%s"\njobs = 2\nwalltime = "00:10:00"\n' % partition)
-    cmd = [sys.executable, "-m", "granchaos.slurm", "pair", "--runs", "4", "--config", str(cfg),
+    cmd = [sys.executable, "-m", "granchaos", "ensemble", "pair", "--runs", "4", "--config", str(cfg),
            "--out", str(tmp_path / "e.h5"), "--slurm", "--slurm-directive=--begin=now+3600",
            "--slurm-log-dir", str(tmp_path / "logs"), "--quiet"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

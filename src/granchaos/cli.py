@@ -17,7 +17,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from .argtypes import nonneg_float, nonneg_int
+from .argtypes import nonneg_float, nonneg_int, pos_float, pos_int
 from .errors import GranchaosError
 
 
@@ -164,6 +164,162 @@ def cmd_reproduce(args) -> int:
     return 0
 
 
+# ------------------------------------------------------------------------------ ensemble
+
+ENSEMBLE_KINDS = ("onset", "decay", "pair")
+
+
+def cmd_ensemble(args) -> int:
+    """``granchaos ensemble onset|decay|pair``: 0 when complete, 130 when interrupted (resumable).
+    Under ``--slurm`` the ensemble runs on the Slurm cluster's scheduler while it holds the jobs."""
+    from .config import load_config
+    from .ensemble import default_batch_size, run_ensemble
+    from .slurm import options_from_args, scheduler_from_args
+
+    config = load_config(args.config)
+    if getattr(args, "slurm", False) and args.batch_size is None:
+        # the ensemble sizes batches by the workers connected when it starts: under Slurm only
+        # the first job's; size them for all the jobs asked for instead
+        opts = options_from_args(args, args.config)
+        args.batch_size = default_batch_size(args.runs, opts.jobs * opts.cores)
+    with scheduler_from_args(args, args.config) as address:
+        prog = run_ensemble(args.kind, config, args.seed, args.runs, args.out, resume=args.resume,
+                            scheduler=address, n_workers=args.workers,
+                            batch_size=args.batch_size, in_flight_per_worker=args.in_flight,
+                            checkpoint_every=args.checkpoint_every, progress=not args.quiet,
+                            first=args.first, bin_s=args.bin,
+                            command=getattr(args, "command_line", ""))
+    print(prog.line())
+    if prog.interrupted:
+        print(f"interrupted: {prog.runs_done} runs are saved in {prog.out}; continue with the same "
+              f"command and --resume", file=sys.stderr)
+        return 130
+    return 0
+
+
+def cmd_ensemble_merge(args) -> int:
+    from .ensemble_file import merge_files
+    from .io import provenance
+
+    res = merge_files(args.files, args.out, prov=provenance(),
+                      command=getattr(args, "command_line", ""))
+    print(f"merged {res['runs']} runs of {res['inputs']} files into {res['out']}")
+    return 0
+
+
+def cmd_ensemble_bin(args) -> int:
+    from .ensemble_file import bin_file
+    from .io import provenance
+
+    res = bin_file(args.file, args.out, args.bin, prov=provenance(),
+                   command=getattr(args, "command_line", ""))
+    for name, d in res["bins"].items():
+        note = (f"; {d['inexact_lambda_bins']} lambda bins not exact (NaN)"
+                if d["inexact_lambda_bins"] else "")
+        print(f"{name}: {d['bins']} bins of {args.bin:g} s{note}")
+    print(f"wrote {res['out']} (variances over runs of bin averages are not recoverable from "
+          "per-step statistics: NaN, see docs/ensemble-format.md)")
+    return 0
+
+
+def cmd_ensemble_verify(args) -> int:
+    """0 if every checked run is identical, 1 if any differs."""
+    from .ensemble import verify_runs
+
+    checks = verify_runs(args.file, indices=args.index, runs=args.runs, progress=not args.quiet,
+                         on_run=lambda c: print(c.line(), flush=True))
+    bad = [c.index for c in checks if not c.identical]
+    if bad:
+        print(f"{len(bad)} of {len(checks)} runs differ from {args.file}", file=sys.stderr)
+        return 1
+    print(f"all {len(checks)} runs checked are identical to {args.file}")
+    return 0
+
+
+def _add_ensemble_run_options(e: argparse.ArgumentParser) -> None:
+    from .ensemble import BATCHES_PER_THREAD, MAX_BATCH
+
+    e.add_argument("--runs", type=pos_int, required=True,
+                   help="number of runs M (indices FIRST..FIRST+M-1)")
+    e.add_argument("--first", type=nonneg_int, default=0, metavar="I",
+                   help="index of the first run (default 0); run i is child i of the ensemble "
+                        "seed, so files of disjoint ranges merge into one ensemble")
+    e.add_argument("--bin", type=pos_float, default=None, metavar="SECONDS",
+                   help="store the statistics over runs of each run's bin averages over bins of "
+                        "SECONDS (a whole number of model.dt, e.g. 0.01) instead of every step: "
+                        "a 400-run pair file is ~3.5 MB instead of ~100 MB")
+    e.add_argument("--seed", type=nonneg_int, default=0, help="ensemble seed S (default 0)")
+    e.add_argument("--out", required=True, help="ensemble HDF5 file to write")
+    e.add_argument("--config", help="TOML file of SI overrides of Table 1 (default: Table 1)")
+    e.add_argument("--resume", action="store_true",
+                   help="continue the ensemble in --out (same kind, seed, config, --first and "
+                        "--bin); done runs are not repeated")
+    e.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="address of a running Dask scheduler (e.g. tcp://host:8786), or 'serial' to "
+                        "run in this process; default: a LocalCluster with one worker per core")
+    e.add_argument("--workers", type=pos_int, default=None,
+                   help="worker processes of the default LocalCluster (default: os.cpu_count())")
+    e.add_argument("--batch-size", type=pos_int, default=None,
+                   help=f"runs per Dask task (default: ~{BATCHES_PER_THREAD} batches per worker, "
+                        f"at most {MAX_BATCH})")
+    e.add_argument("--in-flight", type=pos_int, default=2,
+                   help="batches submitted at a time per worker thread (default 2)")
+    e.add_argument("--checkpoint-every", type=nonneg_float, default=None, metavar="SECONDS",
+                   help="minimum seconds between checkpoints (default: adaptive, <= 1%% of the wall "
+                        "time; 0 = after every batch)")
+    e.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def add_ensemble_commands(subparsers) -> argparse.ArgumentParser:
+    """``ensemble onset|decay|pair|merge|bin|verify`` on an argparse subparsers object."""
+    from .slurm import add_slurm_arguments
+
+    e = subparsers.add_parser(
+        "ensemble", help="many onset/decay/pair runs on Dask into one HDF5 file; merge, bin, verify",
+        description="onset|decay|pair: run M protocol runs (run i seeded by child i of "
+                    "SeedSequence(S)) and store their statistics per step or per bin, per-run "
+                    "block averages and the Fig. 2 snapshots (docs/ensemble-format.md); "
+                    "checkpointed atomically, Ctrl-C stops cleanly and --resume continues.  "
+                    "merge, bin, verify: work on such files.")
+    sub = e.add_subparsers(dest="kind", required=True, metavar="onset|decay|pair|merge|bin|verify")
+    for kind in ENSEMBLE_KINDS:
+        k = sub.add_parser(kind, help=f"an ensemble of {kind} runs",
+                           description=f"Run an ensemble of {kind} runs (Section II.2).")
+        _add_ensemble_run_options(k)
+        add_slurm_arguments(k)
+        k.set_defaults(func=cmd_ensemble)
+    m = sub.add_parser("merge", help="merge files of disjoint runs of one ensemble (exact)",
+                       description="Merge ensemble files of the same kind, config, seed and bins "
+                                   "with disjoint runs: exact Chan merge, blocks concatenated, "
+                                   "runs_done the union, every input's provenance kept.  Anything "
+                                   "else is refused and nothing is written.")
+    m.add_argument("files", nargs="+", help="ensemble files to merge (at least two)")
+    m.add_argument("--out", required=True, help="merged file to write (must not exist)")
+    m.set_defaults(func=cmd_ensemble_merge)
+    b = sub.add_parser("bin", help="convert a per-step ensemble file into a binned one",
+                       description="Bin a per-step ensemble file: exact means and counts per bin "
+                                   "and the blocks bit for bit; the variances over runs of bin "
+                                   "averages cannot be recovered and are NaN (marked).")
+    b.add_argument("file", help="per-step ensemble file")
+    b.add_argument("--bin", type=pos_float, required=True, metavar="SECONDS",
+                   help="bin width in s (a whole number of model.dt, e.g. 0.01)")
+    b.add_argument("--out", required=True, help="binned file to write (must not exist)")
+    b.set_defaults(func=cmd_ensemble_bin)
+    v = sub.add_parser("verify", help="recompute runs of a file and compare them bit for bit",
+                       description="Recompute runs of an ensemble file from its config and seed "
+                                   "and compare their block rows bit for bit; exit status 1 if "
+                                   "any differs.")
+    v.add_argument("file", help="ensemble file")
+    which = v.add_mutually_exclusive_group()
+    which.add_argument("--runs", type=pos_int, default=None, metavar="K",
+                       help="check the K lowest run indices of the file (default 1)")
+    which.add_argument("--index", type=nonneg_int, nargs="+", default=None, metavar="I",
+                       help="check these run indices")
+    v.add_argument("--quiet", action="store_true", help="no progress bar")
+    v.set_defaults(func=cmd_ensemble_verify)
+    return e
+
+
 def _analysis_options(args) -> dict:
     return {"window_s": args.window, "narrow_window_s": args.narrow_window,
             "keep_fraction": args.keep_fraction, "onset_fit": tuple(args.onset_fit),
@@ -241,8 +397,6 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--index", type=int, default=-1, help="which snapshot (default: the last)")
     s.add_argument("--dpi", type=int, default=150)
     s.set_defaults(func=cmd_snapshot)
-
-    from .slurm import add_ensemble_commands  # ensemble's command plus the --slurm options
 
     add_ensemble_commands(sub)
 

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import ConfigError
-from .units import STANDARD_GRAVITY
+from .units import STANDARD_GRAVITY, angular_velocity, circumradius  # noqa: F401 (re-exported)
 
 
 @dataclass(frozen=True)
@@ -197,23 +197,6 @@ def small_pair_contact_time(model: ModelParams) -> float:
     """Contact time tau = pi/omega [s] of two small disks, the shortest of all pairs (Section II.2)."""
     m_s = mass_of_disk(model.d_small, model)
     return math.pi / contact_frequency(model.k_n, model.gamma_n, effective_mass(m_s, m_s))
-
-
-def circumradius(model: ModelParams) -> float:
-    """Radius [m] of the circle through the wall-disk centres.
-
-    The regular n-gon of side d_w has circumradius d_w / (2 sin(pi/n)) (Section II.2); an explicit
-    ``drum_diameter`` overrides it.
-    """
-    if model.drum_diameter > 0:
-        return 0.5 * model.drum_diameter
-    return model.d_wall / (2.0 * math.sin(math.pi / model.n_wall))
-
-
-def angular_velocity(model: ModelParams) -> float:
-    """Signed drum angular velocity [rad/s]: 2 pi / T, negative for clockwise rotation."""
-    sign = -1.0 if model.sense == "clockwise" else 1.0
-    return sign * 2.0 * math.pi / model.period
 
 
 def fill_fraction(model: ModelParams) -> float:

@@ -28,7 +28,6 @@ Python API::
 """
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
@@ -46,8 +45,7 @@ from typing import Callable
 import h5py
 import numpy as np
 
-from .argtypes import nonneg_float, nonneg_int, pos_float, pos_int
-from .config import Config, load_config
+from .config import Config
 from .errors import GranchaosError
 from .protocols import KINDS, RunResult, run_protocol
 from .simulation import child_seed
@@ -206,6 +204,76 @@ def _fig2_snapshots(kind: str, result: RunResult, config: Config) -> dict[str, d
         else:
             snap["record_time"] = float(result.stop_time)
         out[name] = snap
+    return out
+
+
+# ------------------------------------------------------------------------------ verify
+
+@dataclass
+class RunCheck:
+    """Outcome of recomputing one run of a file: index, and None (identical) or the first
+    difference (see :func:`granchaos.ensemble_file.first_difference`)."""
+
+    index: int
+    difference: str | None
+
+    @property
+    def identical(self) -> bool:
+        return self.difference is None
+
+    def line(self) -> str:
+        return f"run {self.index}: " + ("identical" if self.identical else f"differs: {self.difference}")
+
+
+def verify_runs(path, indices=None, runs: int | None = None, progress: bool = False,
+                on_run: Callable[[RunCheck], None] | None = None) -> list[RunCheck]:
+    """Recompute runs of an ensemble file from its own config and seed and compare their block
+    rows (and the snapshots of the snapshot run) bit for bit.
+
+    indices: the run indices to check (each must be in the file); runs: check the `runs` lowest
+    indices of runs_done instead; default: the lowest one.  on_run is called after each run."""
+    import json as _json
+
+    from .config import Config
+    from .ensemble_file import first_difference, stored_block_rows
+    from .report import read_ensemble
+
+    ens = read_ensemble(path)
+    done = sorted(int(i) for i in ens.runs_done)
+    if not done:
+        raise GranchaosError(f"{path}: runs_done is empty; nothing to verify")
+    if indices:
+        missing = sorted(set(int(i) for i in indices) - set(done))
+        if missing:
+            raise GranchaosError(f"{path}: runs {', '.join(map(str, missing[:5]))} are not in runs_done "
+                                 f"(it holds {len(done)} runs, {done[0]}..{done[-1]})")
+        wanted = sorted(set(int(i) for i in indices))
+    else:
+        wanted = done[: (runs or 1)]
+    config = Config.from_dict(_json.loads(ens.config))
+    stored = stored_block_rows(path, wanted)
+    out = []
+    from tqdm.auto import tqdm
+
+    for i in tqdm(wanted, desc="verify", unit="run", disable=not progress):
+        result = run_single(ens.kind, config, ens.seed, i)
+        diff = first_difference(stored[i], run_blocks(result, config))
+        if diff is None:
+            for name, snap in ens.snapshots.items():
+                if snap.run_index == i and name in result.snapshots:
+                    fresh = result.snapshots[name]
+                    for key in ("positions", "velocities"):
+                        if not np.array_equal(getattr(snap, key), fresh[key]):
+                            d = float(np.max(np.abs(getattr(snap, key) - fresh[key])))
+                            diff = f"snapshots/{name}/{key}: largest difference {d:.3g} " \
+                                   f"{'m' if key == 'positions' else 'm/s'}"
+                            break
+                if diff:
+                    break
+        check = RunCheck(i, diff)
+        out.append(check)
+        if on_run is not None:
+            on_run(check)
     return out
 
 
@@ -714,75 +782,3 @@ def _update_session(session: dict, prog: EnsembleProgress) -> None:
 def _stored_runs(out: Path) -> int:
     with h5py.File(out, "r") as f:
         return int(f.attrs["n_runs_requested"])
-
-
-# ---------------------------------------------------------------------------------- the CLI
-
-def cmd_ensemble(args) -> int:
-    """Handler of ``granchaos ensemble``: 0 when complete, 130 when interrupted (resumable)."""
-    config = load_config(args.config)
-    prog = run_ensemble(args.kind, config, args.seed, args.runs, args.out, resume=args.resume,
-                        scheduler=args.scheduler, n_workers=args.workers,
-                        batch_size=args.batch_size, in_flight_per_worker=args.in_flight,
-                        checkpoint_every=args.checkpoint_every, progress=not args.quiet,
-                        first=args.first, bin_s=args.bin, command=getattr(args, "command_line", ""))
-    print(prog.line())
-    if prog.interrupted:
-        print(f"interrupted: {prog.runs_done} runs are saved in {prog.out}; continue with the same "
-              f"command and --resume", file=sys.stderr)
-        return 130
-    return 0
-
-
-def add_ensemble_commands(subparsers) -> argparse.ArgumentParser:
-    """Register ``ensemble onset|decay|pair`` on an argparse subparsers object."""
-    e = subparsers.add_parser(
-        "ensemble", help="many onset/decay/pair runs on Dask: streaming statistics in one HDF5 file",
-        description="Run M protocol runs (run i seeded by child i of SeedSequence(S)) and store "
-                    "their per-step mean, variance and count, per-run block averages and the "
-                    "Fig. 2 snapshots (docs/ensemble-format.md).  Checkpointed atomically; "
-                    "Ctrl-C stops cleanly and --resume continues.")
-    e.add_argument("kind", choices=KINDS, help="protocol of every run")
-    e.add_argument("--runs", type=pos_int, required=True,
-                   help="number of runs M (indices FIRST..FIRST+M-1)")
-    e.add_argument("--first", type=nonneg_int, default=0, metavar="I",
-                   help="index of the first run (default 0); run i is child i of the ensemble "
-                        "seed, so files of disjoint ranges merge into one ensemble")
-    e.add_argument("--bin", type=pos_float, default=None, metavar="SECONDS",
-                   help="store the statistics over runs of each run's bin averages over bins of "
-                        "SECONDS (a whole number of model.dt, e.g. 0.01) instead of every step: "
-                        "a 400-run pair file is a few MB instead of ~100 MB")
-    e.add_argument("--seed", type=nonneg_int, default=0, help="ensemble seed S (default 0)")
-    e.add_argument("--out", required=True, help="ensemble HDF5 file to write")
-    e.add_argument("--config", help="TOML file of SI overrides of Table 1 (default: Table 1)")
-    e.add_argument("--resume", action="store_true",
-                   help="continue the ensemble in --out (same kind, seed and config); done runs are not repeated")
-    e.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                   help="address of a running Dask scheduler (e.g. tcp://host:8786), or 'serial' to run "
-                        "in this process; default: a LocalCluster with one worker per core")
-    e.add_argument("--workers", type=pos_int, default=None,
-                   help="worker processes of the default LocalCluster (default: os.cpu_count())")
-    e.add_argument("--batch-size", type=pos_int, default=None,
-                   help=f"runs per Dask task (default: ~{BATCHES_PER_THREAD} batches per worker, "
-                        f"at most {MAX_BATCH})")
-    e.add_argument("--in-flight", type=pos_int, default=2,
-                   help="batches submitted at a time per worker thread (default 2)")
-    e.add_argument("--checkpoint-every", type=nonneg_float, default=None, metavar="SECONDS",
-                   help="minimum seconds between checkpoints (default: adaptive, <= 1%% of the wall "
-                        "time; 0 = after every batch)")
-    e.add_argument("--quiet", action="store_true", help="no progress bar")
-    e.set_defaults(func=cmd_ensemble)
-    return e
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m granchaos.ensemble KIND --runs M ...``: the same as ``granchaos ensemble ...``."""
-    import sys
-
-    from .cli import main as cli_main
-
-    return cli_main(["ensemble"] + list(sys.argv[1:] if argv is None else argv))
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -7,17 +7,17 @@ block averages (``blocks/``, for bootstrap errors over runs) and the Fig. 2 snap
 lowest run.  Statistics are count, mean and Chan's M2 per sample (float64), so files of disjoint
 runs merge exactly (:func:`granchaos.stats.RunningStats.merge`).
 
-This module owns everything about that layout:
+This module owns everything about that layout (no other module knows the HDF5 names):
 
 * the declared observables (:data:`OBSERVABLES`) and what a run contributes to a record
   (:func:`run_series`: its per-step series, or its bin averages);
 * the in-memory form of a record (:class:`RecordPart`) and of a whole file (:class:`Accumulated`);
-* writing: :func:`checkpoint` (atomic: temporary sibling + ``os.replace``);
-* reading back for ``--resume``: :func:`load`.
-
-The analysis-side reader with its checks of names, shapes and units is
-:func:`granchaos.report.read_ensemble`; merging, binning and verifying live in
-:mod:`granchaos.ensemble_tools`.
+* writing: :func:`checkpoint` (atomic: temporary sibling + ``os.replace``), :func:`write_stored`;
+* reading: :func:`read_ensemble` (for the analysis, every name, shape and unit checked),
+  :func:`load` (for ``--resume``), :func:`read_stored` (a whole file, for merge and bin);
+* merging (:func:`merge_files`), binning a per-step file (:func:`bin_file`), and the comparison
+  of recomputed runs with stored ones (:func:`stored_block_rows`, :func:`first_difference`;
+  the recomputation itself is :func:`granchaos.ensemble.verify_runs`).
 """
 from __future__ import annotations
 
@@ -32,6 +32,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from .analysis import AnalysisError
 from .errors import GranchaosError
 from .stats import RunningStats, block_means
 
@@ -476,7 +477,112 @@ def checkpoint(out: Path, meta: Meta, acc: Accumulated, exists: bool, history: l
     acc.snapshots_dirty = False
 
 
-# ------------------------------------------------------------------------------- reading back
+# ------------------------------------------------------------------ reading (for the analysis)
+
+KINDS = tuple(RECORDS_OF_KIND)
+RECORD_NAMES = ("onset", "decay")
+
+RECORD_UNITS = {"t": "s", "lambda_mean": "1/s", "lambda_var": "1/s^2", "lambda_count": "1",
+                "V_mean": "m/s", "V_var": "m^2/s^2", "rattlers_mean": "1", "rattlers_var": "1",
+                "count": "1"}
+OPTIONAL_RECORD_DATASETS = ("rattlers_mean", "rattlers_var")
+BLOCK_UNITS = {"t": "s", "lambda": "1/s", "V": "m/s", "run_index": "1"}
+SNAPSHOT_UNITS = {"positions": "m", "velocities": "m/s", "diameters": "m", "is_wall": "1"}
+_UNIT_ALIASES = {"1/s": {"s^-1", "s-1", "hz"}, "1/s^2": {"s^-2", "s-2"}, "1": {"", "dimensionless"},
+                 "m/s": {"ms^-1", "m*s^-1"}, "m^2/s^2": {"m2/s2", "m^2s^-2"}}
+
+
+class EnsembleFileError(AnalysisError):
+    """A file that is not a readable granchaos ensemble file; the message names file and problem."""
+
+
+@dataclass(frozen=True)
+class Record:
+    """One protocol branch of an ensemble file (group onset/ or decay/), SI units.
+
+    Per-step series, all (K,): t [s] record time; lambda_mean [1/s], lambda_var [1/s^2]
+    (population variance over runs), lambda_count (runs with finite lambda); V_mean [m/s],
+    V_var [m^2/s^2]; rattlers_mean, rattlers_var [1] (None if absent); count (runs merged).
+    Blocks: block_t (B,) [s] centres, block_lambda (R, B) [1/s], block_V (R, B) [m/s],
+    block_run_index (R,).  dt [s] sampling interval, t0 [s] attribute, stop_time [s] of the
+    drum stop (decay) or None (onset).
+    """
+
+    name: str
+    dt: float
+    t0: float
+    stop_time: float | None
+    t: np.ndarray
+    lambda_mean: np.ndarray
+    lambda_var: np.ndarray
+    lambda_count: np.ndarray
+    V_mean: np.ndarray
+    V_var: np.ndarray
+    count: np.ndarray
+    rattlers_mean: np.ndarray | None
+    rattlers_var: np.ndarray | None
+    block_t: np.ndarray
+    block_lambda: np.ndarray
+    block_V: np.ndarray
+    block_run_index: np.ndarray
+
+    @property
+    def n_runs(self) -> int:
+        """Largest number of runs merged at any step."""
+        return int(self.count.max(initial=0))
+
+    @property
+    def duration(self) -> float:
+        """Length K*dt of the record [s]."""
+        return float(self.t.size * self.dt)
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """One configuration (group snapshots/<name>/): positions (M, 2) [m], velocities (M, 2) [m/s],
+    diameters (M,) [m], is_wall (M,) bool, time [s] in its record, run_index."""
+
+    name: str
+    positions: np.ndarray
+    velocities: np.ndarray
+    diameters: np.ndarray
+    is_wall: np.ndarray
+    time: float
+    run_index: int
+
+    def as_dict(self) -> dict:
+        return {"positions": self.positions, "velocities": self.velocities,
+                "diameters": self.diameters, "is_wall": self.is_wall}
+
+
+@dataclass(frozen=True)
+class EnsembleFile:
+    """Contents of an ensemble file: root attributes, records by name, snapshots by name."""
+
+    path: Path
+    format: str
+    kind: str
+    config: str
+    seed: int
+    runs_done: np.ndarray
+    n_runs_requested: int
+    package_version: str
+    git_commit: str
+    created: str
+    records: dict[str, Record] = field(default_factory=dict)
+    snapshots: dict[str, Snapshot] = field(default_factory=dict)
+
+    @property
+    def config_dict(self) -> dict:
+        """The resolved configuration parsed from its canonical JSON."""
+        return json.loads(self.config)
+
+
+# ---------------------------------------------------------------------------------- reading
+
+def _one_line(text) -> str:
+    return " ".join(str(text).split())
+
 
 def as_str(value) -> str | None:
     if value is None:
@@ -487,6 +593,206 @@ def as_str(value) -> str | None:
         return as_str(value[()])
     return str(value)
 
+
+def _unit_ok(found: str, expected: str) -> bool:
+    norm = found.replace(" ", "").lower()
+    return norm == expected.lower() or norm in _UNIT_ALIASES.get(expected, ())
+
+
+class _Reader:
+    def __init__(self, path: Path, h5):
+        self.path, self.h5 = path, h5
+
+    def fail(self, message):
+        raise EnsembleFileError(f"{self.path}: {_one_line(message)}")
+
+    def attr(self, obj, name, required=True):
+        if name not in obj.attrs:
+            if required:
+                self.fail(f"attribute '{name}' of {obj.name} is missing (see docs/ensemble-format.md)")
+            return None
+        return obj.attrs[name]
+
+    def number(self, obj, name, required=True) -> float | None:
+        value = self.attr(obj, name, required)
+        if value is None:
+            return None
+        try:
+            value = float(np.asarray(value).reshape(()))
+        except (TypeError, ValueError):
+            self.fail(f"attribute '{name}' of {obj.name} must be a number, got {value!r}")
+        if not math.isfinite(value):
+            self.fail(f"attribute '{name}' of {obj.name} must be finite, got {value}")
+        return value
+
+    def integer(self, obj, name, required=True) -> int | None:
+        value = self.attr(obj, name, required)
+        if value is None:
+            return None
+        try:  # an int attribute, or a decimal string for seeds beyond int64
+            text = as_str(value) if isinstance(value, (str, bytes)) else None
+            out = int(text) if text is not None else int(np.asarray(value).reshape(()))
+            if text is None and out != np.asarray(value).reshape(()):
+                raise ValueError
+        except (TypeError, ValueError):
+            self.fail(f"attribute '{name}' of {obj.name} must be an integer, got {value!r}")
+        return out
+
+    def dataset(self, group, name, unit, required=True):
+        where = f"{group.name.rstrip('/')}/{name}"
+        if name not in group:
+            if required:
+                self.fail(f"dataset {where} is missing (see docs/ensemble-format.md)")
+            return None
+        import h5py
+
+        obj = group[name]
+        if not isinstance(obj, h5py.Dataset):
+            self.fail(f"{where} must be a dataset, found a group")
+        found = as_str(obj.attrs.get("units"))
+        if found is None:
+            self.fail(f"dataset {where} has no 'units' attribute (expected '{unit}')")
+        if not _unit_ok(found, unit):
+            self.fail(f"dataset {where} has units '{found}', expected '{unit}'")
+        data = obj[()]
+        if not isinstance(data, np.ndarray) or data.dtype.kind not in "biuf":
+            self.fail(f"dataset {where} must hold numbers, got {getattr(data, 'dtype', type(data))}")
+        return data
+
+    def record(self, name: str) -> Record:
+        group = self.h5[name]
+        import h5py
+
+        if not isinstance(group, h5py.Group):
+            self.fail(f"/{name} must be a group")
+        dt = self.number(group, "dt")
+        if not dt > 0:
+            self.fail(f"attribute 'dt' of /{name} must be positive, got {dt}")
+        t0 = self.number(group, "t0")
+        stop_time = self.number(group, "stop_time") if name == "decay" else None
+        data = {key: self.dataset(group, key, unit, key not in OPTIONAL_RECORD_DATASETS)
+                for key, unit in RECORD_UNITS.items()}
+        t = np.asarray(data["t"], dtype=float)
+        if t.ndim != 1 or t.size < 2:
+            self.fail(f"/{name}/t must be a 1-D array of at least 2 times, got shape {t.shape}")
+        for key, value in data.items():
+            if value is not None and value.shape != t.shape:
+                self.fail(f"/{name}/{key} has shape {value.shape}, expected {t.shape} like /{name}/t")
+        if not np.all(np.isfinite(t)):
+            self.fail(f"/{name}/t holds non-finite times")
+        steps = np.diff(t)
+        if np.max(np.abs(steps - dt)) > 1e-6 * dt + 4 * np.finfo(float).eps * np.max(np.abs(t)):
+            self.fail(f"/{name}/t is not uniformly spaced by dt = {dt} s "
+                      f"(steps range over [{steps.min():.6g}, {steps.max():.6g}] s)")
+        if "blocks" not in group:
+            self.fail(f"group /{name}/blocks is missing (see docs/ensemble-format.md)")
+        blocks = group["blocks"]
+        b = {key: self.dataset(blocks, key, unit) for key, unit in BLOCK_UNITS.items()}
+        block_t = np.asarray(b["t"], dtype=float)
+        if block_t.ndim != 1 or block_t.size == 0:
+            self.fail(f"/{name}/blocks/t must be a non-empty 1-D array, got shape {block_t.shape}")
+        run_index = np.asarray(b["run_index"])
+        if run_index.ndim != 1:
+            self.fail(f"/{name}/blocks/run_index must be 1-D, got shape {run_index.shape}")
+        runs = run_index.size
+        for key in ("lambda", "V"):
+            if b[key].shape != (runs, block_t.size):
+                self.fail(f"/{name}/blocks/{key} has shape {b[key].shape}, expected "
+                          f"(runs, blocks) = {(runs, block_t.size)}")
+        counts = {k: np.asarray(data[k]) for k in ("lambda_count", "count")}
+        for key, value in counts.items():
+            if value.dtype.kind not in "iu" and not np.array_equal(value, np.round(value)):
+                self.fail(f"/{name}/{key} must hold integer run counts")
+        return Record(
+            name=name, dt=dt, t0=t0, stop_time=stop_time, t=t,
+            lambda_mean=np.asarray(data["lambda_mean"], dtype=float),
+            lambda_var=np.asarray(data["lambda_var"], dtype=float),
+            lambda_count=counts["lambda_count"].astype(np.int64),
+            V_mean=np.asarray(data["V_mean"], dtype=float),
+            V_var=np.asarray(data["V_var"], dtype=float),
+            count=counts["count"].astype(np.int64),
+            rattlers_mean=None if data["rattlers_mean"] is None else np.asarray(data["rattlers_mean"], float),
+            rattlers_var=None if data["rattlers_var"] is None else np.asarray(data["rattlers_var"], float),
+            block_t=block_t, block_lambda=np.asarray(b["lambda"], dtype=float),
+            block_V=np.asarray(b["V"], dtype=float), block_run_index=run_index.astype(np.int64))
+
+    def snapshot(self, group, name: str) -> Snapshot:
+        d = {key: self.dataset(group, key, unit) for key, unit in SNAPSHOT_UNITS.items()}
+        m = d["diameters"].shape
+        if len(m) != 1:
+            self.fail(f"/snapshots/{name}/diameters must be 1-D, got shape {m}")
+        for key, shape in (("positions", m + (2,)), ("velocities", m + (2,)), ("is_wall", m)):
+            if d[key].shape != shape:
+                self.fail(f"/snapshots/{name}/{key} has shape {d[key].shape}, expected {shape}")
+        return Snapshot(name=name, positions=np.asarray(d["positions"], float),
+                        velocities=np.asarray(d["velocities"], float),
+                        diameters=np.asarray(d["diameters"], float),
+                        is_wall=np.asarray(d["is_wall"]).astype(bool),
+                        time=self.number(group, "time"), run_index=self.integer(group, "run_index"))
+
+
+def read_ensemble(path) -> EnsembleFile:
+    """Load an ensemble file (docs/ensemble-format.md) into an `EnsembleFile`, SI units.
+
+    Raises EnsembleFileError (one line, naming the file) if the file is missing, is not HDF5,
+    is not format "granchaos-ensemble/1", or lacks (or mis-shapes, or mis-labels the units of)
+    a dataset the analysis needs.  Absent records (onset/ or decay/) are simply not in `records`;
+    a file with neither is an error.
+    """
+    import h5py
+
+    path = Path(path)
+    if not path.exists():
+        raise EnsembleFileError(f"{path}: no such file")
+    if not path.is_file():
+        raise EnsembleFileError(f"{path}: not a file")
+    if not h5py.is_hdf5(path):
+        raise EnsembleFileError(f"{path}: not an HDF5 file (expected a {FORMAT} ensemble file)")
+    try:
+        h5 = h5py.File(path, "r")
+    except OSError as err:
+        raise EnsembleFileError(f"{path}: cannot open as HDF5 ({_one_line(err)})") from None
+    with h5:
+        r = _Reader(path, h5)
+        fmt = as_str(h5.attrs.get("format"))
+        if fmt != FORMAT:
+            r.fail(f"not a granchaos ensemble file (root attribute format = {fmt!r}, expected {FORMAT!r})")
+        kind = as_str(r.attr(h5, "kind"))
+        if kind not in KINDS:
+            r.fail(f"root attribute kind = {kind!r}, expected one of {', '.join(KINDS)}")
+        config = as_str(r.attr(h5, "config"))
+        try:
+            if not isinstance(json.loads(config), dict):
+                raise ValueError
+        except ValueError:
+            r.fail("root attribute config is not a JSON object")
+        runs_done = r.attr(h5, "runs_done", required=False)
+        if runs_done is None and "runs_done" in h5:  # a dataset is accepted too (see the doc)
+            runs_done = h5["runs_done"][()]
+        if runs_done is None:
+            r.fail("attribute 'runs_done' of / is missing (see docs/ensemble-format.md)")
+        runs_done = np.atleast_1d(np.asarray(runs_done))
+        if runs_done.ndim != 1 or (runs_done.size and runs_done.dtype.kind not in "iu"):
+            r.fail(f"root attribute runs_done must be a 1-D integer array, got {runs_done.dtype} {runs_done.shape}")
+        records = {name: r.record(name) for name in RECORD_NAMES if name in h5}
+        if not records:
+            r.fail("holds neither an onset/ nor a decay/ record")
+        snapshots = {}
+        if "snapshots" in h5:
+            for name, group in h5["snapshots"].items():
+                if isinstance(group, h5py.Group):
+                    snapshots[name] = r.snapshot(group, name)
+        return EnsembleFile(
+            path=path, format=fmt, kind=kind, config=config, seed=r.integer(h5, "seed"),
+            runs_done=runs_done.astype(np.int64), n_runs_requested=r.integer(h5, "n_runs_requested"),
+            package_version=as_str(h5.attrs.get("package_version")) or "unknown",
+            git_commit=as_str(h5.attrs.get("git_commit")) or "unknown",
+            created=as_str(h5.attrs.get("created")) or "unknown",
+            records=records, snapshots=snapshots)
+
+
+
+# ------------------------------------------------------------------------------- reading back
 
 def file_sampling(f: h5py.File) -> tuple[str, int | None]:
     """("step", None) or ("bin", steps per bin) of an open ensemble file (absent = per step)."""
@@ -578,3 +884,350 @@ def load(out: Path, meta: Meta) -> tuple[Accumulated, list[dict]]:
         if "snapshots" in f:
             acc.snapshot_index = int(f["snapshots"].attrs["run_index"])
     return acc, history
+
+
+# ------------------------------------------------------------------------- whole files
+
+UNAVAILABLE_ATTR = "unavailable"
+"""Record attribute: JSON list of the datasets that hold NaN because the file's data cannot give
+them (e.g. the variances over runs of bin averages in a file binned from per-step statistics)."""
+
+
+@dataclass
+class StoredEnsemble:
+    """An ensemble file read in full for merging or binning: root attributes (raw, decoded),
+    records as RecordParts holding every block row, snapshots (dicts) and their run index."""
+
+    path: Path
+    attrs: dict
+    records: dict[str, RecordPart]
+    unavailable: dict[str, list[str]]
+    snapshot_index: int | None
+    snapshots: dict[str, dict]
+
+    @property
+    def kind(self) -> str:
+        return self.attrs["kind"]
+
+    @property
+    def runs_done(self) -> list[int]:
+        return self.attrs["runs_done"]
+
+    @property
+    def failed(self) -> dict[int, str]:
+        return {int(k): v for k, v in json.loads(self.attrs.get("runs_failed") or "{}").items()}
+
+    @property
+    def sessions(self) -> list:
+        return json.loads(self.attrs.get("sessions") or "[]")
+
+    @property
+    def steps_per_bin(self) -> int | None:
+        return int(self.attrs["steps_per_bin"]) if self.attrs.get("sampling") == "bin" else None
+
+
+def _fail(path, message) -> GranchaosError:
+    return GranchaosError(f"{path}: {' '.join(str(message).split())}")
+
+
+def read_stored(path) -> StoredEnsemble:
+    """Read a whole ensemble file, checking it with :func:`read_ensemble` first
+    (format, names, shapes, units); GranchaosError naming the file and the field otherwise
+    (missing, not HDF5, truncated, or without the M2 datasets an exact merge needs)."""
+    path = Path(path)
+    read_ensemble(path)  # raises a one-line EnsembleFileError naming file and field
+    try:
+        with h5py.File(path, "r") as f:
+            attrs = {k: (as_str(v) if isinstance(v, (bytes, str, np.bytes_)) else v)
+                     for k, v in f.attrs.items()}
+            attrs["runs_done"] = [int(i) for i in np.atleast_1d(
+                f.attrs["runs_done"] if "runs_done" in f.attrs else f["runs_done"][()])]
+            attrs.setdefault("sampling", "step")
+            records, unavailable = {}, {}
+            for name in ("onset", "decay"):
+                if name not in f:
+                    continue
+                g = f[name]
+                if "V_m2" not in g or "lambda_m2" not in g:
+                    raise _fail(path, f"dataset {name}/lambda_m2 or {name}/V_m2 is missing (files of "
+                                      "granchaos before the M2 datasets cannot be merged exactly)")
+                part = read_record_part(g)
+                b = g["blocks"]
+                part.block_run_index = [int(i) for i in b["run_index"][()]]
+                part.blocks = {q: list(b[q][()]) for q in BLOCK_QUANTITIES}
+                records[name] = part
+                unavailable[name] = json.loads(as_str(g.attrs.get(UNAVAILABLE_ATTR)) or "[]")
+            snap_index, snaps = None, {}
+            if "snapshots" in f:
+                snap_index = int(f["snapshots"].attrs["run_index"])
+                for name, s in f["snapshots"].items():
+                    snaps[name] = {key: s[key][()] for key in s}
+                    snaps[name].update(record_time=float(s.attrs["time"]),
+                                       time=float(s.attrs.get("simulation_time", np.nan)),
+                                       angle_deg=float(s.attrs.get("angle_deg", np.nan)))
+    except (OSError, KeyError, ValueError) as exc:
+        raise _fail(path, f"cannot read it ({type(exc).__name__}: {exc}); truncated or damaged?") from None
+    return StoredEnsemble(path, attrs, records, unavailable, snap_index, snaps)
+
+
+def _identity(e: StoredEnsemble) -> dict:
+    """The fields two files must share to be pieces of one ensemble."""
+    return {"format": e.attrs.get("format"), "kind": e.kind, "config": e.attrs.get("config"),
+            "seed": str(e.attrs.get("seed")), "sampling": e.attrs.get("sampling"),
+            "steps_per_bin": e.steps_per_bin}
+
+
+def check_mergeable(files: list[StoredEnsemble]) -> None:
+    """GranchaosError naming the file and the field unless the files are disjoint pieces of one
+    ensemble: same kind, canonical config, seed and bins, the same records and observables, no
+    run in two files."""
+    if len(files) < 2:
+        raise GranchaosError("merge needs at least two input files")
+    ref = files[0]
+    want = _identity(ref)
+    for e in files[1:]:
+        got = _identity(e)
+        for key in want:
+            if got[key] != want[key]:
+                if key == "config":
+                    diff = config_diff(json.loads(ref.attrs["config"]), json.loads(e.attrs["config"]))
+                    diff = diff.replace("in the file", f"in {ref.path.name}").replace("now", f"in {e.path.name}")
+                    raise _fail(e.path, f"field config differs from {ref.path} ({diff})")
+                what = {"steps_per_bin": "bins (steps_per_bin)"}.get(key, key)
+                raise _fail(e.path, f"field {what} = {got[key]!r}, but {ref.path} has {want[key]!r}")
+        if set(e.records) != set(ref.records):
+            raise _fail(e.path, f"field records = {sorted(e.records)}, but {ref.path} has {sorted(ref.records)}")
+        for name, part in e.records.items():
+            why = ref.records[name].compatible(part)
+            if why is not None:
+                raise _fail(e.path, f"record {name}/ does not match {ref.path} ({why})")
+            if not np.array_equal(part.t, ref.records[name].t):
+                raise _fail(e.path, f"dataset {name}/t differs from {ref.path}")
+    seen: dict[int, Path] = {}
+    for e in files:
+        for i in list(e.runs_done) + list(e.failed):
+            if i in seen and seen[i] != e.path:
+                mine = sorted(set(e.runs_done) | set(e.failed))
+                other = [j for j in mine if seen.get(j) == seen[i]]
+                raise _fail(e.path, f"field runs_done overlaps {seen[i]} (runs "
+                                    f"{', '.join(map(str, other[:5]))}{' ...' if len(other) > 5 else ''})")
+            seen[i] = e.path
+        for name, part in e.records.items():
+            if sorted(part.block_run_index) != sorted(e.runs_done):
+                raise _fail(e.path, f"dataset {name}/blocks/run_index does not list the runs of runs_done")
+
+
+def file_digest(path: Path) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _input_entry(e: StoredEnsemble) -> dict:
+    runs = sorted(e.runs_done)
+    return {"file": e.path.name, "sha256": file_digest(e.path), "runs": len(runs),
+            "first_index": runs[0] if runs else None, "last_index": runs[-1] if runs else None,
+            "runs_failed": len(e.failed), "package_version": e.attrs.get("package_version"),
+            "git_commit": e.attrs.get("git_commit"), "created": e.attrs.get("created"),
+            "command": e.attrs.get("command"), "inputs": json.loads(e.attrs.get("inputs") or "[]")}
+
+
+def _sort_blocks(part: RecordPart) -> None:
+    """Block rows in ascending run index (so a merged file does not depend on input order)."""
+    order = np.argsort(np.asarray(part.block_run_index, np.int64), kind="stable")
+    part.block_run_index = [part.block_run_index[k] for k in order]
+    part.blocks = {q: [rows[k] for k in order] for q, rows in part.blocks.items()}
+
+
+def write_stored(out: Path, attrs: dict, records: dict[str, RecordPart], unavailable: dict,
+                 snapshot_index, snapshots, prov: dict, history: list, runs_done, failed,
+                 n_requested: int, extra: dict | None = None) -> None:
+    """Write a whole ensemble file atomically (temporary sibling, then os.replace)."""
+    out = Path(out)
+    tmp = tmp_path(out)
+    try:
+        with new_file(tmp) as f:
+            for key in ("format", "kind", "config", "seed", "sampling", "bin_width", "steps_per_bin"):
+                if key in attrs and attrs[key] is not None:
+                    value = attrs[key]
+                    f.attrs[key] = int(value) if key == "seed" and not isinstance(value, str) else value
+            f.attrs["first_run"] = int(min(runs_done, default=attrs.get("first_run", 0) or 0))
+            write_bookkeeping(f, prov, runs_done, n_requested, failed, history,
+                              (extra or {}).pop("command", ""))
+            for key, value in (extra or {}).items():
+                f.attrs[key] = fixed(value) if isinstance(value, str) else value
+            for name, part in records.items():
+                g = f.create_group(name)
+                _write_record(g, part)
+                _update_record(g, part)
+                if unavailable.get(name):
+                    g.attrs[UNAVAILABLE_ATTR] = json.dumps(sorted(unavailable[name]))
+            if snapshot_index is not None:
+                write_snapshots(f, snapshot_index, snapshots)
+        fsync(tmp)
+        os.replace(tmp, out)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def _refuse_output(out: Path, inputs) -> None:
+    if out.exists():
+        raise _fail(out, "exists; choose another --out (the output is never overwritten)")
+    for p in inputs:
+        if Path(p).resolve() == out.resolve():
+            raise _fail(out, "is also an input")
+    if not out.parent.exists():
+        raise _fail(out, f"its directory {out.parent} does not exist")
+
+
+def merge_files(inputs, out, *, prov: dict, command: str = "") -> dict:
+    """Merge ensemble files of disjoint runs of one ensemble into `out` (exact Chan merge of the
+    statistics, block rows concatenated in ascending run index, runs_done the union, every input's
+    provenance in the attribute ``inputs``).  Inputs are merged in order of their lowest run index,
+    so the result does not depend on the order they are given in.  Nothing is written unless
+    every input is readable and compatible (GranchaosError naming the file and the field).
+    Returns {"runs": n, "inputs": k, "out": path}."""
+    out = Path(out)
+    _refuse_output(out, inputs)
+    files = [read_stored(p) for p in inputs]
+    check_mergeable(files)
+    files.sort(key=lambda e: min(list(e.runs_done) + list(e.failed), default=0))
+    ref = files[0]
+    records = {name: part for name, part in ref.records.items()}
+    for e in files[1:]:
+        for name, part in e.records.items():
+            records[name].merge(part)
+    for part in records.values():
+        _sort_blocks(part)
+    unavailable = {name: sorted(set().union(*(e.unavailable.get(name, []) for e in files)))
+                   for name in records}
+    runs_done = sorted(i for e in files for i in e.runs_done)
+    failed = {k: v for e in files for k, v in e.failed.items()}
+    n_requested = sum(max(int(e.attrs.get("n_runs_requested", 0)), len(e.runs_done) + len(e.failed))
+                      for e in files)
+    snap = min((e for e in files if e.snapshot_index is not None),
+               key=lambda e: e.snapshot_index, default=None)
+    history = [dict(s, file=e.path.name) for e in files for s in e.sessions]
+    history.append({"package_version": prov["package_version"], "git_commit": prov["git_commit"],
+                    "started": prov["created"], "merged": len(files), "command": command})
+    write_stored(out, ref.attrs, records, unavailable,
+                 None if snap is None else snap.snapshot_index, {} if snap is None else snap.snapshots,
+                 prov, history, runs_done, failed, n_requested,
+                 extra={"command": command, "inputs": json.dumps([_input_entry(e) for e in files])})
+    return {"runs": len(runs_done), "inputs": len(files), "out": str(out)}
+
+
+def _bin_exact_mean(mean, count, all_count, steps):
+    """Per bin from per-step statistics: the mean over runs of each run's bin average and its
+    count, where that is exact (every run has the same finite steps in the bin: each step's count
+    is 0 or the number of runs), else NaN with count 0.  Returns (mean, count, n_inexact)."""
+    nb = mean.size // steps
+    m = mean[: nb * steps].reshape(nb, steps)
+    c = count[: nb * steps].reshape(nb, steps)
+    n_all = all_count[: nb * steps].reshape(nb, steps)
+    runs = n_all.max(axis=1)
+    uniform = np.all(n_all == runs[:, None], axis=1)
+    full = c == runs[:, None]
+    missing = np.all(c == 0, axis=1)
+    exact = uniform & np.all(full | (c == 0), axis=1) & ~missing & (runs > 0)
+    k = full.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = np.where(full, m, 0.0).sum(axis=1) / np.where(k > 0, k, 1)
+    return (np.where(exact, out, np.nan), np.where(exact, runs, 0).astype(np.int64),
+            int(np.count_nonzero(~exact & ~missing & (runs > 0))))
+
+
+def bin_file(inp, out, bin_s: float, *, prov: dict, command: str = "") -> dict:
+    """Convert a per-step ensemble file into a binned one (bins of bin_s seconds).
+
+    Exact: the blocks (copied bit for bit), runs_done, snapshots, and per bin the mean over runs
+    of each run's bin average and its count wherever every run has the same finite samples in
+    the bin (always for V, rattlers; for lambda unless some runs lack lambda at a step where
+    others have it: such bins are NaN with count 0, counted in the attribute ``inexact_bins``).
+    Not recoverable from per-step moments: the variance over runs of the bin averages (it needs
+    the covariances between the steps of a bin), so ``<q>_var`` and ``<q>_m2`` are NaN and listed
+    in the record attribute ``unavailable``.  Returns {"bins": {...}, "out": path}."""
+    out = Path(out)
+    _refuse_output(out, [inp])
+    e = read_stored(inp)
+    if e.attrs.get("sampling") == "bin":
+        raise _fail(e.path, f"field sampling = 'bin': the file is binned already "
+                            f"(bins of {float(e.attrs.get('bin_width', 0)):g} s)")
+    records, unavailable, info = {}, {}, {}
+    for name, part in e.records.items():
+        dt = float(part.model_dt if part.model_dt is not None else part.dt)
+        steps = steps_per_bin(bin_s, dt)
+        nb = part.t.size // steps
+        if nb < 1:
+            raise _fail(e.path, f"record {name}/ ({part.t.size * dt:g} s) is shorter than --bin {bin_s:g} s")
+        all_count = part.stats["V"].count
+        stats, n_inexact = {}, {}
+        for q, s in part.stats.items():
+            mean, count, n_inexact[q] = _bin_exact_mean(s.mean_or_nan(), s.count, all_count, steps)
+            stats[q] = RunningStats(count, np.where(count > 0, mean, 0.0), np.full(nb, np.nan))
+        t0 = float(part.t[0])
+        new = RecordPart(t=bin_times(t0, dt, steps, nb), dt=steps * dt, stop_time=part.stop_time,
+                         stats=stats, block_t=part.block_t, block_steps=part.block_steps,
+                         block_run_index=part.block_run_index, blocks=part.blocks,
+                         bin_steps=steps, model_dt=dt)
+        if n_inexact["V"]:
+            raise _fail(e.path, f"record {name}/: the number of runs changes within a bin; "
+                                "cannot bin an unfinished ensemble")
+        records[name] = new
+        unavailable[name] = sorted(f"{q}_{k}" for q in stats for k in ("var", "m2"))
+        info[name] = {"bins": nb, "inexact_lambda_bins": n_inexact["lambda"]}
+    attrs = dict(e.attrs, sampling="bin", bin_width=steps * dt, steps_per_bin=steps)
+    history = e.sessions + [{"package_version": prov["package_version"], "git_commit": prov["git_commit"],
+                             "started": prov["created"], "binned_from": e.path.name, "command": command}]
+    write_stored(out, attrs, records, unavailable, e.snapshot_index, e.snapshots, prov, history,
+                 e.runs_done, e.failed, int(e.attrs.get("n_runs_requested", len(e.runs_done))),
+                 extra={"command": command, "binned_from": json.dumps(_input_entry(e))})
+    with h5py.File(out, "r+") as f:  # small attributes on a fresh file: no checkpoint churn
+        for name, d in info.items():
+            f[name].attrs["inexact_bins"] = int(d["inexact_lambda_bins"])
+    return {"bins": info, "out": str(out)}
+
+
+def stored_block_rows(path, indices=None) -> dict[int, dict[str, dict[str, np.ndarray]]]:
+    """Block rows of the runs `indices` (default: all) of a file: {index: {record: {"lambda": (B,),
+    "V": (B,)}}}; GranchaosError for an index the file does not hold."""
+    ens = read_ensemble(path)
+    wanted = sorted(int(i) for i in ens.runs_done) if indices is None else [int(i) for i in indices]
+    out = {}
+    for i in wanted:
+        out[i] = {}
+        for name, rec in ens.records.items():
+            rows = np.nonzero(rec.block_run_index == i)[0]
+            if rows.size != 1:
+                raise _fail(path, f"run {i} is not in {name}/blocks/run_index")
+            out[i][name] = {"lambda": rec.block_lambda[rows[0]], "V": rec.block_V[rows[0]],
+                            "t": rec.block_t}
+    return out
+
+
+def first_difference(stored: dict, fresh: dict) -> str | None:
+    """None if every block row is bitwise equal (NaN where NaN), else 'record/blocks/q block b
+    (t = ... s): stored X, recomputed Y; largest difference D'."""
+    for name in sorted(stored):
+        if name not in fresh:
+            return f"record {name}/ was not recomputed"
+        for q in ("lambda", "V"):
+            a, b = np.asarray(stored[name][q]), np.asarray(fresh[name][q])
+            if a.shape != b.shape:
+                return f"{name}/blocks/{q}: {a.size} blocks stored, {b.size} recomputed"
+            same = (a == b) | (np.isnan(a) & np.isnan(b))
+            same &= np.signbit(a) == np.signbit(b)
+            if not same.all():
+                k = int(np.nonzero(~same)[0][0])
+                with np.errstate(invalid="ignore"):
+                    d = np.abs(a - b)
+                biggest = float(np.nanmax(np.where(same, 0.0, np.where(np.isnan(d), np.inf, d))))
+                unit = OBSERVABLES[q].unit
+                return (f"{name}/blocks/{q} block {k} (t = {stored[name]['t'][k]:.6g} s): stored "
+                        f"{a[k]!r}, recomputed {b[k]!r}; largest difference {biggest:.3g} {unit}")
+    return None

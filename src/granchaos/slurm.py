@@ -771,46 +771,8 @@ def scheduler_from_args(args: argparse.Namespace, config_path: str | Path | None
                   f"{', '.join(session.replaced)}", flush=True)
 
 
-def cmd_ensemble(args: argparse.Namespace) -> int:
-    """``granchaos ensemble`` with ``--slurm`` handled: the ensemble's own command, run on the
-    Slurm cluster's scheduler while the block holds the worker jobs."""
-    from .ensemble import cmd_ensemble as run_command, default_batch_size
-
-    if getattr(args, "slurm", False) and getattr(args, "batch_size", None) is None:
-        # the ensemble sizes batches by the workers connected when it starts: under Slurm only
-        # the first job's; size them for all the jobs asked for instead
-        opts = options_from_args(args, getattr(args, "config", None))
-        args.batch_size = default_batch_size(args.runs, opts.jobs * opts.cores)
-    with scheduler_from_args(args, getattr(args, "config", None)) as address:
-        args.scheduler = address
-        return run_command(args)
-
-
-def add_ensemble_commands(subparsers) -> argparse.ArgumentParser:
-    """``granchaos.ensemble.add_ensemble_commands`` plus the ``--slurm`` flags (for cli.py)."""
-    from .ensemble import add_ensemble_commands as add
-
-    parser = add(subparsers)
-    add_slurm_arguments(parser)
-    parser.set_defaults(func=cmd_ensemble)
-    return parser
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m granchaos.slurm KIND --runs M ... --slurm``: the same as ``granchaos ensemble ...``."""
-    import sys
-
-    from .cli import main as cli_main
-
-    return cli_main(["ensemble"] + list(sys.argv[1:] if argv is None else argv))
-
-
 __all__ = [
     "SlurmError", "SlurmOptions", "SlurmSession", "slurm_cluster", "preflight", "squeue_jobs",
     "cancel_jobs", "add_slurm_arguments", "options_from_args", "scheduler_from_args",
-    "load_cluster_table", "walltime_seconds", "nodes_are_local", "cmd_ensemble",
-    "add_ensemble_commands",
+    "load_cluster_table", "walltime_seconds", "nodes_are_local",
 ]
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -129,10 +129,27 @@ class ReducedModel:
         return (self.kn, self.gamma_n, self.gamma_t, self.mu)
 
 
+def circumradius(model) -> float:
+    """Radius [m] of the circle through the wall-disk centres of a
+    :class:`granchaos.config.ModelParams` (SI).
+
+    The regular n-gon of side d_w has circumradius d_w / (2 sin(pi/n)) (Section II.2); an explicit
+    ``drum_diameter`` overrides it.
+    """
+    if model.drum_diameter > 0:
+        return 0.5 * model.drum_diameter
+    return model.d_wall / (2.0 * math.sin(math.pi / model.n_wall))
+
+
+def angular_velocity(model) -> float:
+    """Signed drum angular velocity [rad/s] of a :class:`granchaos.config.ModelParams`: 2 pi / T,
+    negative for clockwise rotation."""
+    sign = -1.0 if model.sense == "clockwise" else 1.0
+    return sign * 2.0 * math.pi / model.period
+
+
 def reduce_model(model) -> ReducedModel:
     """Convert a :class:`granchaos.config.ModelParams` (SI) to reduced units."""
-    from .config import angular_velocity, circumradius
-
     u = UnitSystem.from_small_disk(model.d_small, model.height, model.density, model.g)
     L = u.length
     return ReducedModel(
