@@ -122,3 +122,171 @@ def test_resume_refuses_another_bin_or_first(cfg, tmp_path):
         run_ensemble("pair", cfg, SEED, 2, tmp_path / "x.h5", scheduler="serial", bin_s=0.2,
                      progress=False)
     assert not (tmp_path / "x.h5").exists()
+
+
+# ------------------------------------------------------------------------------------ merge
+
+def _ens(cli_args, out, toml, capsys=None):
+    argv = ["ensemble", *cli_args, "--config", str(toml), "--out", str(out), "--scheduler", "serial",
+            "--quiet"]
+    assert cli_main(argv) == 0, argv
+    return out
+
+
+def _sha(path):
+    import hashlib
+
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _assert_same_statistics(a_path, b_path, rtol=1e-12):
+    """Same runs and counts; blocks bitwise (rows sorted by run index); per-sample means and
+    variances of every observable to rtol relative to |mean| + std."""
+    with h5py.File(a_path, "r") as a, h5py.File(b_path, "r") as b:
+        assert np.array_equal(a.attrs["runs_done"], b.attrs["runs_done"])
+        for name in ("onset", "decay"):
+            ga, gb = a[name], b[name]
+            assert np.array_equal(ga["t"][()], gb["t"][()])
+            for key in ("count", "lambda_count"):
+                assert np.array_equal(ga[key][()], gb[key][()])
+            for q in json.loads(ga.attrs["observables"]):
+                mean, var = ga[f"{q}_mean"][()], ga[f"{q}_var"][()]
+                s = np.nan_to_num(np.abs(mean)) + np.sqrt(np.nan_to_num(var))
+                assert np.all(np.abs(mean - gb[f"{q}_mean"][()]) <= rtol * s), (name, q)
+                assert np.all(np.abs(var - gb[f"{q}_var"][()]) <= rtol * s * s), (name, q)
+            ia, ib = np.argsort(ga["blocks/run_index"][()]), np.argsort(gb["blocks/run_index"][()])
+            for key in ("lambda", "V"):
+                assert np.array_equal(ga["blocks"][key][()][ia], gb["blocks"][key][()][ib], equal_nan=True)
+
+
+import json  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def chunks(toml, tmp_path_factory):
+    """Binned pair ensemble of runs 0..3 (seed SEED) in one file and as chunks 0-1 and 2-3."""
+    d = tmp_path_factory.mktemp("chunks")
+    common = ["pair", "--seed", str(SEED), "--bin", str(BIN)]
+    whole = _ens([*common, "--runs", "4", "--batch-size", "4"], d / "whole.h5", toml)
+    a = _ens([*common, "--runs", "2"], d / "a.h5", toml)
+    b = _ens([*common, "--runs", "2", "--first", "2"], d / "b.h5", toml)
+    return d, whole, a, b
+
+
+def test_merged_chunks_equal_the_single_ensemble(chunks, capsys):
+    """Chunks made with --first and merged equal the single ensemble: blocks bitwise, means and
+    variances to 1e-12; the merge does not depend on the order of its inputs (bitwise)."""
+    d, whole, a, b = chunks
+    assert cli_main(["ensemble", "merge", str(a), str(b), "--out", str(d / "ab.h5")]) == 0
+    assert cli_main(["ensemble", "merge", str(b), str(a), "--out", str(d / "ba.h5")]) == 0
+    capsys.readouterr()
+    _assert_same_statistics(whole, d / "ab.h5")
+    _assert_same_statistics(d / "ab.h5", d / "ba.h5", rtol=0.0)
+    with h5py.File(d / "ab.h5", "r") as f:
+        assert list(f.attrs["runs_done"]) == [0, 1, 2, 3] and f.attrs["n_runs_requested"] == 4
+        inputs = json.loads(f.attrs["inputs"])
+        assert [i["file"] for i in inputs] == ["a.h5", "b.h5"] and [i["runs"] for i in inputs] == [2, 2]
+        assert all(len(i["sha256"]) == 64 and i["command"].startswith("granchaos ensemble pair")
+                   for i in inputs)
+        assert f["snapshots"].attrs["run_index"] == 0 and f.attrs["sampling"] == "bin"
+    assert read_ensemble(d / "ab.h5").records["onset"].n_runs == 4
+
+
+@pytest.fixture(scope="module")
+def misfits(chunks, toml, tmp_path_factory):
+    """Files that must not merge with chunk a (runs 0-1): one per refusal of the issue."""
+    d = tmp_path_factory.mktemp("misfits")
+    common = ["--runs", "1", "--first", "2"]
+    other = dict(SMALL_ENSEMBLE, protocol={**SMALL_ENSEMBLE["protocol"], "block": 0.02})
+    other_toml = write_toml(d / "other.toml", other)
+    out = {
+        "seed": _ens(["pair", *common, "--seed", "4", "--bin", str(BIN)], d / "seed.h5", toml),
+        "kind": _ens(["onset", *common, "--seed", str(SEED), "--bin", str(BIN)], d / "kind.h5", toml),
+        "bins": _ens(["pair", *common, "--seed", str(SEED), "--bin", "0.02"], d / "bins.h5", toml),
+        "config": _ens(["pair", *common, "--seed", str(SEED), "--bin", str(BIN)], d / "config.h5",
+                       other_toml),
+        "runs_done": _ens(["pair", "--runs", "2", "--first", "1", "--seed", str(SEED), "--bin", str(BIN)],
+                          d / "overlap.h5", toml),
+    }
+    garbage = d / "garbage.h5"
+    garbage.write_bytes(b"not an HDF5 file\n" * 100)
+    out["not HDF5"] = garbage
+    truncated = d / "truncated.h5"
+    data = chunks[3].read_bytes()
+    truncated.write_bytes(data[: len(data) // 2])
+    out["truncated"] = truncated
+    return out
+
+
+@pytest.mark.parametrize("field, needle", [
+    ("seed", "field seed"), ("kind", "field kind"), ("bins", "field bins"),
+    ("config", "field config differs"), ("runs_done", "field runs_done overlaps"),
+    ("not HDF5", "not an HDF5 file"), ("truncated", "truncated.h5"),
+])
+def test_merge_refusals_are_one_line_and_write_nothing(chunks, misfits, field, needle, tmp_path, capsys):
+    a, bad = chunks[2], misfits[field]
+    before = {p: _sha(p) for p in (a, bad)}
+    out = tmp_path / "merged.h5"
+    assert cli_main(["ensemble", "merge", str(a), str(bad), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1, err
+    assert needle in err and bad.name in err, err
+    assert not out.exists() and not list(tmp_path.glob(".merged.h5.tmp-*"))
+    assert {p: _sha(p) for p in (a, bad)} == before
+
+
+def test_merge_refuses_an_existing_output(chunks, capsys):
+    d, whole, a, b = chunks
+    before = _sha(whole)
+    assert cli_main(["ensemble", "merge", str(a), str(b), "--out", str(whole)]) == 2
+    assert "exists" in capsys.readouterr().err and _sha(whole) == before
+
+
+# -------------------------------------------------------------------------------------- bin
+
+def test_bin_of_a_per_step_file_is_exact_where_it_can_be(toml, tmp_path, capsys):
+    """`ensemble bin` of a per-step file: means and counts equal those of the binned ensemble of
+    the same runs (1e-12), blocks bit for bit; the variances of bin averages are NaN and marked."""
+    steps = _ens(["pair", "--runs", "3", "--seed", str(SEED)], tmp_path / "steps.h5", toml)
+    binned = _ens(["pair", "--runs", "3", "--seed", str(SEED), "--bin", str(BIN)], tmp_path / "bin.h5", toml)
+    out = tmp_path / "converted.h5"
+    assert cli_main(["ensemble", "bin", str(steps), "--bin", str(BIN), "--out", str(out)]) == 0
+    assert "not recoverable" in capsys.readouterr().out
+    with h5py.File(out, "r") as c, h5py.File(binned, "r") as b:
+        assert c.attrs["sampling"] == "bin" and c.attrs["steps_per_bin"] == b.attrs["steps_per_bin"]
+        for name in ("onset", "decay"):
+            gc, gb = c[name], b[name]
+            assert np.allclose(gc["t"][()], gb["t"][()], rtol=0, atol=1e-12)
+            assert gc.attrs["dt"] == pytest.approx(gb.attrs["dt"], rel=1e-12)
+            unavailable = json.loads(gc.attrs["unavailable"])
+            for q in ("lambda", "V", "rattlers"):
+                m = gb[f"{q}_mean"][()]
+                assert np.all(np.abs(gc[f"{q}_mean"][()] - m) <= 1e-12 * (np.abs(m) + 1e-300)), (name, q)
+                assert np.all(np.isnan(gc[f"{q}_var"][()])) and f"{q}_var" in unavailable
+            assert np.array_equal(gc["lambda_count"][()], gb["lambda_count"][()])
+            for key in ("lambda", "V", "run_index"):
+                assert np.array_equal(gc["blocks"][key][()], gb["blocks"][key][()], equal_nan=True)
+    assert cli_main(["ensemble", "bin", str(binned), "--bin", str(BIN), "--out", str(tmp_path / "x.h5")]) == 2
+    assert "binned already" in capsys.readouterr().err and not (tmp_path / "x.h5").exists()
+
+
+# ----------------------------------------------------------------------------------- verify
+
+def test_verify_says_identical_and_exits_1_on_an_altered_block(chunks, tmp_path, capsys):
+    import shutil
+
+    d, whole, a, b = chunks
+    assert cli_main(["ensemble", "verify", str(b), "--index", "3", "--quiet"]) == 0
+    assert "run 3: identical" in capsys.readouterr().out
+    altered = tmp_path / "altered.h5"
+    shutil.copyfile(b, altered)
+    with h5py.File(altered, "r+") as f:
+        rows = f["decay/blocks/run_index"][()]
+        row = int(np.nonzero(rows == 3)[0][0])
+        f["decay/blocks/V"][row, 4] = np.nextafter(f["decay/blocks/V"][row, 4], np.inf)
+    assert cli_main(["ensemble", "verify", str(altered), "--runs", "2", "--quiet"]) == 1
+    out = capsys.readouterr().out
+    assert "run 2: identical" in out
+    assert "run 3: differs: decay/blocks/V block 4" in out and "largest difference" in out
+    assert cli_main(["ensemble", "verify", str(b), "--index", "0", "--quiet"]) == 2
+    assert "not in runs_done" in capsys.readouterr().err

@@ -977,6 +977,10 @@ def _identity(e: StoredEnsemble) -> dict:
             "steps_per_bin": e.steps_per_bin}
 
 
+def _bins_text(e: StoredEnsemble) -> str:
+    return "per step" if e.steps_per_bin is None else f"{float(e.attrs['bin_width']):g} s"
+
+
 def check_mergeable(files: list[StoredEnsemble]) -> None:
     """GranchaosError naming the file and the field unless the files are disjoint pieces of one
     ensemble: same kind, canonical config, seed and bins, the same records and observables, no
@@ -993,8 +997,10 @@ def check_mergeable(files: list[StoredEnsemble]) -> None:
                     diff = config_diff(json.loads(ref.attrs["config"]), json.loads(e.attrs["config"]))
                     diff = diff.replace("in the file", f"in {ref.path.name}").replace("now", f"in {e.path.name}")
                     raise _fail(e.path, f"field config differs from {ref.path} ({diff})")
-                what = {"steps_per_bin": "bins (steps_per_bin)"}.get(key, key)
-                raise _fail(e.path, f"field {what} = {got[key]!r}, but {ref.path} has {want[key]!r}")
+                if key == "steps_per_bin":
+                    raise _fail(e.path, f"field bins (bin_width) = {_bins_text(e)}, but {ref.path} has "
+                                        f"{_bins_text(ref)}")
+                raise _fail(e.path, f"field {key} = {got[key]}, but {ref.path} has {want[key]}")
         if set(e.records) != set(ref.records):
             raise _fail(e.path, f"field records = {sorted(e.records)}, but {ref.path} has {sorted(ref.records)}")
         for name, part in e.records.items():
