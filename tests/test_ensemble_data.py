@@ -290,3 +290,36 @@ def test_verify_says_identical_and_exits_1_on_an_altered_block(chunks, tmp_path,
     assert "run 3: differs: decay/blocks/V block 4" in out and "largest difference" in out
     assert cli_main(["ensemble", "verify", str(b), "--index", "0", "--quiet"]) == 2
     assert "not in runs_done" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------------------ analysis
+
+LONGER = dict(SMALL_ENSEMBLE, protocol={**SMALL_ENSEMBLE["protocol"], "onset_duration": 0.2,
+                                        "decay_rotating": 0.1, "decay_total": 0.2})
+ANALYSIS = dict(window_s=0.02, narrow_window_s=0.006, onset_fit=(0.02, 0.18), decay_fit=(0.11, 0.19),
+                onset_V_fit=(0.02, 0.18), n_boot=200)
+
+
+def test_binned_and_per_step_files_give_the_same_sign_changes(tmp_path):
+    """The analysis of a binned file (bins of 2 ms) and of the per-step file of the same 4 runs:
+    sign changes agree to within 5 % of their bootstrap errors (both are fitted at the analysis'
+    10 ms resolution with weights from the same blocks); the moving average keeps its width in s
+    and the low-pass its cut-off in Hz."""
+    from granchaos.report import analyze_ensemble
+
+    cfg = Config.from_dict(LONGER)
+    steps, binned = tmp_path / "steps.h5", tmp_path / "binned.h5"
+    run_ensemble("pair", cfg, SEED, 4, steps, scheduler="serial", progress=False)
+    run_ensemble("pair", cfg, SEED, 4, binned, scheduler="serial", progress=False, bin_s=0.002)
+    a = analyze_ensemble(steps, tmp_path / "a", **ANALYSIS)
+    b = analyze_ensemble(binned, tmp_path / "b", **ANALYSIS)
+    for name in ("onset", "decay"):
+        sa, sb = a[name]["sign_change"], b[name]["sign_change"]
+        assert sa["err_bootstrap_s"] and sa["err_bootstrap_s"] == sb["err_bootstrap_s"]
+        assert abs(sa["t_s"] - sb["t_s"]) <= 0.05 * sa["err_bootstrap_s"], (name, sa["t_s"], sb["t_s"])
+        assert (sa["samples_per_fit_bin"], sb["samples_per_fit_bin"]) == (250, 5)
+        assert sa["weighted"] and sb["weighted"] and sb["sigma_scale"] == "variance over runs"
+        assert b[name]["record"]["sampling"] == "bin" and a[name]["record"]["sampling"] == "step"
+        wa, wb = a[name]["window"], b[name]["window"]
+        assert abs(wa["width_s"] - 0.02) <= 1.01 * 4e-5 and abs(wb["width_s"] - 0.02) <= 1.01 * 0.002
+        assert a[name]["lowpass"]["cutoff_hz"] == pytest.approx(b[name]["lowpass"]["cutoff_hz"], rel=0.02)

@@ -324,7 +324,8 @@ def _analysis_options(args) -> dict:
     return {"window_s": args.window, "narrow_window_s": args.narrow_window,
             "keep_fraction": args.keep_fraction, "onset_fit": tuple(args.onset_fit),
             "decay_fit": tuple(args.decay_fit), "onset_V_fit": tuple(args.onset_V_fit),
-            "n_boot": args.bootstrap, "seed": args.bootstrap_seed}
+            "n_boot": args.bootstrap, "seed": args.bootstrap_seed,
+            "fit_bin_s": args.fit_bin or None}
 
 
 def _print_summary(summary: dict, out_dir) -> None:
@@ -354,6 +355,10 @@ def _add_analysis_options(p: argparse.ArgumentParser) -> None:
                    help="window of the linear fit of lambda at decay, s (default 7 9)")
     p.add_argument("--onset-V-fit", type=float, nargs=2, default=(1.0, 4.0), metavar=("T0", "T1"),
                    help="window of the parabola fit of V at onset, s (default 1 4)")
+    p.add_argument("--fit-bin", type=nonneg_float, default=0.01, metavar="SECONDS",
+                   help="time resolution of the fits in s: the run-averaged series is averaged over "
+                        "bins of this width before lambda and V are fitted, so per-step and binned "
+                        "files agree (default 0.01; 0 = fit the file's own samples)")
     p.add_argument("--bootstrap", type=int, default=1000, help="bootstrap replicates (default 1000)")
     p.add_argument("--bootstrap-seed", type=nonneg_int, default=0, help="bootstrap seed (default 0)")
 

@@ -79,6 +79,10 @@ ATTRIBUTE_UNITS = {"dt": "s", "t0": "s", "stop_time": "s", "bin_width": "s", "bi
                    "bin_edges": "s", "model_dt": "s"}
 """Units of the numeric attributes of a record group (stored as JSON in ``attribute_units``)."""
 
+UNAVAILABLE_ATTR = "unavailable"
+"""Record attribute: JSON list of the datasets that hold NaN because the file's data cannot give
+them (e.g. the variances over runs of bin averages in a file binned from per-step statistics)."""
+
 _INDEX_CHUNK = 4096
 _BLOCK_CHUNK_ROWS = 256
 _LIBVER = ("v108", "latest")  # dense attribute storage: runs_done may exceed 64 KiB
@@ -525,6 +529,9 @@ class Record:
     block_lambda: np.ndarray
     block_V: np.ndarray
     block_run_index: np.ndarray
+    sampling: str = "step"
+    bin_width: float | None = None
+    unavailable: tuple = ()
 
     @property
     def n_runs(self) -> int:
@@ -714,7 +721,10 @@ class _Reader:
             rattlers_mean=None if data["rattlers_mean"] is None else np.asarray(data["rattlers_mean"], float),
             rattlers_var=None if data["rattlers_var"] is None else np.asarray(data["rattlers_var"], float),
             block_t=block_t, block_lambda=np.asarray(b["lambda"], dtype=float),
-            block_V=np.asarray(b["V"], dtype=float), block_run_index=run_index.astype(np.int64))
+            block_V=np.asarray(b["V"], dtype=float), block_run_index=run_index.astype(np.int64),
+            sampling=as_str(group.attrs.get("sampling")) or "step",
+            bin_width=(float(group.attrs["bin_width"]) if "bin_width" in group.attrs else None),
+            unavailable=tuple(json.loads(as_str(group.attrs.get(UNAVAILABLE_ATTR)) or "[]")))
 
     def snapshot(self, group, name: str) -> Snapshot:
         d = {key: self.dataset(group, key, unit) for key, unit in SNAPSHOT_UNITS.items()}
@@ -887,11 +897,6 @@ def load(out: Path, meta: Meta) -> tuple[Accumulated, list[dict]]:
 
 
 # ------------------------------------------------------------------------- whole files
-
-UNAVAILABLE_ATTR = "unavailable"
-"""Record attribute: JSON list of the datasets that hold NaN because the file's data cannot give
-them (e.g. the variances over runs of bin averages in a file binned from per-step statistics)."""
-
 
 @dataclass
 class StoredEnsemble:

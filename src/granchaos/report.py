@@ -107,21 +107,139 @@ def _sem(var, count) -> np.ndarray:
     return out
 
 
-def _fit_sigma(t, y, var, count, q, window):
-    """Per-step 1-sigma errors of a run mean y for a weighted fit over window, or None (+ reason).
+FIT_BIN_S = 0.01
+"""Default time resolution of the fits [s]: the run-averaged series is averaged over bins of this
+width (aligned to the record's start, as the ensemble's --bin) before lambda and V are fitted, so
+that a per-step file and a file binned at any divisor of it give the same fit."""
 
-    The squared standard error var/(n-1) of each step is averaged over the Eq. (2) window of
-    half-width q before use: it varies slowly in time, and the per-step estimate from few runs
-    is so noisy (F-distributed) that weighting with it would bias the fit and understate its
-    error.  Unweighted (None) if any finite point of y in the window merged fewer than 2 runs.
-    """
+
+PROFILE_WIDTH_S = 1.0
+"""Width [s] over which the blocks' squared standard error is averaged to give the time profile
+of the fit weights: the noise level changes on the scale of the avalanche (seconds), and over 1 s
+(10 blocks of 0.1 s) the profile from 8 runs is within ~15 %, so its noise inflates chi^2 by ~3 %."""
+
+
+@dataclass(frozen=True)
+class FitSeries:
+    """A run-averaged series at the fit resolution: times t [s], values y, per-sample squared
+    standard error se2 (var/(n-1) of the file's samples divided by `m`; NaN where unknown), run
+    counts, and m = file samples per fit sample (1: the file's own samples)."""
+
+    t: np.ndarray
+    y: np.ndarray
+    se2: np.ndarray
+    count: np.ndarray
+    m: int
+
+
+def _fit_samples_per_bin(fit_bin_s: float | None, dt: float) -> int:
+    """File samples per fit bin, or 1 (fit the file's own samples) when fit_bin_s is None, not
+    longer than dt, or not a whole multiple of it."""
+    if not fit_bin_s:
+        return 1
+    m = int(round(fit_bin_s / dt))
+    return m if m > 1 and abs(m * dt - fit_bin_s) <= 1e-6 * fit_bin_s else 1
+
+
+def _fit_series(t, y, var, count, dt: float, fit_bin_s: float | None) -> FitSeries:
+    """The series averaged over fit bins of m consecutive samples (mean of the finite samples; a
+    trailing partial bin dropped).  A sample's se2 is var/(n-1) (ddof = 0 var over n runs); a
+    fit bin's is the mean se2 of its samples / m (white noise within the bin: for the correlated
+    per-step lambda this underestimates it, which only affects err_fit_s and reduced_chi2)."""
+    m = _fit_samples_per_bin(fit_bin_s, dt)
+    se2 = _sem(var, count) ** 2
+    if m == 1:
+        return FitSeries(np.asarray(t, float), np.asarray(y, float), se2, np.asarray(count), 1)
+    nb = len(t) // m
+
+    def grouped(x):
+        return np.asarray(x, float)[: nb * m].reshape(nb, m)
+
+    with np.errstate(invalid="ignore"):
+        return FitSeries(grouped(t).mean(axis=1), _nanmean_rows(grouped(y)),
+                         grouped(se2).mean(axis=1) / m,
+                         np.asarray(count)[: nb * m].reshape(nb, m).min(axis=1), m)
+
+
+def _nanmean_rows(a: np.ndarray) -> np.ndarray:
+    """Mean of the finite entries of each row (NaN for a row without any), without warnings."""
+    finite = np.isfinite(a)
+    n = finite.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(n > 0, np.where(finite, a, 0.0).sum(axis=1) / n, np.nan)
+
+
+def _block_se2_profile(t, block_t, blocks, q_blocks: int) -> np.ndarray | None:
+    """Squared standard error over runs of the run-mean of each block (var/(n-1), ddof=0 var,
+    NaN runs left out), moving-averaged over 2 q_blocks + 1 blocks (PROFILE_WIDTH_S) and
+    linearly interpolated at
+    the times t; None with fewer than 2 runs or 2 usable blocks.  The blocks are the same in a
+    per-step file and in a binned file of the same runs."""
+    b = np.asarray(blocks, dtype=float)
+    if b.ndim != 2 or b.shape[0] < 2:
+        return None
+    finite = np.isfinite(b)
+    n = finite.sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.where(finite, b, 0.0).sum(axis=0) / n
+        var = np.where(finite, (np.where(finite, b, 0.0) - mean) ** 2, 0.0).sum(axis=0) / n
+        se2 = var / (n - 1)
+    ok = (n > 1) & np.isfinite(se2) & (se2 > 0)
+    if np.count_nonzero(ok) < 2:
+        return None
+    smooth = A.moving_average(se2[ok], min(q_blocks, (np.count_nonzero(ok) - 1) // 2))
+    return np.interp(t, np.asarray(block_t, dtype=float)[ok], smooth)
+
+
+def _fit_sigma(fs: FitSeries, window, block_t=None, blocks=None, q_blocks: int = 0, q_fit: int = 0):
+    """Per-sample 1-sigma errors for a weighted fit of fs over window: (sigma or None, reason,
+    scale source).  Shape in time: the per-run blocks' squared standard error (smoothed over
+    the Eq. (2) width, interpolated at the fit times) when the file has blocks of >= 2 runs --
+    the same profile for a per-step and a binned file of the same runs --, else the samples'
+    own se2 averaged over the Eq. (2) window (q_fit samples).  The profile is averaged over
+    PROFILE_WIDTH_S (q_blocks blocks).  Scale: the mean of the samples'
+    own se2 over the window ("variance over runs"), or, for a file without variances, the fit
+    residuals (scale "residuals": reduced chi^2 = 1 by construction).  Unweighted (None) if
+    any finite point in the window merged fewer than 2 runs."""
+    t, y = fs.t, fs.y
     inside = (t >= window[0]) & (t <= window[1]) & np.isfinite(y)
-    if np.any(count[inside] < 2):
-        return None, "some steps in the fit window merged fewer than 2 runs: unweighted fit"
-    sigma = np.sqrt(A.moving_average(_sem(var, count) ** 2, q))
-    if not np.all(np.isfinite(sigma[inside]) & (sigma[inside] > 0)):
-        return None, "zero variance over runs in the fit window: unweighted fit"
-    return sigma, None
+    if np.any(fs.count[inside] < 2):
+        return None, "some samples in the fit window merged fewer than 2 runs: unweighted fit", None
+    own = fs.se2
+    have_own = bool(np.all(np.isfinite(own[inside]) & (own[inside] > 0))) and inside.any()
+    profile = None if blocks is None else _block_se2_profile(t, block_t, blocks, q_blocks)
+    if profile is None or not np.all(np.isfinite(profile[inside]) & (profile[inside] > 0)):
+        if not have_own:
+            return None, "no variances over runs in the fit window: unweighted fit", None
+        profile = A.moving_average(own, q_fit)
+        if not np.all(np.isfinite(profile[inside]) & (profile[inside] > 0)):
+            return None, "zero variance over runs in the fit window: unweighted fit", None
+    if not have_own:
+        return np.sqrt(profile), "the file holds no variances over runs: sigma scaled to the fit residuals", "residuals"
+    scale = float(np.mean(own[inside]) / np.mean(profile[inside]))
+    return np.sqrt(profile * scale), None, "variance over runs"
+
+
+def _weighted_fit(fitter, fs: FitSeries, window, block_t, blocks, q_blocks, q_fit):
+    """fitter(t, y, window, sigma=...) on a FitSeries with _fit_sigma's weights: (fit or None,
+    summary fields fit_window_s, fit_bin_s, weighted, weighting_reason, sigma_scale, n_points,
+    reduced_chi2, reason, slope_per_s2)."""
+    sigma, reason, scale = _fit_sigma(fs, window, block_t, blocks, q_blocks, q_fit)
+    dt_fit = float(np.median(np.diff(fs.t))) if fs.t.size > 1 else None
+    out = {"fit_window_s": list(window), "fit_bin_s": dt_fit, "samples_per_fit_bin": fs.m,
+           "weighted": sigma is not None, "weighting_reason": reason, "sigma_scale": scale,
+           "n_points": None, "slope_per_s2": None, "reduced_chi2": None, "reason": None}
+    try:
+        fit = fitter(fs.t, fs.y, window, sigma=sigma)
+        chi2 = _reduced_chi2(fs.t, fs.y, sigma, window, fit)
+        if scale == "residuals" and chi2 is not None and chi2 > 0:
+            fit = fitter(fs.t, fs.y, window, sigma=sigma * math.sqrt(chi2))  # same fit, scaled errors
+            chi2 = None
+        out.update(n_points=fit.n, reduced_chi2=chi2)
+        return fit, out
+    except AnalysisError as err:
+        out["reason"] = str(err)
+        return None, out
 
 
 def _reduced_chi2(t, y, sigma, window, model) -> float | None:
@@ -299,31 +417,26 @@ def _analyze_record(rec: Record, p: dict, seed, ref_dt, notes: list) -> tuple[di
     sig_lam = _sem(rec.lambda_var, rec.lambda_count)  # per step, for the noise of lambda-bar
     inside = (t >= lam_window[0]) & (t <= lam_window[1])
 
-    # Sign change of lambda: linear fit of the run-averaged lambda(t) (Figs. 3, 4).
-    sigma, weight_reason = _fit_sigma(t, lam, rec.lambda_var, rec.lambda_count, q, lam_window)
-    sc = {"fit_window_s": list(lam_window), "weighted": sigma is not None, "weighting_reason": weight_reason,
-          "n_points": None, "slope_per_s2": None, "reduced_chi2": None, "reason": None}
-    fit = None
-    try:
-        fit = A.linear_zero_crossing(t, lam, lam_window, sigma=sigma)
-        sc.update(n_points=fit.n, slope_per_s2=fit.slope,
-                  reduced_chi2=_reduced_chi2(t, lam, sigma, lam_window, fit))
-    except AnalysisError as err:
-        sc["reason"] = str(err)
+    # Sign change of lambda: linear fit of the run-averaged lambda(t) (Figs. 3, 4), at the fit
+    # resolution p["fit_bin_s"], weighted with the blocks' error profile (see _fit_sigma).
+    block_dt = float(np.median(np.diff(rec.block_t))) if rec.block_t.size > 1 else rec.dt
+    q_blocks = A.window_samples(PROFILE_WIDTH_S, block_dt) if PROFILE_WIDTH_S >= block_dt else 0
+    fs_lam = _fit_series(t, lam, rec.lambda_var, rec.lambda_count, rec.dt, p["fit_bin_s"])
+    q_fit = A.window_samples(p["window_s"], rec.dt * fs_lam.m) if p["window_s"] >= rec.dt * fs_lam.m else 0
+    fit, sc = _weighted_fit(A.linear_zero_crossing, fs_lam, lam_window, rec.block_t, rec.block_lambda,
+                            q_blocks, q_fit)
+    if fit is not None:
+        sc["slope_per_s2"] = fit.slope
     sc["lambda_bar_crossings_s"] = A.sign_changes(t, lam_bar, lam_window).tolist()
     sc["lowpass_crossings_s"] = A.sign_changes(t, lam_low, lam_window).tolist()
 
     # Avalanche onset: vertex of the parabola fitted to V(t) (Fig. 3).
     vfit = None
     if onset:
-        sig_V, v_weight_reason = _fit_sigma(t, rec.V_mean, rec.V_var, rec.count, q, V_window)
-        av = {"fit_window_s": list(V_window), "weighted": sig_V is not None,
-              "weighting_reason": v_weight_reason, "n_points": None, "reduced_chi2": None, "reason": None}
-        try:
-            vfit = A.parabola_minimum(t, rec.V_mean, V_window, sigma=sig_V)
-            av.update(n_points=vfit.n, reduced_chi2=_reduced_chi2(t, rec.V_mean, sig_V, V_window, vfit))
-        except AnalysisError as err:
-            av["reason"] = str(err)
+        fs_V = _fit_series(t, rec.V_mean, rec.V_var, rec.count, rec.dt, p["fit_bin_s"])
+        vfit, av = _weighted_fit(A.parabola_minimum, fs_V, V_window, rec.block_t, rec.block_V,
+                                 q_blocks, q_fit)
+        av.pop("slope_per_s2", None)
 
     boot = _bootstrap(rec, lam_window, V_window, p["n_boot"], seed)
     sc = {**_estimate(fit.t_star if fit else None, fit.t_star_err if fit else None, boot["sign_change"]), **sc}
@@ -332,6 +445,8 @@ def _analyze_record(rec: Record, p: dict, seed, ref_dt, notes: list) -> tuple[di
                     "lambda_count_min_in_fit_window": int(rec.lambda_count[inside].min()) if inside.any() else None,
                     "blocks": int(rec.block_lambda.shape[0])},
            "record": {"t_start_s": float(t[0]), "t_end_s": float(t[-1]), "dt_s": rec.dt, "samples": int(t.size),
+                      "sampling": rec.sampling, "bin_width_s": rec.bin_width,
+                      "unavailable": list(rec.unavailable),
                       "t0_attr_s": rec.t0, "stop_time_s": rec.stop_time},
            "window": {"width_s": (2 * q + 1) * rec.dt, "q": q, "requested_width_s": p["window_s"],
                       "narrow_width_s": (2 * qn + 1) * rec.dt, "narrow_q": qn,
@@ -504,7 +619,8 @@ def _times_list(times, shown: int = 8) -> str:
 
 def analyze_ensemble(path, out_dir, *, window_s: float = A.DEFAULT_WINDOW_WIDTH_S, narrow_window_s: float = 0.1,
                      keep_fraction: float = A.DEFAULT_KEEP_FRACTION, onset_fit=(10.0, 20.0), decay_fit=(7.0, 9.0),
-                     onset_V_fit=(1.0, 4.0), n_boot: int = 1000, seed: int = 0) -> dict:
+                     onset_V_fit=(1.0, 4.0), n_boot: int = 1000, seed: int = 0,
+                     fit_bin_s: float | None = FIT_BIN_S) -> dict:
     """Section III from the ensemble file at `path`; figures and summary.{json,md} into out_dir.
 
     window_s, narrow_window_s: widths (2q+1)*dt [s] of Eq. (2), the main one and the narrower one
@@ -524,7 +640,10 @@ def analyze_ensemble(path, out_dir, *, window_s: float = A.DEFAULT_WINDOW_WIDTH_
     params = {"window_s": float(window_s), "narrow_window_s": float(narrow_window_s),
               "keep_fraction": float(keep_fraction),
               "onset_fit": _window_param("onset_fit", onset_fit), "decay_fit": _window_param("decay_fit", decay_fit),
-              "onset_V_fit": _window_param("onset_V_fit", onset_V_fit), "n_boot": n_boot, "seed": seed}
+              "onset_V_fit": _window_param("onset_V_fit", onset_V_fit), "n_boot": n_boot, "seed": seed,
+              "fit_bin_s": None if not fit_bin_s else float(fit_bin_s)}
+    if params["fit_bin_s"] is not None and not (math.isfinite(params["fit_bin_s"]) and params["fit_bin_s"] > 0):
+        raise AnalysisError(f"fit_bin_s must be positive and finite (or None), got {fit_bin_s}")
     if not 0 < params["keep_fraction"] <= 1:
         raise AnalysisError(f"keep_fraction must lie in (0, 1], got {keep_fraction}")
     if int(n_boot) != n_boot or n_boot < 2:
@@ -573,6 +692,7 @@ def analyze_ensemble(path, out_dir, *, window_s: float = A.DEFAULT_WINDOW_WIDTH_
                             "keep_fraction": params["keep_fraction"], "onset_fit_s": list(params["onset_fit"]),
                             "decay_fit_s": list(params["decay_fit"]), "onset_V_fit_s": list(params["onset_V_fit"]),
                             "n_boot": params["n_boot"], "seed": params["seed"],
+                            "fit_bin_s": params["fit_bin_s"],
                             "min_bootstrap_runs": MIN_BOOTSTRAP_RUNS, "monotonic_rho_min": MONOTONIC_RHO,
                             "noise_sigmas": NOISE_SIGMAS},
                "paper": {k: (v if k == "runs" else {"value": v[0], "err": v[1]}) for k, v in PAPER.items()}}
