@@ -323,3 +323,84 @@ def test_binned_and_per_step_files_give_the_same_sign_changes(tmp_path):
         wa, wb = a[name]["window"], b[name]["window"]
         assert abs(wa["width_s"] - 0.02) <= 1.01 * 4e-5 and abs(wb["width_s"] - 0.02) <= 1.01 * 0.002
         assert a[name]["lowpass"]["cutoff_hz"] == pytest.approx(b[name]["lowpass"]["cutoff_hz"], rel=0.02)
+
+
+# ------------------------------------------------------------------ shipped data, reproduce
+
+TINY_ANALYSIS = ["--window", "0.03", "--narrow-window", "0.01", "--onset-fit", "0.02", "0.09",
+                 "--decay-fit", "0.06", "0.09", "--onset-V-fit", "0.01", "0.09", "--bootstrap", "50"]
+
+
+@pytest.fixture(scope="module")
+def shipped(toml, tmp_path_factory):
+    """A tiny 'shipped' reference: the binned pair ensemble of runs 0..2 of seed 0."""
+    d = tmp_path_factory.mktemp("reference")
+    _ens(["pair", "--runs", "3", "--seed", "0", "--bin", str(BIN)], d / "pair-seed0.h5", toml)
+    return d
+
+
+def test_reference_ensemble_is_found_in_the_package_or_the_env_dir(shipped, monkeypatch, tmp_path):
+    import granchaos
+    from granchaos.reference_data import REFERENCE_ENV, reference_dir
+
+    monkeypatch.delenv(REFERENCE_ENV, raising=False)
+    assert reference_dir() == __import__("pathlib").Path(granchaos.__file__).parent / "data" / "reference"
+    assert (reference_dir() / "README.md").is_file()
+    monkeypatch.setenv(REFERENCE_ENV, str(shipped))
+    assert granchaos.reference_ensemble() == shipped / "pair-seed0.h5"
+    (tmp_path / "pair-seed0.h5").write_text("version https://git-lfs.github.com/spec/v1\n")
+    monkeypatch.setenv(REFERENCE_ENV, str(tmp_path))
+    assert granchaos.reference_ensemble() is None  # a placeholder is not data
+
+
+def test_reproduce_builds_on_the_shipped_ensemble(shipped, toml, monkeypatch, tmp_path, capsys):
+    """2 fresh runs take indices 3, 4 after the 3 shipped ones, are checked window by window,
+    merged and analysed; summary.json/.md and the printed table show both results and counts."""
+    monkeypatch.setenv("GRANCHAOS_REFERENCE_DIR", str(shipped))
+    out = tmp_path / "results"
+    argv = ["reproduce", "--runs", "2", "--config", str(toml), "--out", str(out), "--scheduler",
+            "serial", "--quiet", *TINY_ANALYSIS]
+    assert cli_main(argv) == 0
+    printed = capsys.readouterr().out
+    assert "fresh (2 runs)" in printed and "merged (5)" in printed and "3 shipped + 2 fresh = 5" in printed
+    summary = json.loads((out / "summary.json").read_text())
+    rep = summary["reproduce"]
+    assert rep["runs"] == {"shipped": 3, "fresh": 2, "merged": 5} and rep["fresh_first_index"] == 3
+    assert summary["source"]["runs_done"] == 5 and summary["onset"]["runs"]["merged_max"] == 5
+    fresh = json.loads((out / "fresh" / "summary.json").read_text())
+    assert fresh["source"]["runs_done"] == 2
+    assert [r["quantity"] for r in rep["fresh_only"]["comparison"]] == [r["quantity"] for r in summary["comparison"]]
+    assert list(read_ensemble(out / "fresh.h5").runs_done) == [3, 4]
+    # 6 onset + 6 decay windows, lambda and V each, scaled to the 0.1 s records
+    assert len(rep["window_check"]) == 24
+    assert rep["window_check"][0]["window_s"] == pytest.approx([0.0, 0.01])
+    # windows narrower than a block (5 ms vs 10 ms blocks, only in this tiny drum) hold no block
+    covered = [r for r in rep["window_check"] if r["reason"] != "no block centre in the window"]
+    assert len(covered) >= 16
+    assert all(r["fresh_runs"] == 2 and r["shipped_runs"] == 3 and np.isfinite(r["z"]) for r in covered)
+    md = (out / "summary.md").read_text()
+    assert "3 shipped runs" in md and "| quantity | fresh runs | merged | paper |" in md and "Welch" in md
+
+
+def test_reproduce_without_shipped_data_runs_fresh_only(toml, monkeypatch, tmp_path, capsys):
+    monkeypatch.setenv("GRANCHAOS_REFERENCE_DIR", str(tmp_path / "nothing"))
+    out = tmp_path / "results"
+    argv = ["reproduce", "--runs", "3", "--config", str(toml), "--out", str(out), "--scheduler",
+            "serial", "--quiet", *TINY_ANALYSIS]
+    assert cli_main(argv) == 0
+    printed = capsys.readouterr().out
+    assert printed.splitlines()[0].startswith("no shipped reference ensemble (")
+    rep = json.loads((out / "summary.json").read_text())["reproduce"]
+    assert rep["shipped_file"] is None and rep["runs"] == {"shipped": 0, "fresh": 3, "merged": 3}
+    assert list(read_ensemble(out / "ensemble.h5").runs_done) == [0, 1, 2]
+
+
+def test_reproduce_fresh_only_ignores_the_shipped_ensemble(shipped, toml, monkeypatch, tmp_path, capsys):
+    monkeypatch.setenv("GRANCHAOS_REFERENCE_DIR", str(shipped))
+    out = tmp_path / "results"
+    argv = ["reproduce", "--runs", "3", "--fresh-only", "--config", str(toml), "--out", str(out),
+            "--scheduler", "serial", "--quiet", *TINY_ANALYSIS]
+    assert cli_main(argv) == 0
+    assert capsys.readouterr().out.startswith("--fresh-only")
+    rep = json.loads((out / "summary.json").read_text())["reproduce"]
+    assert rep["runs"]["shipped"] == 0 and list(read_ensemble(out / "fresh.h5").runs_done) == [0, 1, 2]

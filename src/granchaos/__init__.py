@@ -13,8 +13,9 @@ except PackageNotFoundError:  # running from a source tree without installation
 from .config import Config, load_config  # noqa: E402
 from .contact import ContactParams, contact_force_jvp, contact_forces  # noqa: E402
 from .errors import ConfigError, GranchaosError, SimulationError  # noqa: E402
+from .reference_data import reference_ensemble  # noqa: E402
 from .simulation import Recording, Simulation  # noqa: E402
 
 __all__ = ["Config", "load_config", "ContactParams", "contact_forces", "contact_force_jvp",
            "ConfigError", "GranchaosError", "SimulationError", "Recording", "Simulation",
-           "__version__"]
+           "reference_ensemble", "__version__"]

@@ -145,22 +145,31 @@ def cmd_analyze(args) -> int:
 
 
 def cmd_reproduce(args) -> int:
+    """The main job: fresh pair runs on top of the shipped reference ensemble, checked window by
+    window, merged and analysed (granchaos.reproduce)."""
     from .config import load_config
-    from .ensemble import run_ensemble
-    from .report import analyze_ensemble
+    from .reproduce import reproduce, results_table
 
-    out_dir = Path(args.out)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    ens_file = out_dir / "ensemble.h5"
-    cfg = load_config(args.config)
-    prog = run_ensemble("pair", cfg, args.seed, args.runs, ens_file, resume=args.resume,
-                        scheduler=args.scheduler, n_workers=args.workers, progress=not args.quiet)
-    print(prog.line())
-    if prog.interrupted:
+    summary = reproduce(load_config(args.config), runs=args.runs, seed=args.seed, out_dir=args.out,
+                        analysis=_analysis_options(args), fresh_only=args.fresh_only,
+                        bin_s=args.bin, resume=args.resume, scheduler=args.scheduler,
+                        n_workers=args.workers, progress=not args.quiet,
+                        command=getattr(args, "command_line", ""))
+    if summary is None:
         print("interrupted: continue with the same command and --resume", file=sys.stderr)
         return 130
-    summary = analyze_ensemble(ens_file, out_dir, **_analysis_options(args))
-    _print_summary(summary, out_dir)
+    rep = summary["reproduce"]
+    if rep["shipped_file"] is None:
+        _print_summary(summary, args.out)
+        return 0
+    n = rep["runs"]
+    print(f"{'quantity':34s} {'fresh (' + str(n['fresh']) + ' runs)':>20s} "
+          f"{'merged (' + str(n['merged']) + ')':>20s} {'paper':>18s}")
+    for quantity, fresh, merged, paper in results_table(summary):
+        print(f"{quantity:34s} {fresh:>20s} {merged:>20s} {paper:>18s}")
+    print(f"runs: {n['shipped']} shipped + {n['fresh']} fresh = {n['merged']}; window check fresh vs "
+          f"shipped: {rep['flagged']} of {len(rep['window_check'])} windows with |z| > {rep['z_flag']:g}")
+    print(f"figures and summary.json / summary.md in {args.out} (fresh runs alone in {args.out}/fresh)")
     return 0
 
 
@@ -412,13 +421,18 @@ def build_parser() -> argparse.ArgumentParser:
     a.set_defaults(func=cmd_analyze)
 
     rp = sub.add_parser("reproduce", help="the paper at laptop size: pair ensemble + analysis")
-    rp.add_argument("--runs", type=nonneg_int, default=REPRODUCE_RUNS,
-                    help=f"onset/decay pairs (default {REPRODUCE_RUNS}: about 10 min on 2 cores; "
-                         "the paper averaged 70,000)")
+    rp.add_argument("--runs", type=pos_int, default=REPRODUCE_RUNS,
+                    help=f"fresh onset/decay pairs (default {REPRODUCE_RUNS}: about 10 min on 2 cores; "
+                         "the paper averaged 70,000), with indices after the shipped ones")
     rp.add_argument("--seed", type=nonneg_int, default=0, help="ensemble seed (default 0)")
-    rp.add_argument("--out", required=True, help="directory: ensemble.h5, figures, summary")
+    rp.add_argument("--out", required=True,
+                    help="directory: fresh.h5, ensemble.h5 (merged), figures, summary, fresh/")
     rp.add_argument("--config", help="TOML file of SI overrides of Table 1 (default: Table 1)")
     rp.add_argument("--resume", action="store_true", help="continue an interrupted reproduce")
+    rp.add_argument("--fresh-only", action="store_true",
+                    help="do not build on the shipped reference ensemble: analyse the fresh runs alone")
+    rp.add_argument("--bin", type=pos_float, default=None, metavar="SECONDS",
+                    help="bin width of the fresh runs in s (default: the shipped ensemble's, else 0.01)")
     rp.add_argument("--scheduler", default=None, metavar="ADDRESS",
                     help="address of a running Dask scheduler (default: a local cluster)")
     rp.add_argument("--workers", type=int, default=None,
