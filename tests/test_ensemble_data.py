@@ -404,3 +404,50 @@ def test_reproduce_fresh_only_ignores_the_shipped_ensemble(shipped, toml, monkey
     assert capsys.readouterr().out.startswith("--fresh-only")
     rep = json.loads((out / "summary.json").read_text())["reproduce"]
     assert rep["runs"]["shipped"] == 0 and list(read_ensemble(out / "fresh.h5").runs_done) == [0, 1, 2]
+
+
+# --------------------------------------------------------------------- long runs (streamed)
+
+def test_streamed_run_equals_the_in_memory_run_and_bins_it(cfg, tmp_path):
+    """A run written in chunks (here 333 steps, with snapshots between) holds bit for bit the
+    record of one in-memory run; with bins, each run's bin averages of it."""
+    from granchaos.io import read_record
+    from granchaos.runstream import stream_run
+    from granchaos.simulation import Simulation
+
+    def settled():
+        sim = Simulation.from_seed(cfg, 5)
+        sim.settle()
+        sim.init_perturbation()
+        return sim
+
+    ref = settled().run(0.05, rotating=True)
+    stream_run(settled(), tmp_path / "s.h5", 0.05, seed=5, chunk_steps=333, snapshot_every_s=0.013)
+    rec = read_record(tmp_path / "s.h5")
+    assert np.array_equal(rec["V"], ref.V) and np.array_equal(rec["lambda"], ref.lam, equal_nan=True)
+    assert np.array_equal(rec["rattlers"], ref.rattlers) and np.array_equal(rec["t"], ref.t)
+    stream_run(settled(), tmp_path / "b.h5", 0.05, seed=5, chunk_steps=333, bin_steps=100)
+    rec = read_record(tmp_path / "b.h5")
+    assert rec["V"].size == ref.V.size // 100
+    assert np.allclose(rec["V"], block_means(ref.V, 100), rtol=1e-14, atol=0)
+    assert np.allclose(rec["max_overlap"], block_means(ref.max_overlap, 100), rtol=1e-14, atol=0)
+    assert np.allclose(rec["t"], block_means(ref.t, 100), rtol=1e-12, atol=0)
+    with h5py.File(tmp_path / "b.h5", "r") as f:
+        assert f["record"].attrs["sampling"] == "bin" and f["record"].attrs["steps_per_bin"] == 100
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--duration", "1e9"], "needs up to"),
+    (["--duration", "1e9", "--bin", "0.001"], "needs up to"),
+    (["--duration", "1e30"], "more than granchaos can count"),
+    (["--duration", "1", "--bin", "0.00001"], "not a whole number of time steps"),
+])
+def test_impossible_run_is_a_one_line_error_before_any_work(args, needle, tmp_path, capsys):
+    import time
+
+    t0 = time.perf_counter()
+    assert cli_main(["run", *args, "--out", str(tmp_path / "r.h5"), "--quiet"]) == 2
+    assert time.perf_counter() - t0 < 5.0  # refused before the pile is filled and settled
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1 and needle in err, err
+    assert not list(tmp_path.iterdir())

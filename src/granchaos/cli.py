@@ -72,20 +72,30 @@ def cmd_settle(args) -> int:
 
 
 def cmd_run(args) -> int:
-    from .io import write_run
+    from .config import load_config
+    from .ensemble_file import steps_per_bin
+    from .runstream import check_storable, stream_run
 
     out = _check_out(args.out, args.force)
     if args.ensemble_seed is not None or args.index is not None:
         return _run_ensemble_member(args, out)
+    # Everything that can refuse the request is checked before the pile is filled and settled.
+    if args.from_state:
+        from .io import load_state
+
+        config = load_state(args.from_state).config
+    else:
+        config = load_config(args.config)
+    bin_steps = None if args.bin is None else steps_per_bin(args.bin, config.model.dt)
+    check_storable(out, args.duration, config.model.dt, bin_steps)
     sim = _settled_simulation(args)
     sim.init_perturbation()
-    first = sim.snapshot()
-    rec = sim.run(args.duration, rotating=True, progress=not args.quiet,
-                  snapshot_every=args.snapshot_every or args.duration or None, desc="rotate")
-    rec.snapshots.insert(0, first)
-    write_run(out, sim.config, rec, seed=args.seed, state=sim.state)
-    print(f"wrote {out}: {len(rec.t)} steps, V(end) = {rec.V[-1]:.4g} m/s, "
-          f"mean lambda = {float(_nanmean(rec.lam)):.4g} 1/s")
+    res = stream_run(sim, out, args.duration, seed=args.seed, bin_steps=bin_steps,
+                     snapshot_every_s=args.snapshot_every, progress=not args.quiet,
+                     first_snapshot=sim.snapshot())
+    what = "steps" if bin_steps is None else f"bins of {bin_steps} steps"
+    print(f"wrote {out}: {res['samples']} {what} ({res['steps']} steps), V(end) = {res['V_end']:.4g} m/s, "
+          f"mean lambda = {res['lambda_mean']:.4g} 1/s")
     return 0
 
 
@@ -384,6 +394,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--seed", type=nonneg_int, default=0, help="run seed (SeedSequence entropy)")
     r.add_argument("--duration", type=nonneg_float, default=2.0,
                    help="seconds of rotation to record after settling (default 2)")
+    r.add_argument("--bin", type=pos_float, default=None, metavar="SECONDS",
+                   help="store bin averages over bins of SECONDS (a whole number of model.dt) "
+                        "instead of every step")
     r.add_argument("--snapshot-every", type=nonneg_float, default=None,
                    help="seconds between snapshots (default: only at start and end)")
     r.add_argument("--from-state", help="start from a settled state written by `granchaos settle`")

@@ -1,0 +1,189 @@
+"""`granchaos run` in bounded memory: a run's record streamed to its file in chunks.
+
+A run of any duration is advanced CHUNK_STEPS steps at a time (the engine gives the same result
+bit for bit however a run is cut into calls); each chunk's per-step observables -- or, with a bin
+width, their bin averages -- are appended to resizable, compressed datasets of the run file
+(layout of :mod:`granchaos.io`, format ``granchaos-run/1``), snapshots are written as they are
+taken, and the final state at the end.  Memory stays at one chunk (~5 MB) whatever the duration.
+The file is written to a temporary sibling and renamed when complete.
+
+:func:`check_storable` refuses, in one line and before any work, a request whose record cannot
+be stored: more samples than fit the free disk space (an uncompressed upper bound of
+RECORD_BYTES_PER_SAMPLE bytes per sample), or an absurd number of steps.
+"""
+from __future__ import annotations
+
+import math
+import os
+import shutil
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from .errors import GranchaosError
+
+CHUNK_STEPS = 100_000
+"""Steps advanced and written per chunk (~5 MB of per-step record)."""
+
+RECORD_BYTES_PER_SAMPLE = 48
+"""Uncompressed bytes of one stored sample: t, V, lambda, max_overlap (float64) and rattlers,
+contacts (int64; float64 bin averages when binned)."""
+
+MAX_STEPS = 2 ** 53
+"""More steps than this cannot even be counted exactly in float64 time; refused."""
+
+_H5_CHUNK = 65_536
+
+
+def _human(n: float) -> str:
+    for unit in ("B", "kB", "MB", "GB", "TB", "PB", "EB"):
+        if abs(n) < 1000 or unit == "EB":
+            return f"{n:.3g} {unit}"
+        n /= 1000.0
+    return f"{n:.3g} EB"
+
+
+def record_samples(n_steps: int, bin_steps: int | None) -> int:
+    """Samples stored for n_steps steps: every step, or one per whole bin."""
+    return n_steps if bin_steps is None else n_steps // bin_steps
+
+
+def check_storable(out: Path, duration_s: float, dt_s: float, bin_steps: int | None,
+                   extra_bytes: int = 0) -> int:
+    """Number of steps of a run of duration_s at dt_s [s]; GranchaosError (one line) if its
+    record cannot be stored in out's directory (disk space) or the request is absurd."""
+    steps = duration_s / dt_s
+    if not math.isfinite(steps) or steps > MAX_STEPS:
+        raise GranchaosError(f"--duration {duration_s:g} s is {steps:.3g} time steps of {dt_s:g} s: "
+                             f"more than granchaos can count ({MAX_STEPS:.3g})")
+    n = int(round(steps))
+    need = record_samples(n, bin_steps) * RECORD_BYTES_PER_SAMPLE + extra_bytes
+    directory = Path(out).resolve().parent
+    free = shutil.disk_usage(directory if directory.exists() else Path.cwd()).free
+    if need > free:
+        hint = ""
+        if bin_steps is None:
+            bin_1s = max(1, int(round(1.0 / dt_s)))
+            hint = (f"; --bin 1 stores one bin average per second instead "
+                    f"(~{_human(record_samples(n, bin_1s) * RECORD_BYTES_PER_SAMPLE)})")
+        raise GranchaosError(f"the record of --duration {duration_s:g} s ({n:.4g} steps) needs up to "
+                             f"{_human(need)}, but {directory} has {_human(free)} free{hint}")
+    return n
+
+
+class _Appender:
+    """Resizable, gzip-compressed 1-D datasets of a record group, appended chunk by chunk."""
+
+    def __init__(self, group: h5py.Group, units: dict[str, str], dtypes: dict[str, str]):
+        self.group = group
+        for name, unit in units.items():
+            d = group.create_dataset(name, shape=(0,), maxshape=(None,), dtype=dtypes[name],
+                                     chunks=(_H5_CHUNK,), compression="gzip", compression_opts=4,
+                                     shuffle=True)
+            d.attrs["units"] = unit
+        self.names = list(units)
+        self.size = 0
+
+    def append(self, arrays: dict[str, np.ndarray]) -> None:
+        k = len(next(iter(arrays.values())))
+        if k == 0:
+            return
+        for name in self.names:
+            d = self.group[name]
+            d.resize((self.size + k,))
+            d[self.size:] = arrays[name]
+        self.size += k
+
+
+def stream_run(sim, out, duration_s: float, *, seed, bin_steps: int | None = None,
+               snapshot_every_s: float | None = None, progress: bool = False,
+               chunk_steps: int = CHUNK_STEPS, first_snapshot: dict | None = None) -> dict:
+    """Advance the (settled, perturbed) Simulation `sim` by duration_s seconds with the drum
+    turning, streaming its record to the run file `out` (per step, or bin averages of bin_steps
+    steps; a trailing partial bin is dropped), snapshots every snapshot_every_s [s] (and at the
+    end; `first_snapshot` is stored first), and the final state.  Returns {"steps", "samples",
+    "V_end" [m/s], "lambda_mean" [1/s]}."""
+    from tqdm.auto import tqdm
+
+    from .config import small_pair_contact_time
+    from .ensemble_file import bin_times
+    from .io import RUN_FORMAT, _RECORD_NAMES, atomic_path, provenance, write_snapshot, write_state
+    from .simulation import Recording
+    from .stats import block_means
+
+    out = Path(out)
+    config, u = sim.config, sim.model.units
+    n = sim.steps_for(duration_s)
+    every = None if not snapshot_every_s else max(1, sim.steps_for(snapshot_every_s))
+    tmp = atomic_path(out)
+    names = {attr: name for attr, name in _RECORD_NAMES.items()}
+    units = {name: Recording.UNITS[attr] for attr, name in names.items()}
+    binned = bin_steps is not None
+    dtypes = {name: ("f8" if binned or attr not in ("rattlers", "contacts") else "i8")
+              for attr, name in names.items()}
+    pending = {attr: np.empty(0) for attr in names if attr != "t"}
+    done, lam_sum, lam_n, v_end, n_snap = 0, 0.0, 0, float("nan"), 0
+    dt_reduced = sim.model.dt
+    try:
+        with h5py.File(tmp, "w") as f:
+            f.attrs["format"] = RUN_FORMAT
+            f.attrs["config"] = config.to_json()
+            f.attrs["seed"] = str(seed)
+            tau = small_pair_contact_time(config.model)
+            f.attrs["tau_s"] = tau
+            f.attrs["tau_over_dt"] = tau / config.model.dt
+            f.attrs.update(provenance())
+            g = f.create_group("record")
+            g.attrs["sampling"] = "bin" if binned else "step"
+            if binned:
+                g.attrs["steps_per_bin"] = int(bin_steps)
+                g.attrs["bin_width"] = bin_steps * float(config.model.dt)
+                g.attrs["bin_origin"] = 0.0
+                g.attrs["bin_time"] = "mean of the times of the bin's steps"
+            rec = _Appender(g, units, dtypes)
+            snaps = f.create_group("snapshots")
+            if first_snapshot is not None:
+                write_snapshot(snaps.create_group(f"{n_snap:04d}"), first_snapshot)
+                n_snap += 1
+            with tqdm(total=n, desc="rotate", unit="step", disable=not progress, leave=False) as bar:
+                while done < n:
+                    k = min(chunk_steps, n - done)
+                    if every is not None:
+                        k = min(k, every - done % every)
+                    part = sim.run(steps=k, rotating=True)
+                    t = u.to_si((done + np.arange(1, k + 1)) * dt_reduced, "time")
+                    finite = np.isfinite(part.lam)
+                    lam_sum += float(part.lam[finite].sum())
+                    lam_n += int(finite.sum())
+                    v_end = float(part.V[-1])
+                    if binned:
+                        for attr in pending:
+                            pending[attr] = np.concatenate([pending[attr],
+                                                            np.asarray(getattr(part, attr), float)])
+                        whole = (pending["V"].size // bin_steps) * bin_steps
+                        if whole:
+                            first_bin = rec.size
+                            data = {names[a]: block_means(pending[a][:whole], bin_steps) for a in pending}
+                            data["t"] = bin_times(float(config.model.dt), float(config.model.dt),
+                                                  bin_steps, first_bin + whole // bin_steps)[first_bin:]
+                            rec.append(data)
+                            pending = {a: x[whole:] for a, x in pending.items()}
+                    else:
+                        data = {names[a]: getattr(part, a) for a in pending}
+                        data["t"] = t
+                        rec.append(data)
+                    done += k
+                    if every is not None and (done % every == 0 or done == n):
+                        write_snapshot(snaps.create_group(f"{n_snap:04d}"), sim.snapshot())
+                        n_snap += 1
+                    bar.update(k)
+            if every is None:
+                write_snapshot(snaps.create_group(f"{n_snap:04d}"), sim.snapshot())
+            write_state(f.create_group("state"), sim.state, config.to_json())
+        os.replace(tmp, out)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return {"steps": n, "samples": rec.size, "V_end": v_end,
+            "lambda_mean": lam_sum / lam_n if lam_n else float("nan")}
