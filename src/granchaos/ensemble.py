@@ -5,14 +5,16 @@ everything from child i of ``numpy.random.SeedSequence(S)`` (:func:`run_seed`), 
 recomputed alone, bit for bit (:func:`run_single`).
 
 Work is cut into *batches* of consecutive run indices.  A worker runs its batch one run at a time
-and returns only what the ensemble keeps (:class:`BatchResult`): per step, the count, mean and M2
-of lambda, V and the rattler count over its runs (float64, :class:`~granchaos.stats.RunningStats`),
+and returns only what the ensemble keeps (:class:`BatchResult`): per step (or, with ``bin_s``, per
+bin of each run's bin averages) the count, mean and M2 of the observables over its runs (float64,
+:class:`~granchaos.stats.RunningStats`),
 the per-run block averages (``protocol.block`` seconds) and the Fig. 2 snapshots of its lowest run
 index.  The client merges batches with Chan's algorithm as they finish (never holding all runs'
 series), keeps a bounded number of batches in flight, and after finished batches checkpoints
-everything into the HDF5 file atomically (copy, update, ``os.replace``).  The file layout is
-docs/ensemble-format.md (format ``granchaos-ensemble/1``); the reader is
-:func:`granchaos.report.read_ensemble`.
+everything into the HDF5 file atomically (copy, update, ``os.replace``).  The file layout
+(docs/ensemble-format.md, format ``granchaos-ensemble/1``) is owned by
+:mod:`granchaos.ensemble_file`: writer, reader, resume, merge and bin.  Runs first .. first+M-1
+(``first``) make chunks of one ensemble; :func:`verify_runs` recomputes runs of a file.
 
 Engines: the default is a :class:`distributed.LocalCluster` started in process, one
 single-threaded worker process per core; ``scheduler="ADDRESS"`` uses an existing cluster (e.g.
