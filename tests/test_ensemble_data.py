@@ -451,3 +451,47 @@ def test_impossible_run_is_a_one_line_error_before_any_work(args, needle, tmp_pa
     err = capsys.readouterr().err
     assert err.startswith("error: ") and err.count("\n") == 1 and needle in err, err
     assert not list(tmp_path.iterdir())
+
+
+# ------------------------------------------------------------- the shipped reference ensemble
+
+def _shipped_or_skip():
+    from granchaos.reference_data import reference_ensemble
+
+    path = reference_ensemble()
+    if path is None:
+        pytest.skip("no shipped reference ensemble (granchaos/data/reference/pair-seed0.h5) yet")
+    return path
+
+
+def test_shipped_reference_records_its_provenance():
+    """The shipped file is a binned pair ensemble of seed 0 at the default config whose every
+    run has its blocks, and which says which code and commands made it."""
+    path = _shipped_or_skip()
+    ens = read_ensemble(path)
+    assert ens.kind == "pair" and ens.seed == 0 and ens.config == Config().to_json()
+    assert ens.runs_done.size >= 1 and ens.git_commit != "unknown" and ens.package_version
+    with h5py.File(path, "r") as f:
+        assert f.attrs["sampling"] == "bin" and f.attrs["command"]
+    for rec in ens.records.values():
+        assert sorted(rec.block_run_index) == sorted(ens.runs_done)
+
+
+def test_shipped_reference_lowest_run_is_identical_here(capsys):
+    """verify recomputes the shipped ensemble's lowest run (one pair run at the paper's
+    durations, ~50 s of one core) and finds it bit for bit identical on this machine."""
+    path = _shipped_or_skip()
+    assert cli_main(["ensemble", "verify", str(path), "--runs", "1", "--quiet"]) == 0
+    assert ": identical" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_shipped_reference_every_run_is_identical_here(capsys):
+    """All runs of the shipped ensemble (hours: ~50 s each); GRANCHAOS_VERIFY_RUNS=K limits it to
+    the K lowest."""
+    import os
+
+    path = _shipped_or_skip()
+    k = int(os.environ.get("GRANCHAOS_VERIFY_RUNS", "0")) or read_ensemble(path).runs_done.size
+    assert cli_main(["ensemble", "verify", str(path), "--runs", str(k), "--quiet"]) == 0
+    assert capsys.readouterr().out.count(": identical") == k
