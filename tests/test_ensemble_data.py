@@ -235,6 +235,19 @@ def test_merge_refusals_are_one_line_and_write_nothing(chunks, misfits, field, n
     assert {p: _sha(p) for p in (a, bad)} == before
 
 
+def test_merged_per_step_chunks_equal_the_single_ensemble(toml, tmp_path, capsys):
+    """The same for per-step files (every step's statistics), chunks given in reverse order."""
+    common = ["pair", "--seed", str(SEED)]
+    whole = _ens([*common, "--runs", "3", "--batch-size", "3"], tmp_path / "whole.h5", toml)
+    a = _ens([*common, "--runs", "1"], tmp_path / "a.h5", toml)
+    b = _ens([*common, "--runs", "2", "--first", "1"], tmp_path / "b.h5", toml)
+    assert cli_main(["ensemble", "merge", str(b), str(a), "--out", str(tmp_path / "ab.h5")]) == 0
+    capsys.readouterr()
+    _assert_same_statistics(whole, tmp_path / "ab.h5")
+    with h5py.File(tmp_path / "ab.h5", "r") as f:
+        assert f.attrs["sampling"] == "step" and f["onset/t"].shape == (2500,)
+
+
 def test_merge_refuses_an_existing_output(chunks, capsys):
     d, whole, a, b = chunks
     before = _sha(whole)

@@ -237,8 +237,7 @@ def verify_runs(path, indices=None, runs: int | None = None, progress: bool = Fa
     import json as _json
 
     from .config import Config
-    from .ensemble_file import first_difference, stored_block_rows
-    from .report import read_ensemble
+    from .ensemble_file import first_difference, read_ensemble, stored_block_rows
 
     ens = read_ensemble(path)
     done = sorted(int(i) for i in ens.runs_done)
