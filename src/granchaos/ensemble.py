@@ -33,7 +33,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import shutil
 import signal
 import sys
 import threading
@@ -234,8 +233,6 @@ def verify_runs(path, indices=None, runs: int | None = None, progress: bool = Fa
 
     indices: the run indices to check (each must be in the file); runs: check the `runs` lowest
     indices of runs_done instead; default: the lowest one.  on_run is called after each run."""
-    import json as _json
-
     from .config import Config
     from .ensemble_file import first_difference, read_ensemble, stored_block_rows
 
@@ -251,7 +248,7 @@ def verify_runs(path, indices=None, runs: int | None = None, progress: bool = Fa
         wanted = sorted(set(int(i) for i in indices))
     else:
         wanted = done[: (runs or 1)]
-    config = Config.from_dict(_json.loads(ens.config))
+    config = Config.from_dict(json.loads(ens.config))
     stored = stored_block_rows(path, wanted)
     out = []
     from tqdm.auto import tqdm
