@@ -7,6 +7,9 @@ Single run file (``granchaos run``)::
     /record/{t, V, lambda, rattlers, contacts, max_overlap}   per step, attr "units"
                      (s, m/s, 1/s, 1, 1, 1; max_overlap: largest -delta/min(d_i, d_j))
                      (protocol runs: /onset/... and /decay/... instead of /record/)
+                     ``granchaos run`` streams /record/ in chunks (granchaos.runstream); with
+                     --bin its datasets hold bin averages (attrs sampling="bin",
+                     steps_per_bin, bin_width [s], bin_origin [s]; t = mean time of each bin)
     /snapshots/NNNN/{positions, velocities, diameters, is_wall}   attrs time (s), angle_deg (deg)
     /state/...       the final state (reduced units, attr units="reduced"), reloadable
 
