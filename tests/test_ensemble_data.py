@@ -281,6 +281,18 @@ def test_bin_of_a_per_step_file_is_exact_where_it_can_be(toml, tmp_path, capsys)
                 assert np.array_equal(gc["blocks"][key][()], gb["blocks"][key][()], equal_nan=True)
     assert cli_main(["ensemble", "bin", str(binned), "--bin", str(BIN), "--out", str(tmp_path / "x.h5")]) == 2
     assert "binned already" in capsys.readouterr().err and not (tmp_path / "x.h5").exists()
+    # its analysis: the same fitted samples and weight profile as the per-step file, the scale
+    # of the weights from the residuals (no variances), hence the same sign changes
+    from granchaos.report import analyze_ensemble
+
+    opts = dict(window_s=0.03, narrow_window_s=0.01, onset_fit=(0.02, 0.09), decay_fit=(0.06, 0.09),
+                onset_V_fit=(0.01, 0.09), n_boot=50)
+    a = analyze_ensemble(steps, tmp_path / "a", **opts)
+    c = analyze_ensemble(out, tmp_path / "c", **opts)
+    for name in ("onset", "decay"):
+        sa, sc = a[name]["sign_change"], c[name]["sign_change"]
+        assert sc["sigma_scale"] == "residuals" and sc["reduced_chi2"] is None
+        assert sc["t_s"] == pytest.approx(sa["t_s"], rel=1e-9)
 
 
 # ----------------------------------------------------------------------------------- verify
