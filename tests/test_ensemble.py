@@ -20,8 +20,9 @@ import pytest
 
 from granchaos.config import Config
 from granchaos.errors import GranchaosError
-from granchaos.ensemble import (FORMAT, QUANTITIES, add_ensemble_commands, main, run_batch,
-                                run_blocks, run_ensemble, run_seed, run_single)
+from granchaos.cli import add_ensemble_commands, main as cli_main
+from granchaos.ensemble import (FORMAT, QUANTITIES, run_batch, run_blocks, run_ensemble, run_seed,
+                                run_single)
 from granchaos.report import FORMAT as READER_FORMAT, read_ensemble
 from granchaos.simulation import Simulation
 
@@ -32,6 +33,11 @@ SMALL = {
                  "decay_total": 0.1, "block": 0.01},
 }
 SEED = 11
+
+
+def main(argv):
+    """``granchaos ensemble ARGV``."""
+    return cli_main(["ensemble", *argv])
 
 
 @pytest.fixture(scope="module")
@@ -266,7 +272,7 @@ def test_interrupted_client_then_resume(sig, dask_cluster, serial8, config_toml,
     """The CLI stopped mid-ensemble (Ctrl-C: clean stop; SIGKILL: no chance to clean up) leaves a
     valid file; --resume completes it, repeating no run, equal to the uninterrupted ensemble."""
     out = tmp_path / "stopped.h5"
-    cmd = [sys.executable, "-m", "granchaos.ensemble", "pair", "--runs", "8", "--seed", str(SEED),
+    cmd = [sys.executable, "-m", "granchaos", "ensemble", "pair", "--runs", "8", "--seed", str(SEED),
            "--out", str(out), "--config", str(config_toml), "--scheduler", dask_cluster,
            "--batch-size", "1", "--in-flight", "1", "--checkpoint-every", "0", "--quiet"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -402,16 +408,18 @@ def test_a_run_that_raises_is_recorded_not_fatal(cfg, tmp_path, monkeypatch):
     assert prog.runs_new == 0 and prog.runs_failed == 1
 
 
-def test_checkpoints_do_not_grow_the_file(cfg, tmp_path):
+@pytest.mark.parametrize("bin_s", [None, 0.01])
+def test_checkpoints_do_not_grow_the_file(cfg, tmp_path, bin_s):
     """Rewriting runs_done and the provenance attributes at every checkpoint reuses their space
-    (a 70,000-run ensemble checkpoints thousands of times)."""
+    (a 70,000-run ensemble checkpoints thousands of times), per-step and binned files alike."""
     import copy
 
-    from granchaos.ensemble import _Accumulated, _checkpoint, _Meta
+    from granchaos.ensemble_file import Accumulated, Meta, checkpoint
+    from granchaos.io import provenance
 
-    res = run_batch("pair", cfg, SEED, [0])
-    out, acc = tmp_path / "grow.h5", _Accumulated()
-    meta = _Meta("pair", cfg, SEED, 1000)
+    res = run_batch("pair", cfg, SEED, [0], bin_s=bin_s)
+    out, acc = tmp_path / "grow.h5", Accumulated()
+    meta = Meta("pair", cfg, SEED, 1000, bin_s=bin_s)
     sizes = []
     for i in range(60):
         r = copy.deepcopy(res)
@@ -419,7 +427,7 @@ def test_checkpoints_do_not_grow_the_file(cfg, tmp_path):
         for part in r.records.values():
             part.block_run_index = [i]
         acc.merge(r)
-        _checkpoint(out, meta, acc, i > 0, [{"runs": i}])
+        checkpoint(out, meta, acc, i > 0, [{"runs": i}], provenance())
         sizes.append(out.stat().st_size)
     assert sizes[-1] - sizes[1] < 40_000, sizes[::10]  # a leak costs >= 4 KiB per checkpoint
     assert read_ensemble(out).records["decay"].block_V.shape == (60, 10)

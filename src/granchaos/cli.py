@@ -19,7 +19,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from .argtypes import nonneg_float, nonneg_int, pos_float
+from .argtypes import nonneg_float, nonneg_int, pos_float, pos_int
 from .errors import GranchaosError
 
 
@@ -91,7 +91,9 @@ def cmd_settle(args) -> int:
 
 
 def cmd_run(args) -> int:
-    from .io import write_run
+    from .config import load_config
+    from .ensemble_file import steps_per_bin
+    from .runstream import check_storable, stream_run
 
     out = _check_out(args.out, args.force)
     if args.ensemble_seed is not None or args.index is not None:
@@ -99,25 +101,34 @@ def cmd_run(args) -> int:
     if args.every is not None and not args.trajectory:
         raise GranchaosError("--every needs --trajectory FILE")
     traj_out = _check_out(args.trajectory, args.force) if args.trajectory else None
+    # Everything that can refuse the request is checked before the pile is filled and settled.
+    if args.from_state:
+        from .io import load_state
+
+        config = load_state(args.from_state).config
+    else:
+        config = load_config(args.config)
+    bin_steps = None if args.bin is None else steps_per_bin(args.bin, config.model.dt)
+    check_storable(out, args.duration, config.model.dt, bin_steps)
     sim = _settled_simulation(args)
     sim.init_perturbation()
-    first = sim.snapshot()
-    rec = _rotate(args, sim, traj_out)
-    if rec is None:
+    res = _rotate(args, sim, out, traj_out, bin_steps)
+    if res is None:
         return 130
-    rec.snapshots.insert(0, first)
-    write_run(out, sim.config, rec, seed=args.seed, state=sim.state)
-    print(f"wrote {out}: {len(rec.t)} steps, V(end) = {rec.V[-1]:.4g} m/s, "
-          f"mean lambda = {float(_nanmean(rec.lam)):.4g} 1/s")
+    what = "steps" if bin_steps is None else f"bins of {bin_steps} steps"
+    print(f"wrote {out}: {res['samples']} {what} ({res['steps']} steps), V(end) = {res['V_end']:.4g} m/s, "
+          f"mean lambda = {res['lambda_mean']:.4g} 1/s")
     return 0
 
 
-def _rotate(args, sim, traj_out):
-    """The rotation of `granchaos run`, streaming an H5MD trajectory when asked; None after
-    Ctrl-C, which ends the run at the next chunk boundary (the trajectory then holds every
-    frame up to there)."""
+def _rotate(args, sim, out, traj_out, bin_steps):
+    """The rotation of `granchaos run`, its record streamed to `out`
+    (:func:`granchaos.runstream.stream_run`) and an H5MD trajectory to `traj_out` when asked;
+    None after Ctrl-C, which ends the run at the next chunk boundary (the trajectory then holds
+    every frame up to there; no run file is written)."""
     from contextlib import nullcontext
 
+    from .runstream import stream_run
     from .trajectory import H5MDWriter
 
     every = args.every or args.duration or 1.0
@@ -127,9 +138,9 @@ def _rotate(args, sim, traj_out):
         if traj:
             traj.write(sim)
         try:
-            return sim.run(args.duration, rotating=True, progress=not args.quiet,
-                           snapshot_every=args.snapshot_every or args.duration or None,
-                           desc="rotate", writers=writers)
+            return stream_run(sim, out, args.duration, seed=args.seed, bin_steps=bin_steps,
+                              snapshot_every_s=args.snapshot_every, progress=not args.quiet,
+                              first_snapshot=sim.snapshot(), writers=writers)
         except KeyboardInterrupt:
             frames = f"; {traj_out} holds {traj.n_frames} complete frames" if traj else ""
             print(f"interrupted at t = {sim.time:.4f} s{frames}; no run file written",
@@ -236,30 +247,196 @@ def cmd_analyze(args) -> int:
 
 
 def cmd_reproduce(args) -> int:
+    """The main job: fresh pair runs on top of the shipped reference ensemble, checked window by
+    window, merged and analysed (granchaos.reproduce)."""
     from .config import load_config
-    from .ensemble import run_ensemble
-    from .report import analyze_ensemble
+    from .reproduce import reproduce, results_table
 
-    out_dir = Path(args.out)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    ens_file = out_dir / "ensemble.h5"
-    cfg = load_config(args.config)
-    prog = run_ensemble("pair", cfg, args.seed, args.runs, ens_file, resume=args.resume,
-                        scheduler=args.scheduler, n_workers=args.workers, progress=not args.quiet)
-    print(prog.line())
-    if prog.interrupted:
+    summary = reproduce(load_config(args.config), runs=args.runs, seed=args.seed, out_dir=args.out,
+                        analysis=_analysis_options(args), fresh_only=args.fresh_only,
+                        bin_s=args.bin, resume=args.resume, scheduler=args.scheduler,
+                        n_workers=args.workers, progress=not args.quiet,
+                        command=getattr(args, "command_line", ""))
+    if summary is None:
         print("interrupted: continue with the same command and --resume", file=sys.stderr)
         return 130
-    summary = analyze_ensemble(ens_file, out_dir, **_analysis_options(args))
-    _print_summary(summary, out_dir)
+    rep = summary["reproduce"]
+    if rep["shipped_file"] is None:
+        _print_summary(summary, args.out)
+        return 0
+    n = rep["runs"]
+    print(f"{'quantity':34s} {'fresh (' + str(n['fresh']) + ' runs)':>20s} "
+          f"{'merged (' + str(n['merged']) + ')':>20s} {'paper':>18s}")
+    for quantity, fresh, merged, paper in results_table(summary):
+        print(f"{quantity:34s} {fresh:>20s} {merged:>20s} {paper:>18s}")
+    print(f"runs: {n['shipped']} shipped + {n['fresh']} fresh = {n['merged']}; window check fresh vs "
+          f"shipped: {rep['flagged']} of {len(rep['window_check'])} windows with |z| > {rep['z_flag']:g}")
+    print(f"figures and summary.json / summary.md in {args.out} (fresh runs alone in {args.out}/fresh)")
     return 0
+
+
+# ------------------------------------------------------------------------------ ensemble
+
+ENSEMBLE_KINDS = ("onset", "decay", "pair")
+
+
+def cmd_ensemble(args) -> int:
+    """``granchaos ensemble onset|decay|pair``: 0 when complete, 130 when interrupted (resumable).
+    Under ``--slurm`` the ensemble runs on the Slurm cluster's scheduler while it holds the jobs."""
+    from .config import load_config
+    from .ensemble import default_batch_size, run_ensemble
+    from .slurm import options_from_args, scheduler_from_args
+
+    config = load_config(args.config)
+    if getattr(args, "slurm", False) and args.batch_size is None:
+        # the ensemble sizes batches by the workers connected when it starts: under Slurm only
+        # the first job's; size them for all the jobs asked for instead
+        opts = options_from_args(args, args.config)
+        args.batch_size = default_batch_size(args.runs, opts.jobs * opts.cores)
+    with scheduler_from_args(args, args.config) as address:
+        prog = run_ensemble(args.kind, config, args.seed, args.runs, args.out, resume=args.resume,
+                            scheduler=address, n_workers=args.workers,
+                            batch_size=args.batch_size, in_flight_per_worker=args.in_flight,
+                            checkpoint_every=args.checkpoint_every, progress=not args.quiet,
+                            first=args.first, bin_s=args.bin,
+                            command=getattr(args, "command_line", ""))
+    print(prog.line())
+    if prog.interrupted:
+        print(f"interrupted: {prog.runs_done} runs are saved in {prog.out}; continue with the same "
+              f"command and --resume", file=sys.stderr)
+        return 130
+    return 0
+
+
+def cmd_ensemble_merge(args) -> int:
+    from .ensemble_file import merge_files
+    from .io import provenance
+
+    res = merge_files(args.files, args.out, prov=provenance(),
+                      command=getattr(args, "command_line", ""))
+    print(f"merged {res['runs']} runs of {res['inputs']} files into {res['out']}")
+    return 0
+
+
+def cmd_ensemble_bin(args) -> int:
+    from .ensemble_file import bin_file
+    from .io import provenance
+
+    res = bin_file(args.file, args.out, args.bin, prov=provenance(),
+                   command=getattr(args, "command_line", ""))
+    for name, d in res["bins"].items():
+        note = (f"; {d['inexact_lambda_bins']} lambda bins not exact (NaN)"
+                if d["inexact_lambda_bins"] else "")
+        print(f"{name}: {d['bins']} bins of {args.bin:g} s{note}")
+    print(f"wrote {res['out']} (variances over runs of bin averages are not recoverable from "
+          "per-step statistics: NaN, see docs/ensemble-format.md)")
+    return 0
+
+
+def cmd_ensemble_verify(args) -> int:
+    """0 if every checked run is identical, 1 if any differs."""
+    from .ensemble import verify_runs
+
+    checks = verify_runs(args.file, indices=args.index, runs=args.runs, progress=not args.quiet,
+                         on_run=lambda c: print(c.line(), flush=True))
+    bad = [c.index for c in checks if not c.identical]
+    if bad:
+        print(f"{len(bad)} of {len(checks)} runs differ from {args.file}", file=sys.stderr)
+        return 1
+    print(f"all {len(checks)} runs checked are identical to {args.file}")
+    return 0
+
+
+def _add_ensemble_run_options(e: argparse.ArgumentParser) -> None:
+    from .ensemble import BATCHES_PER_THREAD, MAX_BATCH
+
+    e.add_argument("--runs", type=pos_int, required=True,
+                   help="number of runs M (indices FIRST..FIRST+M-1)")
+    e.add_argument("--first", type=nonneg_int, default=0, metavar="I",
+                   help="index of the first run (default 0); run i is child i of the ensemble "
+                        "seed, so files of disjoint ranges merge into one ensemble")
+    e.add_argument("--bin", type=pos_float, default=None, metavar="SECONDS",
+                   help="store the statistics over runs of each run's bin averages over bins of "
+                        "SECONDS (a whole number of model.dt, e.g. 0.01) instead of every step: "
+                        "a 400-run pair file is ~3.5 MB instead of ~100 MB")
+    e.add_argument("--seed", type=nonneg_int, default=0, help="ensemble seed S (default 0)")
+    e.add_argument("--out", required=True, help="ensemble HDF5 file to write")
+    e.add_argument("--config", help="TOML file of SI overrides of Table 1 (default: Table 1)")
+    e.add_argument("--resume", action="store_true",
+                   help="continue the ensemble in --out (same kind, seed, config, --first and "
+                        "--bin); done runs are not repeated")
+    e.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="address of a running Dask scheduler (e.g. tcp://host:8786), or 'serial' to "
+                        "run in this process; default: a LocalCluster with one worker per core")
+    e.add_argument("--workers", type=pos_int, default=None,
+                   help="worker processes of the default LocalCluster (default: os.cpu_count())")
+    e.add_argument("--batch-size", type=pos_int, default=None,
+                   help=f"runs per Dask task (default: ~{BATCHES_PER_THREAD} batches per worker, "
+                        f"at most {MAX_BATCH})")
+    e.add_argument("--in-flight", type=pos_int, default=2,
+                   help="batches submitted at a time per worker thread (default 2)")
+    e.add_argument("--checkpoint-every", type=nonneg_float, default=None, metavar="SECONDS",
+                   help="minimum seconds between checkpoints (default: adaptive, <= 1%% of the wall "
+                        "time; 0 = after every batch)")
+    e.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def add_ensemble_commands(subparsers) -> argparse.ArgumentParser:
+    """``ensemble onset|decay|pair|merge|bin|verify`` on an argparse subparsers object."""
+    from .slurm import add_slurm_arguments
+
+    e = subparsers.add_parser(
+        "ensemble", help="many onset/decay/pair runs on Dask into one HDF5 file; merge, bin, verify",
+        description="onset|decay|pair: run M protocol runs (run i seeded by child i of "
+                    "SeedSequence(S)) and store their statistics per step or per bin, per-run "
+                    "block averages and the Fig. 2 snapshots (docs/ensemble-format.md); "
+                    "checkpointed atomically, Ctrl-C stops cleanly and --resume continues.  "
+                    "merge, bin, verify: work on such files.")
+    sub = e.add_subparsers(dest="kind", required=True, metavar="onset|decay|pair|merge|bin|verify")
+    for kind in ENSEMBLE_KINDS:
+        k = sub.add_parser(kind, help=f"an ensemble of {kind} runs",
+                           description=f"Run an ensemble of {kind} runs (Section II.2).")
+        _add_ensemble_run_options(k)
+        add_slurm_arguments(k)
+        k.set_defaults(func=cmd_ensemble)
+    m = sub.add_parser("merge", help="merge files of disjoint runs of one ensemble (exact)",
+                       description="Merge ensemble files of the same kind, config, seed and bins "
+                                   "with disjoint runs: exact Chan merge, blocks concatenated, "
+                                   "runs_done the union, every input's provenance kept.  Anything "
+                                   "else is refused and nothing is written.")
+    m.add_argument("files", nargs="+", help="ensemble files to merge (at least two)")
+    m.add_argument("--out", required=True, help="merged file to write (must not exist)")
+    m.set_defaults(func=cmd_ensemble_merge)
+    b = sub.add_parser("bin", help="convert a per-step ensemble file into a binned one",
+                       description="Bin a per-step ensemble file: exact means and counts per bin "
+                                   "and the blocks bit for bit; the variances over runs of bin "
+                                   "averages cannot be recovered and are NaN (marked).")
+    b.add_argument("file", help="per-step ensemble file")
+    b.add_argument("--bin", type=pos_float, required=True, metavar="SECONDS",
+                   help="bin width in s (a whole number of model.dt, e.g. 0.01)")
+    b.add_argument("--out", required=True, help="binned file to write (must not exist)")
+    b.set_defaults(func=cmd_ensemble_bin)
+    v = sub.add_parser("verify", help="recompute runs of a file and compare them bit for bit",
+                       description="Recompute runs of an ensemble file from its config and seed "
+                                   "and compare their block rows bit for bit; exit status 1 if "
+                                   "any differs.")
+    v.add_argument("file", help="ensemble file")
+    which = v.add_mutually_exclusive_group()
+    which.add_argument("--runs", type=pos_int, default=None, metavar="K",
+                       help="check the K lowest run indices of the file (default 1)")
+    which.add_argument("--index", type=nonneg_int, nargs="+", default=None, metavar="I",
+                       help="check these run indices")
+    v.add_argument("--quiet", action="store_true", help="no progress bar")
+    v.set_defaults(func=cmd_ensemble_verify)
+    return e
 
 
 def _analysis_options(args) -> dict:
     return {"window_s": args.window, "narrow_window_s": args.narrow_window,
             "keep_fraction": args.keep_fraction, "onset_fit": tuple(args.onset_fit),
             "decay_fit": tuple(args.decay_fit), "onset_V_fit": tuple(args.onset_V_fit),
-            "n_boot": args.bootstrap, "seed": args.bootstrap_seed}
+            "n_boot": args.bootstrap, "seed": args.bootstrap_seed,
+            "fit_bin_s": args.fit_bin or None}
 
 
 def _print_summary(summary: dict, out_dir) -> None:
@@ -289,6 +466,10 @@ def _add_analysis_options(p: argparse.ArgumentParser) -> None:
                    help="window of the linear fit of lambda at decay, s (default 7 9)")
     p.add_argument("--onset-V-fit", type=float, nargs=2, default=(1.0, 4.0), metavar=("T0", "T1"),
                    help="window of the parabola fit of V at onset, s (default 1 4)")
+    p.add_argument("--fit-bin", type=nonneg_float, default=0.01, metavar="SECONDS",
+                   help="time resolution of the fits in s: the run-averaged series is averaged over "
+                        "bins of this width before lambda and V are fitted, so per-step and binned "
+                        "files agree (default 0.01; 0 = fit the file's own samples)")
     p.add_argument("--bootstrap", type=int, default=1000, help="bootstrap replicates (default 1000)")
     p.add_argument("--bootstrap-seed", type=nonneg_int, default=0, help="bootstrap seed (default 0)")
 
@@ -305,6 +486,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--seed", type=nonneg_int, default=0, help="run seed (SeedSequence entropy)")
     r.add_argument("--duration", type=nonneg_float, default=2.0,
                    help="seconds of rotation to record after settling (default 2)")
+    r.add_argument("--bin", type=pos_float, default=None, metavar="SECONDS",
+                   help="store bin averages over bins of SECONDS (a whole number of model.dt) "
+                        "instead of every step")
     r.add_argument("--snapshot-every", type=nonneg_float, default=None,
                    help="seconds between snapshots (default: only at start and end)")
     r.add_argument("--from-state", help="start from a settled state written by `granchaos settle`")
@@ -349,8 +533,6 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--force", action="store_true", help="overwrite an existing output")
     ex.set_defaults(func=cmd_export)
 
-    from .slurm import add_ensemble_commands  # ensemble's command plus the --slurm options
-
     add_ensemble_commands(sub)
 
     a = sub.add_parser("analyze", help="Section III from an ensemble file: Figs. 2-5 and summary")
@@ -360,13 +542,18 @@ def build_parser() -> argparse.ArgumentParser:
     a.set_defaults(func=cmd_analyze)
 
     rp = sub.add_parser("reproduce", help="the paper at laptop size: pair ensemble + analysis")
-    rp.add_argument("--runs", type=nonneg_int, default=REPRODUCE_RUNS,
-                    help=f"onset/decay pairs (default {REPRODUCE_RUNS}: about 10 min on 2 cores; "
-                         "the paper averaged 70,000)")
+    rp.add_argument("--runs", type=pos_int, default=REPRODUCE_RUNS,
+                    help=f"fresh onset/decay pairs (default {REPRODUCE_RUNS}: about 10 min on 2 cores; "
+                         "the paper averaged 70,000), with indices after the shipped ones")
     rp.add_argument("--seed", type=nonneg_int, default=0, help="ensemble seed (default 0)")
-    rp.add_argument("--out", required=True, help="directory: ensemble.h5, figures, summary")
+    rp.add_argument("--out", required=True,
+                    help="directory: fresh.h5, ensemble.h5 (merged), figures, summary, fresh/")
     rp.add_argument("--config", help="TOML file of SI overrides of Table 1 (default: Table 1)")
     rp.add_argument("--resume", action="store_true", help="continue an interrupted reproduce")
+    rp.add_argument("--fresh-only", action="store_true",
+                    help="do not build on the shipped reference ensemble: analyse the fresh runs alone")
+    rp.add_argument("--bin", type=pos_float, default=None, metavar="SECONDS",
+                    help="bin width of the fresh runs in s (default: the shipped ensemble's, else 0.01)")
     rp.add_argument("--scheduler", default=None, metavar="ADDRESS",
                     help="address of a running Dask scheduler (default: a local cluster)")
     rp.add_argument("--workers", type=int, default=None,
@@ -378,8 +565,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    import shlex
+
     parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = parser.parse_args(argv)
+    args.command_line = shlex.join(["granchaos", *argv])  # provenance of the files written
     try:
         return args.func(args)
     except GranchaosError as exc:

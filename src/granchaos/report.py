@@ -32,8 +32,7 @@ import numpy as np
 from . import analysis as A
 from .analysis import MIN_BOOTSTRAP_RUNS, AnalysisError
 
-FORMAT = "granchaos-ensemble/1"
-"""Value of the root attribute `format` of an ensemble file."""
+from .ensemble_file import FORMAT  # noqa: E402,F401 - the file format is owned by ensemble_file
 
 SUMMARY_FORMAT = "granchaos-summary/1"
 """Value of `format` in summary.json."""
@@ -64,313 +63,9 @@ PAPER["onset_lag_s"] = (round(PAPER["onset_sign_change_s"][0] - PAPER["onset_tim
 PAPER["decay_lag_s"] = (round(PAPER["decay_sign_change_s"][0] - PAPER["decay_start_s"][0], 6),
                         PAPER["decay_sign_change_s"][1])
 
-RECORD_UNITS = {"t": "s", "lambda_mean": "1/s", "lambda_var": "1/s^2", "lambda_count": "1",
-                "V_mean": "m/s", "V_var": "m^2/s^2", "rattlers_mean": "1", "rattlers_var": "1",
-                "count": "1"}
-OPTIONAL_RECORD_DATASETS = ("rattlers_mean", "rattlers_var")
-BLOCK_UNITS = {"t": "s", "lambda": "1/s", "V": "m/s", "run_index": "1"}
-SNAPSHOT_UNITS = {"positions": "m", "velocities": "m/s", "diameters": "m", "is_wall": "1"}
-_UNIT_ALIASES = {"1/s": {"s^-1", "s-1", "hz"}, "1/s^2": {"s^-2", "s-2"}, "1": {"", "dimensionless"},
-                 "m/s": {"ms^-1", "m*s^-1"}, "m^2/s^2": {"m2/s2", "m^2s^-2"}}
-
-
-class EnsembleFileError(AnalysisError):
-    """A file that is not a readable granchaos ensemble file; the message names file and problem."""
-
-
-@dataclass(frozen=True)
-class Record:
-    """One protocol branch of an ensemble file (group onset/ or decay/), SI units.
-
-    Per-step series, all (K,): t [s] record time; lambda_mean [1/s], lambda_var [1/s^2]
-    (population variance over runs), lambda_count (runs with finite lambda); V_mean [m/s],
-    V_var [m^2/s^2]; rattlers_mean, rattlers_var [1] (None if absent); count (runs merged).
-    Blocks: block_t (B,) [s] centres, block_lambda (R, B) [1/s], block_V (R, B) [m/s],
-    block_run_index (R,).  dt [s] sampling interval, t0 [s] attribute, stop_time [s] of the
-    drum stop (decay) or None (onset).
-    """
-
-    name: str
-    dt: float
-    t0: float
-    stop_time: float | None
-    t: np.ndarray
-    lambda_mean: np.ndarray
-    lambda_var: np.ndarray
-    lambda_count: np.ndarray
-    V_mean: np.ndarray
-    V_var: np.ndarray
-    count: np.ndarray
-    rattlers_mean: np.ndarray | None
-    rattlers_var: np.ndarray | None
-    block_t: np.ndarray
-    block_lambda: np.ndarray
-    block_V: np.ndarray
-    block_run_index: np.ndarray
-
-    @property
-    def n_runs(self) -> int:
-        """Largest number of runs merged at any step."""
-        return int(self.count.max(initial=0))
-
-    @property
-    def duration(self) -> float:
-        """Length K*dt of the record [s]."""
-        return float(self.t.size * self.dt)
-
-
-@dataclass(frozen=True)
-class Snapshot:
-    """One configuration (group snapshots/<name>/): positions (M, 2) [m], velocities (M, 2) [m/s],
-    diameters (M,) [m], is_wall (M,) bool, time [s] in its record, run_index."""
-
-    name: str
-    positions: np.ndarray
-    velocities: np.ndarray
-    diameters: np.ndarray
-    is_wall: np.ndarray
-    time: float
-    run_index: int
-
-    def as_dict(self) -> dict:
-        return {"positions": self.positions, "velocities": self.velocities,
-                "diameters": self.diameters, "is_wall": self.is_wall}
-
-
-@dataclass(frozen=True)
-class EnsembleFile:
-    """Contents of an ensemble file: root attributes, records by name, snapshots by name."""
-
-    path: Path
-    format: str
-    kind: str
-    config: str
-    seed: int
-    runs_done: np.ndarray
-    n_runs_requested: int
-    package_version: str
-    git_commit: str
-    created: str
-    records: dict[str, Record] = field(default_factory=dict)
-    snapshots: dict[str, Snapshot] = field(default_factory=dict)
-
-    @property
-    def config_dict(self) -> dict:
-        """The resolved configuration parsed from its canonical JSON."""
-        return json.loads(self.config)
-
-
-# ---------------------------------------------------------------------------------- reading
-
-def _one_line(text) -> str:
-    return " ".join(str(text).split())
-
-
-def _as_str(value) -> str | None:
-    if value is None:
-        return None
-    if isinstance(value, bytes):
-        return value.decode("utf-8", "replace")
-    if isinstance(value, np.ndarray) and value.shape == ():
-        return _as_str(value[()])
-    return str(value)
-
-
-def _unit_ok(found: str, expected: str) -> bool:
-    norm = found.replace(" ", "").lower()
-    return norm == expected.lower() or norm in _UNIT_ALIASES.get(expected, ())
-
-
-class _Reader:
-    def __init__(self, path: Path, h5):
-        self.path, self.h5 = path, h5
-
-    def fail(self, message):
-        raise EnsembleFileError(f"{self.path}: {_one_line(message)}")
-
-    def attr(self, obj, name, required=True):
-        if name not in obj.attrs:
-            if required:
-                self.fail(f"attribute '{name}' of {obj.name} is missing (see docs/ensemble-format.md)")
-            return None
-        return obj.attrs[name]
-
-    def number(self, obj, name, required=True) -> float | None:
-        value = self.attr(obj, name, required)
-        if value is None:
-            return None
-        try:
-            value = float(np.asarray(value).reshape(()))
-        except (TypeError, ValueError):
-            self.fail(f"attribute '{name}' of {obj.name} must be a number, got {value!r}")
-        if not math.isfinite(value):
-            self.fail(f"attribute '{name}' of {obj.name} must be finite, got {value}")
-        return value
-
-    def integer(self, obj, name, required=True) -> int | None:
-        value = self.attr(obj, name, required)
-        if value is None:
-            return None
-        try:  # an int attribute, or a decimal string for seeds beyond int64
-            text = _as_str(value) if isinstance(value, (str, bytes)) else None
-            out = int(text) if text is not None else int(np.asarray(value).reshape(()))
-            if text is None and out != np.asarray(value).reshape(()):
-                raise ValueError
-        except (TypeError, ValueError):
-            self.fail(f"attribute '{name}' of {obj.name} must be an integer, got {value!r}")
-        return out
-
-    def dataset(self, group, name, unit, required=True):
-        where = f"{group.name.rstrip('/')}/{name}"
-        if name not in group:
-            if required:
-                self.fail(f"dataset {where} is missing (see docs/ensemble-format.md)")
-            return None
-        import h5py
-
-        obj = group[name]
-        if not isinstance(obj, h5py.Dataset):
-            self.fail(f"{where} must be a dataset, found a group")
-        found = _as_str(obj.attrs.get("units"))
-        if found is None:
-            self.fail(f"dataset {where} has no 'units' attribute (expected '{unit}')")
-        if not _unit_ok(found, unit):
-            self.fail(f"dataset {where} has units '{found}', expected '{unit}'")
-        data = obj[()]
-        if not isinstance(data, np.ndarray) or data.dtype.kind not in "biuf":
-            self.fail(f"dataset {where} must hold numbers, got {getattr(data, 'dtype', type(data))}")
-        return data
-
-    def record(self, name: str) -> Record:
-        group = self.h5[name]
-        import h5py
-
-        if not isinstance(group, h5py.Group):
-            self.fail(f"/{name} must be a group")
-        dt = self.number(group, "dt")
-        if not dt > 0:
-            self.fail(f"attribute 'dt' of /{name} must be positive, got {dt}")
-        t0 = self.number(group, "t0")
-        stop_time = self.number(group, "stop_time") if name == "decay" else None
-        data = {key: self.dataset(group, key, unit, key not in OPTIONAL_RECORD_DATASETS)
-                for key, unit in RECORD_UNITS.items()}
-        t = np.asarray(data["t"], dtype=float)
-        if t.ndim != 1 or t.size < 2:
-            self.fail(f"/{name}/t must be a 1-D array of at least 2 times, got shape {t.shape}")
-        for key, value in data.items():
-            if value is not None and value.shape != t.shape:
-                self.fail(f"/{name}/{key} has shape {value.shape}, expected {t.shape} like /{name}/t")
-        if not np.all(np.isfinite(t)):
-            self.fail(f"/{name}/t holds non-finite times")
-        steps = np.diff(t)
-        if np.max(np.abs(steps - dt)) > 1e-6 * dt + 4 * np.finfo(float).eps * np.max(np.abs(t)):
-            self.fail(f"/{name}/t is not uniformly spaced by dt = {dt} s "
-                      f"(steps range over [{steps.min():.6g}, {steps.max():.6g}] s)")
-        if "blocks" not in group:
-            self.fail(f"group /{name}/blocks is missing (see docs/ensemble-format.md)")
-        blocks = group["blocks"]
-        b = {key: self.dataset(blocks, key, unit) for key, unit in BLOCK_UNITS.items()}
-        block_t = np.asarray(b["t"], dtype=float)
-        if block_t.ndim != 1 or block_t.size == 0:
-            self.fail(f"/{name}/blocks/t must be a non-empty 1-D array, got shape {block_t.shape}")
-        run_index = np.asarray(b["run_index"])
-        if run_index.ndim != 1:
-            self.fail(f"/{name}/blocks/run_index must be 1-D, got shape {run_index.shape}")
-        runs = run_index.size
-        for key in ("lambda", "V"):
-            if b[key].shape != (runs, block_t.size):
-                self.fail(f"/{name}/blocks/{key} has shape {b[key].shape}, expected "
-                          f"(runs, blocks) = {(runs, block_t.size)}")
-        counts = {k: np.asarray(data[k]) for k in ("lambda_count", "count")}
-        for key, value in counts.items():
-            if value.dtype.kind not in "iu" and not np.array_equal(value, np.round(value)):
-                self.fail(f"/{name}/{key} must hold integer run counts")
-        return Record(
-            name=name, dt=dt, t0=t0, stop_time=stop_time, t=t,
-            lambda_mean=np.asarray(data["lambda_mean"], dtype=float),
-            lambda_var=np.asarray(data["lambda_var"], dtype=float),
-            lambda_count=counts["lambda_count"].astype(np.int64),
-            V_mean=np.asarray(data["V_mean"], dtype=float),
-            V_var=np.asarray(data["V_var"], dtype=float),
-            count=counts["count"].astype(np.int64),
-            rattlers_mean=None if data["rattlers_mean"] is None else np.asarray(data["rattlers_mean"], float),
-            rattlers_var=None if data["rattlers_var"] is None else np.asarray(data["rattlers_var"], float),
-            block_t=block_t, block_lambda=np.asarray(b["lambda"], dtype=float),
-            block_V=np.asarray(b["V"], dtype=float), block_run_index=run_index.astype(np.int64))
-
-    def snapshot(self, group, name: str) -> Snapshot:
-        d = {key: self.dataset(group, key, unit) for key, unit in SNAPSHOT_UNITS.items()}
-        m = d["diameters"].shape
-        if len(m) != 1:
-            self.fail(f"/snapshots/{name}/diameters must be 1-D, got shape {m}")
-        for key, shape in (("positions", m + (2,)), ("velocities", m + (2,)), ("is_wall", m)):
-            if d[key].shape != shape:
-                self.fail(f"/snapshots/{name}/{key} has shape {d[key].shape}, expected {shape}")
-        return Snapshot(name=name, positions=np.asarray(d["positions"], float),
-                        velocities=np.asarray(d["velocities"], float),
-                        diameters=np.asarray(d["diameters"], float),
-                        is_wall=np.asarray(d["is_wall"]).astype(bool),
-                        time=self.number(group, "time"), run_index=self.integer(group, "run_index"))
-
-
-def read_ensemble(path) -> EnsembleFile:
-    """Load an ensemble file (docs/ensemble-format.md) into an `EnsembleFile`, SI units.
-
-    Raises EnsembleFileError (one line, naming the file) if the file is missing, is not HDF5,
-    is not format "granchaos-ensemble/1", or lacks (or mis-shapes, or mis-labels the units of)
-    a dataset the analysis needs.  Absent records (onset/ or decay/) are simply not in `records`;
-    a file with neither is an error.
-    """
-    import h5py
-
-    path = Path(path)
-    if not path.exists():
-        raise EnsembleFileError(f"{path}: no such file")
-    if not path.is_file():
-        raise EnsembleFileError(f"{path}: not a file")
-    if not h5py.is_hdf5(path):
-        raise EnsembleFileError(f"{path}: not an HDF5 file (expected a {FORMAT} ensemble file)")
-    try:
-        h5 = h5py.File(path, "r")
-    except OSError as err:
-        raise EnsembleFileError(f"{path}: cannot open as HDF5 ({_one_line(err)})") from None
-    with h5:
-        r = _Reader(path, h5)
-        fmt = _as_str(h5.attrs.get("format"))
-        if fmt != FORMAT:
-            r.fail(f"not a granchaos ensemble file (root attribute format = {fmt!r}, expected {FORMAT!r})")
-        kind = _as_str(r.attr(h5, "kind"))
-        if kind not in KINDS:
-            r.fail(f"root attribute kind = {kind!r}, expected one of {', '.join(KINDS)}")
-        config = _as_str(r.attr(h5, "config"))
-        try:
-            if not isinstance(json.loads(config), dict):
-                raise ValueError
-        except ValueError:
-            r.fail("root attribute config is not a JSON object")
-        runs_done = r.attr(h5, "runs_done", required=False)
-        if runs_done is None and "runs_done" in h5:  # a dataset is accepted too (see the doc)
-            runs_done = h5["runs_done"][()]
-        if runs_done is None:
-            r.fail("attribute 'runs_done' of / is missing (see docs/ensemble-format.md)")
-        runs_done = np.atleast_1d(np.asarray(runs_done))
-        if runs_done.ndim != 1 or (runs_done.size and runs_done.dtype.kind not in "iu"):
-            r.fail(f"root attribute runs_done must be a 1-D integer array, got {runs_done.dtype} {runs_done.shape}")
-        records = {name: r.record(name) for name in RECORD_NAMES if name in h5}
-        if not records:
-            r.fail("holds neither an onset/ nor a decay/ record")
-        snapshots = {}
-        if "snapshots" in h5:
-            for name, group in h5["snapshots"].items():
-                if isinstance(group, h5py.Group):
-                    snapshots[name] = r.snapshot(group, name)
-        return EnsembleFile(
-            path=path, format=fmt, kind=kind, config=config, seed=r.integer(h5, "seed"),
-            runs_done=runs_done.astype(np.int64), n_runs_requested=r.integer(h5, "n_runs_requested"),
-            package_version=_as_str(h5.attrs.get("package_version")) or "unknown",
-            git_commit=_as_str(h5.attrs.get("git_commit")) or "unknown",
-            created=_as_str(h5.attrs.get("created")) or "unknown",
-            records=records, snapshots=snapshots)
+from .ensemble_file import (BLOCK_UNITS, OPTIONAL_RECORD_DATASETS, RECORD_UNITS,  # noqa: F401
+                            SNAPSHOT_UNITS, EnsembleFile, EnsembleFileError, Record, Snapshot,
+                            read_ensemble)
 
 
 # ---------------------------------------------------------------------------------- analysis
@@ -412,21 +107,139 @@ def _sem(var, count) -> np.ndarray:
     return out
 
 
-def _fit_sigma(t, y, var, count, q, window):
-    """Per-step 1-sigma errors of a run mean y for a weighted fit over window, or None (+ reason).
+FIT_BIN_S = 0.01
+"""Default time resolution of the fits [s]: the run-averaged series is averaged over bins of this
+width (aligned to the record's start, as the ensemble's --bin) before lambda and V are fitted, so
+that a per-step file and a file binned at any divisor of it give the same fit."""
 
-    The squared standard error var/(n-1) of each step is averaged over the Eq. (2) window of
-    half-width q before use: it varies slowly in time, and the per-step estimate from few runs
-    is so noisy (F-distributed) that weighting with it would bias the fit and understate its
-    error.  Unweighted (None) if any finite point of y in the window merged fewer than 2 runs.
-    """
+
+PROFILE_WIDTH_S = 1.0
+"""Width [s] over which the blocks' squared standard error is averaged to give the time profile
+of the fit weights: the noise level changes on the scale of the avalanche (seconds), and over 1 s
+(10 blocks of 0.1 s) the profile from 8 runs is within ~15 %, so its noise inflates chi^2 by ~3 %."""
+
+
+@dataclass(frozen=True)
+class FitSeries:
+    """A run-averaged series at the fit resolution: times t [s], values y, per-sample squared
+    standard error se2 (var/(n-1) of the file's samples divided by `m`; NaN where unknown), run
+    counts, and m = file samples per fit sample (1: the file's own samples)."""
+
+    t: np.ndarray
+    y: np.ndarray
+    se2: np.ndarray
+    count: np.ndarray
+    m: int
+
+
+def _fit_samples_per_bin(fit_bin_s: float | None, dt: float) -> int:
+    """File samples per fit bin, or 1 (fit the file's own samples) when fit_bin_s is None, not
+    longer than dt, or not a whole multiple of it."""
+    if not fit_bin_s:
+        return 1
+    m = int(round(fit_bin_s / dt))
+    return m if m > 1 and abs(m * dt - fit_bin_s) <= 1e-6 * fit_bin_s else 1
+
+
+def _fit_series(t, y, var, count, dt: float, fit_bin_s: float | None) -> FitSeries:
+    """The series averaged over fit bins of m consecutive samples (mean of the finite samples; a
+    trailing partial bin dropped).  A sample's se2 is var/(n-1) (ddof = 0 var over n runs); a
+    fit bin's is the mean se2 of its samples / m (white noise within the bin: for the correlated
+    per-step lambda this underestimates it, which only affects err_fit_s and reduced_chi2)."""
+    m = _fit_samples_per_bin(fit_bin_s, dt)
+    se2 = _sem(var, count) ** 2
+    if m == 1:
+        return FitSeries(np.asarray(t, float), np.asarray(y, float), se2, np.asarray(count), 1)
+    nb = len(t) // m
+
+    def grouped(x):
+        return np.asarray(x, float)[: nb * m].reshape(nb, m)
+
+    with np.errstate(invalid="ignore"):
+        return FitSeries(grouped(t).mean(axis=1), _nanmean_rows(grouped(y)),
+                         grouped(se2).mean(axis=1) / m,
+                         np.asarray(count)[: nb * m].reshape(nb, m).min(axis=1), m)
+
+
+def _nanmean_rows(a: np.ndarray) -> np.ndarray:
+    """Mean of the finite entries of each row (NaN for a row without any), without warnings."""
+    finite = np.isfinite(a)
+    n = finite.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(n > 0, np.where(finite, a, 0.0).sum(axis=1) / n, np.nan)
+
+
+def _block_se2_profile(t, block_t, blocks, q_blocks: int) -> np.ndarray | None:
+    """Squared standard error over runs of the run-mean of each block (var/(n-1), ddof=0 var,
+    NaN runs left out), moving-averaged over 2 q_blocks + 1 blocks (PROFILE_WIDTH_S) and
+    linearly interpolated at
+    the times t; None with fewer than 2 runs or 2 usable blocks.  The blocks are the same in a
+    per-step file and in a binned file of the same runs."""
+    b = np.asarray(blocks, dtype=float)
+    if b.ndim != 2 or b.shape[0] < 2:
+        return None
+    finite = np.isfinite(b)
+    n = finite.sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.where(finite, b, 0.0).sum(axis=0) / n
+        var = np.where(finite, (np.where(finite, b, 0.0) - mean) ** 2, 0.0).sum(axis=0) / n
+        se2 = var / (n - 1)
+    ok = (n > 1) & np.isfinite(se2) & (se2 > 0)
+    if np.count_nonzero(ok) < 2:
+        return None
+    smooth = A.moving_average(se2[ok], min(q_blocks, (np.count_nonzero(ok) - 1) // 2))
+    return np.interp(t, np.asarray(block_t, dtype=float)[ok], smooth)
+
+
+def _fit_sigma(fs: FitSeries, window, block_t=None, blocks=None, q_blocks: int = 0, q_fit: int = 0):
+    """Per-sample 1-sigma errors for a weighted fit of fs over window: (sigma or None, reason,
+    scale source).  Shape in time: the per-run blocks' squared standard error (smoothed over
+    the Eq. (2) width, interpolated at the fit times) when the file has blocks of >= 2 runs --
+    the same profile for a per-step and a binned file of the same runs --, else the samples'
+    own se2 averaged over the Eq. (2) window (q_fit samples).  The profile is averaged over
+    PROFILE_WIDTH_S (q_blocks blocks).  Scale: the mean of the samples'
+    own se2 over the window ("variance over runs"), or, for a file without variances, the fit
+    residuals (scale "residuals": reduced chi^2 = 1 by construction).  Unweighted (None) if
+    any finite point in the window merged fewer than 2 runs."""
+    t, y = fs.t, fs.y
     inside = (t >= window[0]) & (t <= window[1]) & np.isfinite(y)
-    if np.any(count[inside] < 2):
-        return None, "some steps in the fit window merged fewer than 2 runs: unweighted fit"
-    sigma = np.sqrt(A.moving_average(_sem(var, count) ** 2, q))
-    if not np.all(np.isfinite(sigma[inside]) & (sigma[inside] > 0)):
-        return None, "zero variance over runs in the fit window: unweighted fit"
-    return sigma, None
+    if np.any(fs.count[inside] < 2):
+        return None, "some samples in the fit window merged fewer than 2 runs: unweighted fit", None
+    own = fs.se2
+    have_own = bool(np.all(np.isfinite(own[inside]) & (own[inside] > 0))) and inside.any()
+    profile = None if blocks is None else _block_se2_profile(t, block_t, blocks, q_blocks)
+    if profile is None or not np.all(np.isfinite(profile[inside]) & (profile[inside] > 0)):
+        if not have_own:
+            return None, "no variances over runs in the fit window: unweighted fit", None
+        profile = A.moving_average(own, q_fit)
+        if not np.all(np.isfinite(profile[inside]) & (profile[inside] > 0)):
+            return None, "zero variance over runs in the fit window: unweighted fit", None
+    if not have_own:
+        return np.sqrt(profile), "the file holds no variances over runs: sigma scaled to the fit residuals", "residuals"
+    scale = float(np.mean(own[inside]) / np.mean(profile[inside]))
+    return np.sqrt(profile * scale), None, "variance over runs"
+
+
+def _weighted_fit(fitter, fs: FitSeries, window, block_t, blocks, q_blocks, q_fit):
+    """fitter(t, y, window, sigma=...) on a FitSeries with _fit_sigma's weights: (fit or None,
+    summary fields fit_window_s, fit_bin_s, weighted, weighting_reason, sigma_scale, n_points,
+    reduced_chi2, reason, slope_per_s2)."""
+    sigma, reason, scale = _fit_sigma(fs, window, block_t, blocks, q_blocks, q_fit)
+    dt_fit = float(np.median(np.diff(fs.t))) if fs.t.size > 1 else None
+    out = {"fit_window_s": list(window), "fit_bin_s": dt_fit, "samples_per_fit_bin": fs.m,
+           "weighted": sigma is not None, "weighting_reason": reason, "sigma_scale": scale,
+           "n_points": None, "slope_per_s2": None, "reduced_chi2": None, "reason": None}
+    try:
+        fit = fitter(fs.t, fs.y, window, sigma=sigma)
+        chi2 = _reduced_chi2(fs.t, fs.y, sigma, window, fit)
+        if scale == "residuals" and chi2 is not None and chi2 > 0:
+            fit = fitter(fs.t, fs.y, window, sigma=sigma * math.sqrt(chi2))  # same fit, scaled errors
+            chi2 = None
+        out.update(n_points=fit.n, reduced_chi2=chi2)
+        return fit, out
+    except AnalysisError as err:
+        out["reason"] = str(err)
+        return None, out
 
 
 def _reduced_chi2(t, y, sigma, window, model) -> float | None:
@@ -604,31 +417,26 @@ def _analyze_record(rec: Record, p: dict, seed, ref_dt, notes: list) -> tuple[di
     sig_lam = _sem(rec.lambda_var, rec.lambda_count)  # per step, for the noise of lambda-bar
     inside = (t >= lam_window[0]) & (t <= lam_window[1])
 
-    # Sign change of lambda: linear fit of the run-averaged lambda(t) (Figs. 3, 4).
-    sigma, weight_reason = _fit_sigma(t, lam, rec.lambda_var, rec.lambda_count, q, lam_window)
-    sc = {"fit_window_s": list(lam_window), "weighted": sigma is not None, "weighting_reason": weight_reason,
-          "n_points": None, "slope_per_s2": None, "reduced_chi2": None, "reason": None}
-    fit = None
-    try:
-        fit = A.linear_zero_crossing(t, lam, lam_window, sigma=sigma)
-        sc.update(n_points=fit.n, slope_per_s2=fit.slope,
-                  reduced_chi2=_reduced_chi2(t, lam, sigma, lam_window, fit))
-    except AnalysisError as err:
-        sc["reason"] = str(err)
+    # Sign change of lambda: linear fit of the run-averaged lambda(t) (Figs. 3, 4), at the fit
+    # resolution p["fit_bin_s"], weighted with the blocks' error profile (see _fit_sigma).
+    block_dt = float(np.median(np.diff(rec.block_t))) if rec.block_t.size > 1 else rec.dt
+    q_blocks = A.window_samples(PROFILE_WIDTH_S, block_dt) if PROFILE_WIDTH_S >= block_dt else 0
+    fs_lam = _fit_series(t, lam, rec.lambda_var, rec.lambda_count, rec.dt, p["fit_bin_s"])
+    q_fit = A.window_samples(p["window_s"], rec.dt * fs_lam.m) if p["window_s"] >= rec.dt * fs_lam.m else 0
+    fit, sc = _weighted_fit(A.linear_zero_crossing, fs_lam, lam_window, rec.block_t, rec.block_lambda,
+                            q_blocks, q_fit)
+    if fit is not None:
+        sc["slope_per_s2"] = fit.slope
     sc["lambda_bar_crossings_s"] = A.sign_changes(t, lam_bar, lam_window).tolist()
     sc["lowpass_crossings_s"] = A.sign_changes(t, lam_low, lam_window).tolist()
 
     # Avalanche onset: vertex of the parabola fitted to V(t) (Fig. 3).
     vfit = None
     if onset:
-        sig_V, v_weight_reason = _fit_sigma(t, rec.V_mean, rec.V_var, rec.count, q, V_window)
-        av = {"fit_window_s": list(V_window), "weighted": sig_V is not None,
-              "weighting_reason": v_weight_reason, "n_points": None, "reduced_chi2": None, "reason": None}
-        try:
-            vfit = A.parabola_minimum(t, rec.V_mean, V_window, sigma=sig_V)
-            av.update(n_points=vfit.n, reduced_chi2=_reduced_chi2(t, rec.V_mean, sig_V, V_window, vfit))
-        except AnalysisError as err:
-            av["reason"] = str(err)
+        fs_V = _fit_series(t, rec.V_mean, rec.V_var, rec.count, rec.dt, p["fit_bin_s"])
+        vfit, av = _weighted_fit(A.parabola_minimum, fs_V, V_window, rec.block_t, rec.block_V,
+                                 q_blocks, q_fit)
+        av.pop("slope_per_s2", None)
 
     boot = _bootstrap(rec, lam_window, V_window, p["n_boot"], seed)
     sc = {**_estimate(fit.t_star if fit else None, fit.t_star_err if fit else None, boot["sign_change"]), **sc}
@@ -637,6 +445,8 @@ def _analyze_record(rec: Record, p: dict, seed, ref_dt, notes: list) -> tuple[di
                     "lambda_count_min_in_fit_window": int(rec.lambda_count[inside].min()) if inside.any() else None,
                     "blocks": int(rec.block_lambda.shape[0])},
            "record": {"t_start_s": float(t[0]), "t_end_s": float(t[-1]), "dt_s": rec.dt, "samples": int(t.size),
+                      "sampling": rec.sampling, "bin_width_s": rec.bin_width,
+                      "unavailable": list(rec.unavailable),
                       "t0_attr_s": rec.t0, "stop_time_s": rec.stop_time},
            "window": {"width_s": (2 * q + 1) * rec.dt, "q": q, "requested_width_s": p["window_s"],
                       "narrow_width_s": (2 * qn + 1) * rec.dt, "narrow_q": qn,
@@ -809,7 +619,8 @@ def _times_list(times, shown: int = 8) -> str:
 
 def analyze_ensemble(path, out_dir, *, window_s: float = A.DEFAULT_WINDOW_WIDTH_S, narrow_window_s: float = 0.1,
                      keep_fraction: float = A.DEFAULT_KEEP_FRACTION, onset_fit=(10.0, 20.0), decay_fit=(7.0, 9.0),
-                     onset_V_fit=(1.0, 4.0), n_boot: int = 1000, seed: int = 0) -> dict:
+                     onset_V_fit=(1.0, 4.0), n_boot: int = 1000, seed: int = 0,
+                     fit_bin_s: float | None = FIT_BIN_S) -> dict:
     """Section III from the ensemble file at `path`; figures and summary.{json,md} into out_dir.
 
     window_s, narrow_window_s: widths (2q+1)*dt [s] of Eq. (2), the main one and the narrower one
@@ -829,7 +640,10 @@ def analyze_ensemble(path, out_dir, *, window_s: float = A.DEFAULT_WINDOW_WIDTH_
     params = {"window_s": float(window_s), "narrow_window_s": float(narrow_window_s),
               "keep_fraction": float(keep_fraction),
               "onset_fit": _window_param("onset_fit", onset_fit), "decay_fit": _window_param("decay_fit", decay_fit),
-              "onset_V_fit": _window_param("onset_V_fit", onset_V_fit), "n_boot": n_boot, "seed": seed}
+              "onset_V_fit": _window_param("onset_V_fit", onset_V_fit), "n_boot": n_boot, "seed": seed,
+              "fit_bin_s": None if not fit_bin_s else float(fit_bin_s)}
+    if params["fit_bin_s"] is not None and not (math.isfinite(params["fit_bin_s"]) and params["fit_bin_s"] > 0):
+        raise AnalysisError(f"fit_bin_s must be positive and finite (or None), got {fit_bin_s}")
     if not 0 < params["keep_fraction"] <= 1:
         raise AnalysisError(f"keep_fraction must lie in (0, 1], got {keep_fraction}")
     if int(n_boot) != n_boot or n_boot < 2:
@@ -878,6 +692,7 @@ def analyze_ensemble(path, out_dir, *, window_s: float = A.DEFAULT_WINDOW_WIDTH_
                             "keep_fraction": params["keep_fraction"], "onset_fit_s": list(params["onset_fit"]),
                             "decay_fit_s": list(params["decay_fit"]), "onset_V_fit_s": list(params["onset_V_fit"]),
                             "n_boot": params["n_boot"], "seed": params["seed"],
+                            "fit_bin_s": params["fit_bin_s"],
                             "min_bootstrap_runs": MIN_BOOTSTRAP_RUNS, "monotonic_rho_min": MONOTONIC_RHO,
                             "noise_sigmas": NOISE_SIGMAS},
                "paper": {k: (v if k == "runs" else {"value": v[0], "err": v[1]}) for k, v in PAPER.items()}}
