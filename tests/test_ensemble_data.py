@@ -520,3 +520,22 @@ def test_shipped_reference_every_run_is_identical_here(capsys):
     k = int(os.environ.get("GRANCHAOS_VERIFY_RUNS", "0")) or read_ensemble(path).runs_done.size
     assert cli_main(["ensemble", "verify", str(path), "--runs", str(k), "--quiet"]) == 0
     assert capsys.readouterr().out.count(": identical") == k
+
+
+def test_merge_accepts_a_file_written_before_a_config_field_existed(chunks, tmp_path, capsys):
+    """Config fields added later (friction, k_t, rotation) take defaults that reproduce the old
+    model, so a chunk whose stored config lacks them is the same ensemble: merge compares the
+    canonical config (parsed with today's defaults), not the stored text."""
+    import shutil
+
+    d, whole, a, b = chunks
+    old = tmp_path / "old-b.h5"
+    shutil.copy(b, old)
+    with h5py.File(old, "r+") as f:
+        cfg = json.loads(f.attrs["config"])
+        for key in ("friction", "k_t", "rotation"):
+            cfg["model"].pop(key)
+        f.attrs["config"] = json.dumps(cfg)
+    assert cli_main(["ensemble", "merge", str(a), str(old), "--out", str(tmp_path / "m.h5")]) == 0
+    capsys.readouterr()
+    _assert_same_statistics(whole, tmp_path / "m.h5")

@@ -863,7 +863,7 @@ def load(out: Path, meta: Meta) -> tuple[Accumulated, list[dict]]:
             raise GranchaosError(f"cannot resume {out}: it holds a {kind} ensemble, not {meta.kind}")
         if seed != meta.seed:
             raise GranchaosError(f"cannot resume {out}: it was made with --seed {seed}, not {meta.seed}")
-        if config != meta.config.to_json():
+        if canonical_config(config) != meta.config.to_json():
             diff = config_diff(json.loads(config), meta.config.to_dict())
             raise GranchaosError(f"cannot resume {out}: its config differs ({diff})")
         first = int(f.attrs.get("first_run", 0))
@@ -975,9 +975,24 @@ def read_stored(path) -> StoredEnsemble:
     return StoredEnsemble(path, attrs, records, unavailable, snap_index, snaps)
 
 
+def canonical_config(text) -> str:
+    """The canonical JSON of a stored config: parsed and re-serialised through
+    :class:`granchaos.config.Config`, so that a file written before a config field existed
+    (absent there, its default now, which reproduces the old behaviour) compares equal to one
+    written after.  Text that is not a valid config is returned unchanged (and then differs)."""
+    from .config import Config
+
+    text = as_str(text)
+    try:
+        return Config.from_json(text).to_json()
+    except Exception:  # noqa: BLE001 - an invalid stored config simply does not match
+        return text
+
+
 def _identity(e: StoredEnsemble) -> dict:
     """The fields two files must share to be pieces of one ensemble."""
-    return {"format": e.attrs.get("format"), "kind": e.kind, "config": e.attrs.get("config"),
+    return {"format": e.attrs.get("format"), "kind": e.kind,
+            "config": canonical_config(e.attrs.get("config")),
             "seed": str(e.attrs.get("seed")), "sampling": e.attrs.get("sampling"),
             "steps_per_bin": e.steps_per_bin}
 

@@ -117,7 +117,7 @@ def plan(config, seed: int, fresh_only: bool, bin_s: float | None = None) -> Pla
     """Decide whether to build on the shipped ensemble: only if it exists and is the same
     ensemble (pair kind, the same canonical config and seed); otherwise fresh runs only, with
     the reason in one line."""
-    from .ensemble_file import read_stored
+    from .ensemble_file import canonical_config, read_stored
     from .reference_data import DEFAULT_REFERENCE, reference_dir, reference_ensemble
 
     default_bin = DEFAULT_BIN_S if bin_s is None else bin_s
@@ -131,7 +131,7 @@ def plan(config, seed: int, fresh_only: bool, bin_s: float | None = None) -> Pla
     why = None
     if e.kind != "pair":
         why = f"it holds a {e.kind} ensemble, not pair"
-    elif e.attrs.get("config") != config.to_json():
+    elif canonical_config(e.attrs.get("config")) != config.to_json():
         why = "its config differs from this one (--config)"
     elif str(e.attrs.get("seed")) != str(seed):
         why = f"it was made with ensemble seed {e.attrs.get('seed')}, not {seed}"
