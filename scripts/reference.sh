@@ -1,0 +1,59 @@
+#!/usr/bin/env bash
+# The shipped reference ensemble: pair runs of ensemble seed 0 at Table 1, bins of 0.01 s.
+#
+#   bash scripts/reference.sh compute FIRST LAST [SIZE]   # chunks of SIZE runs (default 20) in
+#                                                         # FIRST..LAST-1, one worker, nice;
+#                                                         # an unfinished chunk is resumed
+#   bash scripts/reference.sh merge                       # every chunk -> the package file
+#
+# Chunks live in data/chunks/pair-seed0/ (committed as they finish: each is a valid, resumable
+# ensemble file); the merged file is src/granchaos/data/reference/pair-seed0.h5.
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$ROOT"
+source scripts/setup.sh
+CHUNKS=data/chunks/pair-seed0
+OUT=src/granchaos/data/reference/pair-seed0.h5
+mkdir -p "$CHUNKS"
+
+chunk_name() { printf '%s/pair-seed0-runs%05d-%05d.h5' "$CHUNKS" "$1" "$(($1 + $2 - 1))"; }
+
+chunk_complete() {
+    python - "$1" <<'EOF'
+import sys, h5py
+with h5py.File(sys.argv[1], "r") as f:
+    done = len(f.attrs["runs_done"]) + len(__import__("json").loads(f.attrs["runs_failed"]))
+    sys.exit(0 if done == int(f.attrs["n_runs_requested"]) else 1)
+EOF
+}
+
+case "${1:-}" in
+compute)
+    first=${2:?FIRST}; last=${3:?LAST}; size=${4:-20}
+    for ((i = first; i < last; i += size)); do
+        f=$(chunk_name "$i" "$size")
+        if [ -f "$f" ] && chunk_complete "$f"; then continue; fi
+        resume=(); [ -f "$f" ] && resume=(--resume)
+        nice -n 10 granchaos ensemble pair --seed 0 --first "$i" --runs "$size" --bin 0.01 \
+            --workers 1 --quiet --out "$f" "${resume[@]}"
+    done
+    ;;
+merge)
+    files=()
+    for f in "$CHUNKS"/pair-seed0-runs*.h5; do
+        if chunk_complete "$f"; then files+=("$f"); else echo "skipping unfinished $f"; fi
+    done
+    new="${OUT%.h5}.new.h5"
+    rm -f "$new"
+    if [ "${#files[@]}" -eq 1 ]; then
+        cp "${files[0]}" "$new"
+    else
+        granchaos ensemble merge "${files[@]}" --out "$new"
+    fi
+    mv "$new" "$OUT"
+    ;;
+*)
+    echo "usage: bash scripts/reference.sh compute FIRST LAST [SIZE] | merge" >&2
+    exit 2
+    ;;
+esac
