@@ -275,15 +275,25 @@ def test_interrupted_client_then_resume(sig, dask_cluster, serial8, config_toml,
     cmd = [sys.executable, "-m", "granchaos", "ensemble", "pair", "--runs", "8", "--seed", str(SEED),
            "--out", str(out), "--config", str(config_toml), "--scheduler", dask_cluster,
            "--batch-size", "1", "--in-flight", "1", "--checkpoint-every", "0", "--quiet"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        deadline = time.time() + 60
-        while not out.exists() and proc.poll() is None and time.time() < deadline:
-            time.sleep(0.02)
-        proc.send_signal(sig)
-        stdout, stderr = proc.communicate(timeout=60)
-    finally:
-        _stop(proc)
+    # The first checkpoint is written when batch 0 is merged (batches are merged in order); if
+    # run 0 happens to be the slowest, that checkpoint already holds all 8 runs and the signal
+    # comes too late to interrupt anything.  Such an attempt is repeated on a fresh file.
+    for _attempt in range(4):
+        out.unlink(missing_ok=True)
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            deadline = time.time() + 60
+            while not out.exists() and proc.poll() is None and time.time() < deadline:
+                time.sleep(0.02)
+            proc.send_signal(sig)
+            stdout, stderr = proc.communicate(timeout=60)
+        finally:
+            _stop(proc)
+        finished_first = (proc.returncode == 0 and out.exists()
+                          and read_ensemble(out).runs_done.size == 8)
+        if not finished_first:
+            break
+    assert not finished_first, "the ensemble finished before the signal in 4 attempts"
     if sig == signal.SIGINT:
         assert proc.returncode == 130, stderr
         assert "--resume" in stderr and "interrupted" in stdout
