@@ -12,7 +12,7 @@ from conftest import SMALL_ENSEMBLE, write_toml
 from granchaos.cli import main as cli_main
 from granchaos.config import Config
 from granchaos.ensemble import run_blocks, run_ensemble, run_single
-from granchaos.ensemble_file import BIN_OBSERVABLES, OBSERVABLES
+from granchaos.ensemble_file import BIN_OBSERVABLES, OBSERVABLES, canonical_config
 from granchaos.report import read_ensemble
 from granchaos.stats import block_means
 
@@ -494,7 +494,7 @@ def test_shipped_reference_records_its_provenance():
     run has its blocks, and which says which code and commands made it."""
     path = _shipped_or_skip()
     ens = read_ensemble(path)
-    assert ens.kind == "pair" and ens.seed == 0 and ens.config == Config().to_json()
+    assert ens.kind == "pair" and ens.seed == 0 and canonical_config(ens.config) == Config().to_json()
     assert ens.runs_done.size >= 1 and ens.git_commit != "unknown" and ens.package_version
     with h5py.File(path, "r") as f:
         assert f.attrs["sampling"] == "bin" and f.attrs["command"]

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -204,7 +205,9 @@ def test_no_worker_within_timeout(partition, tmp_path):
             pass
     msg = str(err.value)
     assert "\n" not in msg
-    assert "no Slurm worker job started within 3 s" in msg and "PENDING (BeginTime)" in msg, msg
+    # the message states the time actually waited: the 3 s timeout plus polling delays
+    waited = re.search(r"no Slurm worker job started within (\d+) s", msg)
+    assert waited and 3 <= int(waited.group(1)) <= 30 and "PENDING (BeginTime)" in msg, msg
     assert time.monotonic() - t0 < 60
 
 
