@@ -100,7 +100,10 @@ class StepRecord:
 
     speed: V = sqrt(sum_i |v_i|^2) over mobile disks [sqrt(g d_s)]; contacts: number of touching
     pairs; lam: local Lyapunov exponent [1/sqrt(d_s/g)] (NaN without tangent); rattlers: mobile
-    disks with 0 or 1 contacts; max_overlap: the largest overlap -delta/min(d_i, d_j) [1].
+    disks with 0 or 1 contacts; max_overlap: the largest overlap -delta/min(d_i, d_j) [1];
+    from the (first) tangent vector, NaN without one: pr its participation ratio [1] over the
+    mobile disks, lam_all its growth rate over all mobile disks and lam_si its growth rate
+    over the non-rattlers in the SI metric [both 1/sqrt(d_s/g)] (kernels/integrate.run_steps).
     """
 
     speed: np.ndarray
@@ -108,6 +111,14 @@ class StepRecord:
     lam: np.ndarray
     rattlers: np.ndarray
     max_overlap: np.ndarray
+    pr: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    lam_all: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    lam_si: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+
+    @classmethod
+    def empty(cls, n: int, **extra) -> "StepRecord":
+        return cls(np.empty(n), np.empty(n, np.int64), np.empty(n), np.empty(n, np.int64),
+                   np.empty(n), np.empty(n), np.empty(n), np.empty(n), **extra)
 
 
 def new_state(model: ReducedModel, mobile_pos: np.ndarray, mobile_diam: np.ndarray,
@@ -155,6 +166,13 @@ def packed_params(model: ReducedModel, overlap_limit: float = OVERLAP_LIMIT,
     return prm
 
 
+def si_metric(model: ReducedModel) -> np.ndarray:
+    """Weights (d_s^2 [m^2], g d_s [m^2/s^2]) that turn the reduced |dr|^2, |dv|^2 of a tangent
+    vector into SI (m^2 and (m/s)^2), for the growth rate lam_si."""
+    u = model.units
+    return np.array([u.scale("length") ** 2, u.scale("velocity") ** 2])
+
+
 def refresh_forces(state: State, model: ReducedModel) -> None:
     """Rebuild the pair list and recompute the stored contact forces from pos and vel."""
     if model.frictional:
@@ -195,10 +213,11 @@ def advance(state: State, model: ReducedModel, nsteps: int, omega: float,
     if nsteps < 0:
         raise ValueError(f"nsteps = {nsteps} must be >= 0")
     _start_segment(state, omega)
-    out = StepRecord(np.empty(nsteps), np.empty(nsteps, np.int64), np.empty(nsteps),
-                     np.empty(nsteps, np.int64), np.empty(nsteps))
+    out = StepRecord.empty(nsteps)
     tangent_on = tangent is not None
     if model.frictional:
+        for a in (out.pr, out.lam_all, out.lam_si):
+            a[:] = np.nan  # not computed by the frictional kernels
         status, done, bad, other, rebuilds = _run_frictional(state, model, nsteps, tangent,
                                                              overlap_limit, renormalize, out)
         _finish_call(state, model, status, done, bad, other, rebuilds, overlap_limit)
@@ -210,7 +229,8 @@ def advance(state: State, model: ReducedModel, nsteps: int, omega: float,
         state.segment_theta, state.omega, state.segment_step,
         packed_params(model, overlap_limit, renormalize),
         state.pairs, state.npairs, state.pos_at_build, nsteps, tangent_on,
-        out.speed, out.contacts, out.lam, out.rattlers, out.max_overlap, state.ncontact)
+        out.speed, out.contacts, out.lam, out.rattlers, out.max_overlap, state.ncontact,
+        si_metric(model), out.pr, out.lam_all, out.lam_si)
     _finish_call(state, model, status, done, bad, other, rebuilds, overlap_limit)
     return out
 
@@ -297,9 +317,7 @@ def advance_k(state: State, model: ReducedModel, nsteps: int, omega: float,
         raise ValueError("the Lyapunov spectrum (advance_k) supports Eq. (1) only, not "
                          "model.friction = 'spring' or model.rotation = true")
     _start_segment(state, omega)
-    out = SpectrumStepRecord(np.empty(nsteps), np.empty(nsteps, np.int64), np.empty(nsteps),
-                             np.empty(nsteps, np.int64), np.empty(nsteps),
-                             np.empty((nsteps, tangents.k)))
+    out = SpectrumStepRecord.empty(nsteps, local=np.empty((nsteps, tangents.k)))
     (status, done, bad, other, state.pairs, state.npairs, rebuilds,
      tangents.qr_phase) = run_steps_k(
         state.pos, state.vel, state.force, tangents.dpos, tangents.dvel, tangents.dforce,
@@ -307,7 +325,8 @@ def advance_k(state: State, model: ReducedModel, nsteps: int, omega: float,
         state.wall_phase, state.center, state.segment_theta, state.omega, state.segment_step,
         packed_params(model, overlap_limit), state.pairs, state.npairs, state.pos_at_build,
         nsteps, int(qr_every), int(tangents.qr_phase), out.speed, out.contacts, out.lam,
-        out.rattlers, out.max_overlap, out.local, state.ncontact)
+        out.rattlers, out.max_overlap, out.local, state.ncontact, si_metric(model), out.pr,
+        out.lam_all, out.lam_si)
     _finish_call(state, model, status, done, bad, other, rebuilds, overlap_limit)
     return out
 

@@ -96,7 +96,8 @@ def compute_forces(pos, vel, dpos, dvel, diam, pairs, npairs, prm, force, dforce
 def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mobile,
               wall_radius, wall_phase, center, theta_start, omega, segment_step, prm,
               pairs, npairs, pos_at_build, nsteps, tangent_on,
-              out_speed, out_contacts, out_lambda, out_rattlers, out_overlap, ncontact):
+              out_speed, out_contacts, out_lambda, out_rattlers, out_overlap, ncontact,
+              metric, out_pr, out_lambda_all, out_lambda_si):
     """Advance state (and tangent when tangent_on) by nsteps; record per-step observables.
 
     Arrays (M = all disks): pos, vel, force, dpos, dvel, dforce (M, 2) float64, updated in place;
@@ -108,6 +109,14 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     largest overlap -delta / min(d_i, d_j) of any pair;
     ncontact (M,) int64 holds the last step's per-disk contact counts.  The run stops early on a
     non-finite speed or an overlap beyond prm[P_OVERLAP] times the smaller diameter of a pair.
+
+    Localisation and metric variants of the tangent vector (all NaN when the tangent is off), from
+    the squared per-disk norms sq_i = |dr_i|^2 + |dv_i|^2 of the same loop: out_pr the participation
+    ratio (sum sq)^2 / (n_mobile sum sq^2) over all mobile disks; out_lambda_all the growth rate
+    of the norm over all mobile disks (no rattler exclusion); out_lambda_si the growth rate over
+    the non-rattlers with the metric metric[0] |dr_i|^2 + metric[1] |dv_i|^2 (metric = (d_s^2,
+    (g d_s)) in m^2 and m^2/s^2: the norm of the perturbation in SI units).  These are additions:
+    every other output is bitwise that of the loop without them.
 
     The per-disk loops index flat (2M,) views with unsigned indices, like the pair loops
     (kernels/contact.py), and the Verlet-list test of :func:`needs_rebuild` is evaluated inside
@@ -123,6 +132,9 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     renormalize = prm[P_RENORM] != 0.0
     half = 0.5 * dt
     before = np.zeros(n_mobile)
+    before_si = np.zeros(n_mobile)
+    w_r = metric[0]
+    w_v = metric[1]
     branch_count = np.zeros(3, dtype=np.int64)
     n_rebuilds = 0
     cos_phase = np.cos(wall_phase)
@@ -160,6 +172,8 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
                     df[x] *= scale
                     df[x + 1] *= scale
                 before[i] = dp[x] ** 2 + dp[x + 1] ** 2 + dv[x] ** 2 + dv[x + 1] ** 2
+                before_si[i] = (w_r * (dp[x] ** 2 + dp[x + 1] ** 2)
+                                + w_v * (dv[x] ** 2 + dv[x + 1] ** 2))
                 dv[x] += w * df[x]
                 dv[x + 1] += w * df[x + 1]
                 dp[x] += dt * dv[x]
@@ -187,6 +201,10 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
         num = 0.0
         den = 0.0
         total = 0.0
+        total2 = 0.0
+        den_all = 0.0
+        num_si = 0.0
+        den_si = 0.0
         for ii in range(n_mobile):
             i = np.uint64(ii)
             x = 2 * i
@@ -201,14 +219,27 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
                 dv[x + 1] += w * df[x + 1]
                 sq = dp[x] ** 2 + dp[x + 1] ** 2 + dv[x] ** 2 + dv[x + 1] ** 2
                 total += sq
+                total2 += sq * sq
+                den_all += before[i]
                 if ncontact[i] > 1:
                     num += sq
                     den += before[i]
+                    num_si += (w_r * (dp[x] ** 2 + dp[x + 1] ** 2)
+                               + w_v * (dv[x] ** 2 + dv[x + 1] ** 2))
+                    den_si += before_si[i]
         out_speed[k] = math.sqrt(v2)
         out_contacts[k] = contacts
         out_rattlers[k] = rattlers
         out_overlap[k] = worst
         out_lambda[k] = growth_rate(num, den, dt) if tangent_on else math.nan
+        if tangent_on:
+            out_pr[k] = participation_ratio(total, total2, n_mobile)
+            out_lambda_all[k] = growth_rate(total, den_all, dt)
+            out_lambda_si[k] = growth_rate(num_si, den_si, dt)
+        else:
+            out_pr[k] = math.nan
+            out_lambda_all[k] = math.nan
+            out_lambda_si[k] = math.nan
         if renormalize and total > 0.0:
             scale = 1.0 / math.sqrt(total)
         if not math.isfinite(v2):
@@ -246,4 +277,14 @@ def growth_rate(num, den, dt):
     units); NaN when either norm is zero (no non-rattler carries perturbation)."""
     if den > 0.0 and num > 0.0:
         return 0.5 * math.log(num / den) / dt
+    return math.nan
+
+
+@njit(cache=True, inline="always")
+def participation_ratio(total, total2, n):
+    """PR = (sum_i w_i)^2 / (n sum_i w_i^2) from total = sum sq_i and total2 = sum sq_i^2 (the
+    weights w_i = sq_i / total need not be formed: PR is scale free); NaN for a zero vector.
+    1 when all n disks carry the same weight, 1/n when one disk carries all of it."""
+    if total2 > 0.0:
+        return total * total / (n * total2)
     return math.nan

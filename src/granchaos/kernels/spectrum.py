@@ -36,7 +36,7 @@ from numba import njit
 from .contact import VISCOUS, COULOMB
 from .integrate import (P_DT, P_G, P_GN, P_GT, P_KN, P_MU, P_OVERLAP, P_SKIN, STATUS_NAN,
                         STATUS_OK, STATUS_OVERLAP, first_bad_disk, growth_rate,
-                        place_walls_rotated)
+                        participation_ratio, place_walls_rotated)
 from .neighbors import build_pairs
 
 
@@ -194,7 +194,7 @@ def run_steps_k(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_
                 wall_radius, wall_phase, center, theta_start, omega, segment_step, prm,
                 pairs, npairs, pos_at_build, nsteps, qr_every, qr_phase,
                 out_speed, out_contacts, out_lambda, out_rattlers, out_overlap, out_local,
-                ncontact):
+                ncontact, metric, out_pr, out_lambda_all, out_lambda_si):
     """Advance the state and K tangent vectors (K, M, 2) by nsteps; QR every qr_every steps.
 
     Arguments as :func:`granchaos.kernels.integrate.run_steps`; qr_phase is the number of steps
@@ -202,6 +202,7 @@ def run_steps_k(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_
     steps).  Outputs (nsteps,) as run_steps, with out_lambda the growth rate of vector 0 over
     the non-rattlers (Section II.3's lambda, reduced units), and out_local (nsteps, K) the local
     exponents ln(R_qq) / (qr_every dt) on the steps that end with a QR, NaN on the others.
+    metric, out_pr, out_lambda_all, out_lambda_si: as run_steps, for vector 0.
 
     Returns (status, steps_done, bad_disk, other_disk, pairs, npairs, n_rebuilds, qr_phase).
     """
@@ -213,6 +214,9 @@ def run_steps_k(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_
     nvec = dpos.shape[0]
     m2 = pos.size
     before = np.zeros(n_mobile)
+    before_si = np.zeros(n_mobile)
+    w_r = metric[0]
+    w_v = metric[1]
     log_r = np.zeros(nvec)
     n_rebuilds = 0
     cos_phase = np.cos(wall_phase)
@@ -241,6 +245,8 @@ def run_steps_k(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_
             if ex * ex + ey * ey > limit:
                 moved = True
             before[i] = dp[0, x] ** 2 + dp[0, x + 1] ** 2 + dv[0, x] ** 2 + dv[0, x + 1] ** 2
+            before_si[i] = (w_r * (dp[0, x] ** 2 + dp[0, x + 1] ** 2)
+                            + w_v * (dv[0, x] ** 2 + dv[0, x + 1] ** 2))
             for q in range(nvec):
                 dv[q, x] += w * df[q, x]
                 dv[q, x + 1] += w * df[q, x + 1]
@@ -268,6 +274,11 @@ def run_steps_k(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_
         rattlers = 0
         num = 0.0
         den = 0.0
+        total = 0.0
+        total2 = 0.0
+        den_all = 0.0
+        num_si = 0.0
+        den_si = 0.0
         for ii in range(n_mobile):
             i = np.uint64(ii)
             x = 2 * i
@@ -280,14 +291,24 @@ def run_steps_k(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_
             for q in range(nvec):
                 dv[q, x] += w * df[q, x]
                 dv[q, x + 1] += w * df[q, x + 1]
+            sq = dp[0, x] ** 2 + dp[0, x + 1] ** 2 + dv[0, x] ** 2 + dv[0, x + 1] ** 2
+            total += sq
+            total2 += sq * sq
+            den_all += before[i]
             if ncontact[i] > 1:
-                num += dp[0, x] ** 2 + dp[0, x + 1] ** 2 + dv[0, x] ** 2 + dv[0, x + 1] ** 2
+                num += sq
                 den += before[i]
+                num_si += (w_r * (dp[0, x] ** 2 + dp[0, x + 1] ** 2)
+                           + w_v * (dv[0, x] ** 2 + dv[0, x + 1] ** 2))
+                den_si += before_si[i]
         out_speed[k] = math.sqrt(v2)
         out_contacts[k] = contacts
         out_rattlers[k] = rattlers
         out_overlap[k] = worst
         out_lambda[k] = growth_rate(num, den, dt)
+        out_pr[k] = participation_ratio(total, total2, n_mobile)
+        out_lambda_all[k] = growth_rate(total, den_all, dt)
+        out_lambda_si[k] = growth_rate(num_si, den_si, dt)
         qr_phase += 1
         if qr_phase == qr_every:
             qr_orthonormalize(dpos, dvel, dforce, n_mobile, log_r)
