@@ -108,9 +108,11 @@ def cmd_run(args) -> int:
         config = load_state(args.from_state).config
     else:
         config = load_config(args.config)
+    config = _with_lyapunov_options(config, args)
     bin_steps = None if args.bin is None else steps_per_bin(args.bin, config.model.dt)
     check_storable(out, args.duration, config.model.dt, bin_steps)
     sim = _settled_simulation(args)
+    sim.config = _with_lyapunov_options(sim.config, args)
     sim.init_perturbation()
     res = _rotate(args, sim, out, traj_out, bin_steps)
     if res is None:
@@ -119,6 +121,18 @@ def cmd_run(args) -> int:
     print(f"wrote {out}: {res['samples']} {what} ({res['steps']} steps), V(end) = {res['V_end']:.4g} m/s, "
           f"mean lambda = {res['lambda_mean']:.4g} 1/s")
     return 0
+
+
+def _with_lyapunov_options(config, args):
+    """config with [lyapunov] vectors / qr_every replaced by --vectors / --qr-every if given
+    (validated: a bad value is a one-line ConfigError)."""
+    import dataclasses
+
+    changes = {key: getattr(args, key) for key in ("vectors", "qr_every")
+               if getattr(args, key, None) is not None}
+    if not changes:
+        return config
+    return config.replace(lyapunov=dataclasses.replace(config.lyapunov, **changes))
 
 
 def _rotate(args, sim, out, traj_out, bin_steps):
@@ -201,7 +215,7 @@ def _run_ensemble_member(args, out: Path) -> int:
     if args.from_state or args.from_lammps_data or args.trajectory:
         raise GranchaosError("--from-state, --from-lammps-data and --trajectory cannot be combined "
                              "with --ensemble-seed/--index")
-    cfg = load_config(args.config)
+    cfg = _with_lyapunov_options(load_config(args.config), args)
     result = run_single(args.kind, cfg, args.ensemble_seed, args.index, progress=not args.quiet)
     write_run(out, cfg, result.records, seed=f"ensemble {args.ensemble_seed} run {args.index}",
               snapshots=list(result.snapshots.values()),
@@ -504,6 +518,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--index", type=nonneg_int, default=None, help="... and the run index i")
     r.add_argument("--kind", choices=("onset", "decay", "pair"), default="pair",
                    help="protocol of the ensemble run (with --ensemble-seed; default pair)")
+    r.add_argument("--vectors", type=pos_int, default=None, metavar="K",
+                   help="tangent vectors (config lyapunov.vectors; K > 1 records lambda_1..K)")
+    r.add_argument("--qr-every", type=pos_int, default=None, metavar="M",
+                   help="steps between QR re-orthonormalisations (config lyapunov.qr_every)")
     r.add_argument("--out", required=True, help="output HDF5 file")
     r.add_argument("--force", action="store_true", help="overwrite an existing output")
     r.add_argument("--quiet", action="store_true", help="no progress bars")

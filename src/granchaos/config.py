@@ -1,7 +1,7 @@
 """Typed, validated parameters in SI units with Table 1 of the paper as defaults.
 
-A TOML file may override any field, grouped in the tables ``[model]``, ``[settle]`` and
-``[protocol]`` (and ``[cluster]`` for Slurm runs).  Every field is in SI units; its unit is given in
+A TOML file may override any field, grouped in the tables ``[model]``, ``[settle]``,
+``[protocol]`` and ``[lyapunov]`` (and ``[cluster]`` for Slurm runs).  Every field is in SI units; its unit is given in
 the field's comment below and in :data:`FIELD_UNITS`.  The resolved configuration is serialised in
 canonical JSON (sorted keys) and stored with every result.
 
@@ -74,12 +74,21 @@ class ProtocolParams:
 
 
 @dataclass(frozen=True)
+class LyapunovParams:
+    """Tangent vectors beyond the paper's one (docs/lyapunov.md)."""
+
+    vectors: int = 1  # 1, number k of tangent vectors (1 = the paper's lambda(t) alone)
+    qr_every: int = 1  # 1, steps between QR re-orthonormalisations of k > 1 vectors
+
+
+@dataclass(frozen=True)
 class Config:
     """A complete, validated run configuration (SI units)."""
 
     model: ModelParams = field(default_factory=ModelParams)
     settle: SettleParams = field(default_factory=SettleParams)
     protocol: ProtocolParams = field(default_factory=ProtocolParams)
+    lyapunov: LyapunovParams = field(default_factory=LyapunovParams)
 
     def __post_init__(self):
         validate(self)
@@ -95,7 +104,8 @@ class Config:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "Config":
         """Build from nested dicts such as a parsed TOML file; unknown keys are errors."""
-        sections = {"model": ModelParams, "settle": SettleParams, "protocol": ProtocolParams}
+        sections = {"model": ModelParams, "settle": SettleParams, "protocol": ProtocolParams,
+                    "lyapunov": LyapunovParams}
         kwargs = {}
         for name, values in data.items():
             if name == "cluster":
@@ -127,6 +137,7 @@ FIELD_UNITS = {
     "protocol": {"equilibration_angle": "deg", "onset_duration": "s", "decay_rotating": "s",
                  "decay_total": "s", "decay_spinup": "s", "block": "s",
                  "perturbation_fraction": "1"},
+    "lyapunov": {"vectors": "1", "qr_every": "1"},
 }
 
 
@@ -281,3 +292,14 @@ def validate(cfg: Config) -> None:
         raise ConfigError(f"protocol.block = {p.block} s must be at least model.dt = {m.dt} s")
     if not (0 < p.perturbation_fraction <= 1):
         raise ConfigError(f"protocol.perturbation_fraction = {p.perturbation_fraction} must lie in (0, 1]")
+    ly = cfg.lyapunov
+    for key in ("vectors", "qr_every"):
+        value = getattr(ly, key)
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ConfigError(f"lyapunov.{key} = {value!r} must be an integer >= 1")
+    if ly.vectors > 4 * m.n_mobile:
+        raise ConfigError(f"lyapunov.vectors = {ly.vectors} exceeds the 4N = {4 * m.n_mobile} "
+                          "dimensions of the mobile disks' (dr, dv)")
+    if ly.vectors > 1 and (m.friction != "viscous" or m.rotation):
+        raise ConfigError(f"lyapunov.vectors = {ly.vectors}: the spectrum supports Eq. (1) only "
+                          "(model.friction = 'viscous', model.rotation = false)")

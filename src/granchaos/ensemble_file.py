@@ -34,6 +34,7 @@ import numpy as np
 
 from .analysis import AnalysisError
 from .errors import GranchaosError
+from .observables import BY_NAME, Observable  # noqa: F401 (Observable re-exported)
 from .stats import RunningStats, block_means
 
 FORMAT = "granchaos-ensemble/1"
@@ -43,23 +44,8 @@ RECORDS_OF_KIND = {"onset": ("onset",), "decay": ("decay",), "pair": ("onset", "
 """The records (HDF5 groups) each protocol kind produces."""
 
 
-@dataclass(frozen=True)
-class Observable:
-    """A per-step observable of a run: the :class:`granchaos.simulation.Recording` attribute it
-    comes from, the unit of its values and of its variance (SI)."""
-
-    attr: str
-    unit: str
-    var_unit: str
-
-
 OBSERVABLES: dict[str, Observable] = {
-    "lambda": Observable("lam", "1/s", "1/s^2"),
-    "V": Observable("V", "m/s", "m^2/s^2"),
-    "rattlers": Observable("rattlers", "1", "1"),
-    "max_overlap": Observable("max_overlap", "1", "1"),
-    "contacts": Observable("contacts", "1", "1"),
-}
+    q: BY_NAME[q] for q in ("lambda", "V", "rattlers", "max_overlap", "contacts")}
 """Every per-step observable an ensemble can keep, by dataset name (``<name>_mean`` ...)."""
 
 STEP_OBSERVABLES = ("lambda", "V", "rattlers")
@@ -382,6 +368,10 @@ def write_snapshots(f: h5py.File, index: int, snaps: dict[str, dict]) -> None:
         s = g.create_group(name)
         for key, unit in units.items():
             s.create_dataset(key, data=snap[key]).attrs["units"] = unit
+        if "weights" in snap:  # w_i of the first tangent vector (runs with a perturbation)
+            s.create_dataset("weights", data=snap["weights"]).attrs["units"] = "1"
+            for key in ("spearman_speed", "spearman_contacts"):
+                s.attrs[key] = float(snap[key])
         s.attrs["time"] = float(snap["record_time"])
         s.attrs["time_units"] = "s"
         s.attrs["simulation_time"] = float(snap["time"])

@@ -4,13 +4,19 @@ Single run file (``granchaos run``)::
 
     /                attrs: format="granchaos-run/1", config (canonical JSON, SI), seed,
                      package_version, git_commit, created, tau_s, tau_over_dt
-    /record/{t, V, lambda, rattlers, contacts, max_overlap}   per step, attr "units"
-                     (s, m/s, 1/s, 1, 1, 1; max_overlap: largest -delta/min(d_i, d_j))
+    /record/{t, V, lambda, rattlers, contacts, max_overlap, PR, lambda_all, lambda_si}
+                     per step, attrs "units" and "doc": the declared observables of
+                     granchaos.observables (s, m/s, 1/s, 1, 1, 1, 1, 1/s, 1/s); with
+                     lyapunov.vectors = k > 1 also lambda_1..lambda_k and lambda_q_running
+                     [1/s].  Files written before PR, lambda_all, lambda_si existed lack them.
                      (protocol runs: /onset/... and /decay/... instead of /record/)
                      ``granchaos run`` streams /record/ in chunks (granchaos.runstream); with
                      --bin its datasets hold bin averages (attrs sampling="bin",
                      steps_per_bin, bin_width [s], bin_origin [s]; t = mean time of each bin)
-    /snapshots/NNNN/{positions, velocities, diameters, is_wall}   attrs time (s), angle_deg (deg)
+    /snapshots/NNNN/{positions, velocities, diameters, is_wall[, weights]}   attrs time (s),
+                     angle_deg (deg)[, spearman_speed, spearman_contacts]: with a perturbation
+                     the per-disk weights w_i (N,) of the (first) tangent vector and their
+                     Spearman correlations with |v_i| and the contact count
     /state/...       the final state (reduced units, attr units="reduced"), reloadable
 
 A saved state (``save_state``) holds the reduced-unit arrays of :class:`granchaos.integrate.State`
@@ -34,8 +40,18 @@ STATE_FORMAT = "granchaos-state/1"
 _STATE_ARRAYS = ("pos", "vel", "force", "diam", "inv_mass", "is_wall", "wall_radius",
                  "wall_phase", "center")
 _STATE_SCALARS = ("n_mobile", "theta", "omega", "step", "segment_theta", "segment_step")
-_RECORD_NAMES = {"t": "t", "V": "V", "lam": "lambda", "rattlers": "rattlers",
-                 "contacts": "contacts", "max_overlap": "max_overlap"}
+_SNAPSHOT_ARRAYS = {"positions": "m", "velocities": "m/s", "diameters": "m", "is_wall": "1"}
+_SNAPSHOT_OPTIONAL = {"weights": "1"}
+_SNAPSHOT_SCALARS = ("spearman_speed", "spearman_contacts")
+
+
+def record_arrays(record) -> dict[str, tuple[np.ndarray, object]]:
+    """The datasets of a Recording, name -> (values, Observable or None for t), in the order
+    of the declared list (granchaos.observables)."""
+    out = {"t": (record.t, None)}
+    for ob in record.observables():
+        out[ob.name] = (ob.values(record), ob)
+    return out
 
 
 def git_commit() -> str:
@@ -169,9 +185,11 @@ def write_run(path, config, records, seed, *, snapshots=None, state=None,
             f.attrs[key] = value
         for group_name, record in records.items():
             g = f.create_group(group_name)
-            for attr, name in _RECORD_NAMES.items():
-                d = g.create_dataset(name, data=getattr(record, attr), compression="gzip")
-                d.attrs["units"] = record.UNITS[attr]
+            for name, (values, ob) in record_arrays(record).items():
+                d = g.create_dataset(name, data=values, compression="gzip")
+                d.attrs["units"] = "s" if ob is None else ob.unit
+                if ob is not None:
+                    d.attrs["doc"] = ob.doc
         snaps = f.create_group("snapshots")
         for k, snap in enumerate(snapshots):
             write_snapshot(snaps.create_group(f"{k:04d}"), snap)
@@ -182,9 +200,12 @@ def write_run(path, config, records, seed, *, snapshots=None, state=None,
 
 def write_snapshot(group: h5py.Group, snap: dict) -> None:
     """Store one snapshot dict (SI) with unit attributes."""
-    units = {"positions": "m", "velocities": "m/s", "diameters": "m", "is_wall": "1"}
-    for name, unit in units.items():
-        group.create_dataset(name, data=snap[name]).attrs["units"] = unit
+    for name, unit in {**_SNAPSHOT_ARRAYS, **_SNAPSHOT_OPTIONAL}.items():
+        if name in snap:
+            group.create_dataset(name, data=snap[name]).attrs["units"] = unit
+    for name in _SNAPSHOT_SCALARS:
+        if name in snap:
+            group.attrs[name] = snap[name]
     group.attrs["time"] = snap["time"]
     group.attrs["time_units"] = "s"
     group.attrs["angle_deg"] = snap["angle_deg"]
@@ -202,7 +223,10 @@ def read_snapshots(path) -> list[dict]:
         out = []
         for key in sorted(f["snapshots"]):
             g = f["snapshots"][key]
-            snap = {name: g[name][()] for name in ("positions", "velocities", "diameters", "is_wall")}
+            snap = {name: g[name][()] for name in _SNAPSHOT_ARRAYS}
+            snap.update({name: g[name][()] for name in _SNAPSHOT_OPTIONAL if name in g})
+            snap.update({name: float(g.attrs[name]) for name in _SNAPSHOT_SCALARS
+                         if name in g.attrs})
             snap["time"] = float(g.attrs["time"])
             snap["angle_deg"] = float(g.attrs["angle_deg"])
             out.append(snap)
@@ -211,7 +235,9 @@ def read_snapshots(path) -> list[dict]:
 
 def read_record(path, name: str = "record") -> dict[str, np.ndarray]:
     """A per-step record of a run file (group `name`: "record", or "onset"/"decay" for protocol
-    runs): t [s], V [m/s], lambda [1/s], rattlers, contacts, max_overlap."""
+    runs): t [s] and every declared observable the file holds (granchaos.observables: V [m/s],
+    lambda [1/s], rattlers, contacts, max_overlap, and in newer files PR, lambda_all, lambda_si,
+    lambda_1.. [1/s])."""
     try:
         f = h5py.File(path, "r")
     except (FileNotFoundError, OSError) as exc:
@@ -221,4 +247,8 @@ def read_record(path, name: str = "record") -> dict[str, np.ndarray]:
             raise GranchaosError(f"{path} is not a granchaos run file")
         if name not in f:
             raise GranchaosError(f"{path} has no record {name!r}")
-        return {key: f[name][key][()] for key in _RECORD_NAMES.values()}
+        from .observables import BY_NAME, spectrum_observables, spectrum_width
+
+        g = f[name]
+        declared = ["t", *BY_NAME, *(ob.name for ob in spectrum_observables(spectrum_width(g)))]
+        return {key: g[key][()] for key in declared if key in g}

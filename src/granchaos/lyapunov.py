@@ -65,6 +65,39 @@ def perturbation_norm(tangent: Tangent, n_mobile: int, include=None) -> float:
     return float(np.sqrt(sq.sum()))
 
 
+def disk_weights(tangent: Tangent, n_mobile: int) -> np.ndarray:
+    """w_i = (|dr_i|^2 + |dv_i|^2) / sum_j (...) over the mobile disks (N,) [1], reduced metric;
+    they sum to 1 (all NaN for a zero vector)."""
+    sq = np.sum(tangent.dpos[:n_mobile] ** 2 + tangent.dvel[:n_mobile] ** 2, axis=1)
+    total = sq.sum()
+    return sq / total if total > 0 else np.full(n_mobile, np.nan)
+
+
+def participation_ratio(weights: np.ndarray) -> float:
+    """PR = (sum w_i)^2 / (N sum w_i^2) [1]: 1 for uniform weights, 1/N for one disk."""
+    w = np.asarray(weights, float)
+    return float(w.sum() ** 2 / (w.size * np.sum(w * w)))
+
+
+def localisation(state: State, tangent: Tangent) -> dict:
+    """Where the (first) tangent vector lives at this step: "weights" w_i (N,) [1], and the
+    Spearman rank correlations of w_i with the disk speed |v_i| ("spearman_speed") and with the
+    disk's number of contacts, walls included ("spearman_contacts") (NaN when undefined)."""
+    from scipy.stats import spearmanr
+
+    n = state.n_mobile
+    w = disk_weights(tangent, n)
+    speed = np.hypot(state.vel[:n, 0], state.vel[:n, 1])
+    contacts = state.ncontact[:n].astype(float)
+
+    def rho(a, b):
+        if not (np.all(np.isfinite(a)) and np.ptp(a) > 0 and np.ptp(b) > 0):
+            return float("nan")
+        return float(spearmanr(a, b).statistic)
+
+    return {"weights": w, "spearman_speed": rho(w, speed), "spearman_contacts": rho(w, contacts)}
+
+
 def rattler_mask(state: State) -> np.ndarray:
     """Mobile disks (N,) bool with 0 or 1 contacts (walls included) at the state's last step."""
     return state.ncontact[: state.n_mobile] <= 1

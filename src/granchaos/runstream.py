@@ -26,9 +26,10 @@ from .errors import GranchaosError
 CHUNK_STEPS = 100_000
 """Steps advanced and written per chunk (~5 MB of per-step record)."""
 
-RECORD_BYTES_PER_SAMPLE = 48
-"""Uncompressed bytes of one stored sample: t, V, lambda, max_overlap (float64) and rattlers,
-contacts (int64; float64 bin averages when binned)."""
+RECORD_BYTES_PER_SAMPLE = 72
+"""Uncompressed bytes of one stored sample: t, V, lambda, max_overlap, PR, lambda_all,
+lambda_si (float64) and rattlers, contacts (int64; float64 bin averages when binned); a run
+with k > 1 tangent vectors adds 16 k (lambda_q and its running average)."""
 
 MAX_STEPS = 2 ** 53
 """More steps than this cannot even be counted exactly in float64 time; refused."""
@@ -111,8 +112,8 @@ def stream_run(sim, out, duration_s: float, *, seed, bin_steps: int | None = Non
 
     from .config import small_pair_contact_time
     from .ensemble_file import bin_times
-    from .io import RUN_FORMAT, _RECORD_NAMES, atomic_path, provenance, write_snapshot, write_state
-    from .simulation import Recording
+    from .io import RUN_FORMAT, atomic_path, provenance, write_snapshot, write_state
+    from .observables import observables_for
     from .stats import block_means
 
     out = Path(out)
@@ -120,12 +121,11 @@ def stream_run(sim, out, duration_s: float, *, seed, bin_steps: int | None = Non
     n = sim.steps_for(duration_s)
     every = None if not snapshot_every_s else max(1, sim.steps_for(snapshot_every_s))
     tmp = atomic_path(out)
-    names = {attr: name for attr, name in _RECORD_NAMES.items()}
-    units = {name: Recording.UNITS[attr] for attr, name in names.items()}
+    declared = observables_for(config.lyapunov.vectors)
     binned = bin_steps is not None
-    dtypes = {name: ("f8" if binned or attr not in ("rattlers", "contacts") else "i8")
-              for attr, name in names.items()}
-    pending = {attr: np.empty(0) for attr in names if attr != "t"}
+    units = {"t": "s", **{ob.name: ob.unit for ob in declared}}
+    dtypes = {"t": "f8", **{ob.name: "f8" if binned else ob.dtype for ob in declared}}
+    pending = {ob.name: np.empty(0) for ob in declared}
     done, lam_sum, lam_n, v_end, n_snap = 0, 0.0, 0, float("nan"), 0
     dt_reduced = sim.model.dt
     try:
@@ -161,20 +161,21 @@ def stream_run(sim, out, duration_s: float, *, seed, bin_steps: int | None = Non
                     lam_sum += float(part.lam[finite].sum())
                     lam_n += int(finite.sum())
                     v_end = float(part.V[-1])
+                    series = {ob.name: ob.values(part) for ob in declared}
                     if binned:
-                        for attr in pending:
-                            pending[attr] = np.concatenate([pending[attr],
-                                                            np.asarray(getattr(part, attr), float)])
+                        for q in pending:
+                            pending[q] = np.concatenate([pending[q],
+                                                         np.asarray(series[q], float)])
                         whole = (pending["V"].size // bin_steps) * bin_steps
                         if whole:
                             first_bin = rec.size
-                            data = {names[a]: block_means(pending[a][:whole], bin_steps) for a in pending}
+                            data = {q: block_means(pending[q][:whole], bin_steps) for q in pending}
                             data["t"] = bin_times(float(config.model.dt), float(config.model.dt),
                                                   bin_steps, first_bin + whole // bin_steps)[first_bin:]
                             rec.append(data)
                             pending = {a: x[whole:] for a, x in pending.items()}
                     else:
-                        data = {names[a]: getattr(part, a) for a in pending}
+                        data = dict(series)
                         data["t"] = t
                         rec.append(data)
                     done += k

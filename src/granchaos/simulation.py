@@ -22,8 +22,9 @@ from tqdm.auto import tqdm
 from . import drum
 from .config import Config, small_pair_contact_time
 from .errors import SimulationError
-from .integrate import State, Tangent, advance, new_state
-from .lyapunov import random_perturbation
+from .integrate import State, Tangent, TangentSet, advance, advance_k, new_state
+from .lyapunov import random_perturbation, random_tangent_set
+from .observables import RUN_OBSERVABLES, observables_for
 from .units import reduce_model
 
 CHUNK_STEPS = 10_000
@@ -47,13 +48,18 @@ def as_seed_sequence(seed) -> np.random.SeedSequence:
 
 @dataclass
 class Recording:
-    """Per-step observables of a run, SI units, shapes (K,).
+    """Per-step observables of a run, SI units, shapes (K,) (declared in
+    :mod:`granchaos.observables`, which owns their names and units).
 
     t [s] (time since the start of this recording, at the end of each step), V [m/s] the global
     speed sqrt(sum_i |v_i|^2), lam [1/s] the local Lyapunov exponent (NaN without perturbation),
     rattlers [1] mobile disks with 0 or 1 contacts, contacts [1] touching pairs, max_overlap [1]
-    the largest overlap of any pair as a fraction of its smaller diameter; snapshots: list of
-    dicts from :meth:`Simulation.snapshot`.
+    the largest overlap of any pair as a fraction of its smaller diameter; pr [1] the
+    participation ratio of the (first) tangent vector, lam_all [1/s] its growth rate over all
+    mobile disks, lam_si [1/s] its growth rate in the SI metric (NaN without perturbation);
+    local, running (K, k) [1/s]: with k > 1 tangent vectors the local exponents lambda_1..k from
+    QR (NaN on steps without a QR) and their running time averages ((K, 0) otherwise);
+    snapshots: list of dicts from :meth:`Simulation.snapshot`.
     """
 
     t: np.ndarray
@@ -62,21 +68,37 @@ class Recording:
     rattlers: np.ndarray
     contacts: np.ndarray
     max_overlap: np.ndarray
+    pr: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    lam_all: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    lam_si: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    local: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    running: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     snapshots: list = field(default_factory=list)
 
-    UNITS = {"t": "s", "V": "m/s", "lam": "1/s", "rattlers": "1", "contacts": "1",
-             "max_overlap": "1"}
-    SERIES = ("V", "lam", "rattlers", "contacts", "max_overlap")
+    UNITS = {"t": "s", **{ob.attr: ob.unit for ob in RUN_OBSERVABLES}}
+    SERIES = tuple(ob.attr for ob in RUN_OBSERVABLES) + ("local", "running")
 
     @classmethod
-    def empty(cls, n: int) -> "Recording":
-        return cls(np.empty(n), np.empty(n), np.empty(n), np.empty(n, np.int64),
-                   np.empty(n, np.int64), np.empty(n))
+    def empty(cls, n: int, k: int = 1) -> "Recording":
+        """Uninitialised arrays for n steps and k tangent vectors (spectrum columns for k > 1)."""
+        width = k if k > 1 else 0
+        series = {ob.attr: np.empty(n, ob.dtype) for ob in RUN_OBSERVABLES}
+        return cls(t=np.empty(n), local=np.empty((n, width)), running=np.empty((n, width)),
+                   **series)
+
+    @property
+    def k(self) -> int:
+        """Number of spectrum columns (0 when the run had one tangent vector)."""
+        return self.local.shape[1]
+
+    def observables(self):
+        """The declared observables this recording carries (granchaos.observables)."""
+        return observables_for(max(self.k, 1))
 
     @classmethod
     def concatenate(cls, parts: list["Recording"]) -> "Recording":
         """Join consecutive recordings, times continuing from the end of the previous part."""
-        out = cls.empty(0)
+        out = cls.empty(0, max([p.k for p in parts] + [1]))
         offset = 0.0
         snaps = []
         for p in parts:
@@ -111,6 +133,11 @@ class Simulation:
         self.model = reduce_model(config.model)
         self.state = state
         self.tangent: Tangent | None = None
+        # k > 1 vectors (config lyapunov.vectors): the set, with self.tangent its vector 0 (a
+        # view), and the running sums of the local exponents since it was initialised.
+        self.tangents: TangentSet | None = None
+        self._local_sum = np.zeros(0)
+        self._local_count = np.zeros(0, np.int64)
         self.seed = None if seed is None else as_seed_sequence(seed)
 
     # -- construction -------------------------------------------------------------------------
@@ -190,13 +217,44 @@ class Simulation:
         return SettleResult(u.to_si(done * self.model.dt, "time"), done, v_last)
 
     def init_perturbation(self, fraction: float | None = None) -> Tangent:
-        """Start the tangent vector as in Section II.3 (child 1 of the run's seed)."""
+        """Start the tangent vector as in Section II.3 (child 1 of the run's seed).
+
+        With ``lyapunov.vectors = k > 1`` k orthonormal vectors are started
+        (:func:`granchaos.lyapunov.random_tangent_set`: vector 0 from the same draw); the returned
+        Tangent is then vector 0 (a view into :attr:`tangents`)."""
         if self.seed is None:
             raise ValueError("this simulation has no seed; pass one to Simulation(..., seed=)")
         frac = self.config.protocol.perturbation_fraction if fraction is None else fraction
         rng = np.random.default_rng(child_seed(self.seed, 1))
-        self.tangent = random_perturbation(self.state, rng, frac)
+        k = self.config.lyapunov.vectors
+        if k > 1:
+            self.tangents = random_tangent_set(self.state, rng, k, frac)
+            self.tangent = self.tangents.vector(0)
+            self._local_sum = np.zeros(k)
+            self._local_count = np.zeros(k, np.int64)
+        else:
+            self.tangents = None
+            self.tangent = random_perturbation(self.state, rng, frac)
         return self.tangent
+
+    def _advance(self, k: int, omega: float):
+        """One compiled call: the one-vector loop, or the k-vector loop when tangents are set."""
+        limit = self.config.model.overlap_limit
+        if self.tangents is not None:
+            return advance_k(self.state, self.model, k, omega, self.tangents,
+                             self.config.lyapunov.qr_every, overlap_limit=limit)
+        return advance(self.state, self.model, k, omega, self.tangent, overlap_limit=limit)
+
+    def _running_average(self, local: np.ndarray) -> np.ndarray:
+        """Running time averages (K, k) of the local exponents (reduced units) since the tangent
+        set was initialised, continuing the sums kept on the simulation."""
+        finite = np.isfinite(local)
+        sums = self._local_sum + np.cumsum(np.where(finite, local, 0.0), axis=0)
+        counts = self._local_count + np.cumsum(finite, axis=0)
+        if len(local):
+            self._local_sum, self._local_count = sums[-1].copy(), counts[-1].copy()
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
 
     def run(self, duration: float | None = None, *, steps: int | None = None,
             rotating: bool = True, progress: bool = False, snapshot_every: float | None = None,
@@ -218,7 +276,7 @@ class Simulation:
             raise ValueError(f"steps = {n} must be >= 0")
         omega = self.model.omega if rotating else 0.0
         every = None if snapshot_every is None else max(1, self.steps_for(snapshot_every))
-        rec = Recording.empty(n)
+        rec = Recording.empty(n, 1 if self.tangents is None else self.tangents.k)
         u = self.model.units
         done = 0
         with tqdm(total=n, desc=desc, unit="step", disable=not progress, leave=False) as bar:
@@ -227,14 +285,14 @@ class Simulation:
                 for period in [every] + [w.period_steps for w in writers]:
                     if period is not None:
                         k = min(k, period - (done % period))
-                part = advance(self.state, self.model, k, omega, self.tangent,
-                               overlap_limit=self.config.model.overlap_limit)
+                part = self._advance(k, omega)
                 sl = slice(done, done + k)
-                rec.V[sl] = u.to_si(part.speed, "velocity")
-                rec.lam[sl] = u.to_si(part.lam, "rate")
-                rec.rattlers[sl] = part.rattlers
-                rec.contacts[sl] = part.contacts
-                rec.max_overlap[sl] = part.max_overlap
+                for ob in RUN_OBSERVABLES:
+                    x = getattr(part, ob.kernel)
+                    getattr(rec, ob.attr)[sl] = x if ob.kind is None else u.to_si(x, ob.kind)
+                if rec.k:
+                    rec.local[sl] = u.to_si(part.local, "rate")
+                    rec.running[sl] = u.to_si(self._running_average(part.local), "rate")
                 done += k
                 if every is not None and (done % every == 0 or done == n):
                     rec.snapshots.append(self.snapshot())
@@ -247,10 +305,14 @@ class Simulation:
 
     def snapshot(self) -> dict:
         """Positions (M, 2) [m], velocities (M, 2) [m/s], diameters (M,) [m], is_wall (M,) and
-        the time [s] and drum angle [deg] of the current state."""
+        the time [s] and drum angle [deg] of the current state; with a perturbation also the
+        per-disk weights w_i (N,) [1] of the (first) tangent vector and their Spearman
+        correlations with the disk speed and contact count (granchaos.lyapunov.localisation)."""
+        from .lyapunov import localisation
+
         u = self.model.units
         s = self.state
-        return {
+        snap = {
             "time": self.time,
             "angle_deg": self.angle_deg,
             "positions": u.to_si(s.pos.copy(), "length"),
@@ -258,3 +320,6 @@ class Simulation:
             "diameters": u.to_si(s.diam.copy(), "length"),
             "is_wall": s.is_wall.copy(),
         }
+        if self.tangent is not None and s.ncontact is not None:
+            snap.update(localisation(s, self.tangent))
+        return snap
