@@ -192,6 +192,54 @@ def test_merged_chunks_equal_the_single_ensemble(chunks, capsys):
     assert read_ensemble(d / "ab.h5").records["onset"].n_runs == 4
 
 
+LYAPUNOV_EXTRAS = ("PR", "lambda_all", "lambda_si")
+
+
+def _strip_to_legacy(src, dst):
+    """A copy of a binned ensemble file as written before PR, lambda_all and lambda_si existed
+    (the shipped reference chunks): their datasets removed, the observables attribute of then."""
+    import shutil
+
+    shutil.copy(src, dst)
+    with h5py.File(dst, "r+") as f:
+        for name in ("onset", "decay"):
+            g = f[name]
+            for q in LYAPUNOV_EXTRAS:
+                for suffix in ("mean", "var", "m2", "count"):
+                    del g[f"{q}_{suffix}"]
+            g.attrs["observables"] = json.dumps(["lambda", "V", "rattlers", "max_overlap", "contacts"])
+    return dst
+
+
+def test_merge_with_a_legacy_chunk_keeps_the_union(chunks, tmp_path, capsys):
+    """A chunk without PR/lambda_all/lambda_si (as shipped) merges with fresh runs that have
+    them: the legacy observables are those of the whole ensemble, the new ones count only the
+    fresh runs (count 0 from the legacy chunk) and equal the fresh chunk's statistics; the merged
+    file reads for the analysis and merges in either order."""
+    d, whole, a, b = chunks
+    legacy = _strip_to_legacy(a, tmp_path / "legacy.h5")
+    assert read_ensemble(legacy).records["onset"].n_runs == 2
+    for order, out in (((legacy, b), tmp_path / "lb.h5"), ((b, legacy), tmp_path / "bl.h5")):
+        assert cli_main(["ensemble", "merge", *map(str, order), "--out", str(out)]) == 0
+    capsys.readouterr()
+    with h5py.File(tmp_path / "lb.h5", "r") as m, h5py.File(whole, "r") as w, \
+            h5py.File(b, "r") as fb, h5py.File(tmp_path / "bl.h5", "r") as m2:
+        for name in ("onset", "decay"):
+            gm, gw, gb = m[name], w[name], fb[name]
+            assert set(LYAPUNOV_EXTRAS) <= set(json.loads(gm.attrs["observables"]))
+            assert np.array_equal(gm["count"][()], gw["count"][()])
+            for q in ("V", "lambda", "rattlers"):
+                s = np.nan_to_num(np.abs(gw[f"{q}_mean"][()])) + np.sqrt(np.nan_to_num(gw[f"{q}_var"][()]))
+                assert np.all(np.abs(gm[f"{q}_mean"][()] - gw[f"{q}_mean"][()]) <= 1e-12 * s)
+            for q in LYAPUNOV_EXTRAS:
+                assert np.array_equal(gm[f"{q}_count"][()], gb[f"{q}_count"][()])
+                assert gb[f"{q}_count"][()].max() == 2  # the two fresh runs, none from legacy
+                assert np.array_equal(gm[f"{q}_mean"][()], gb[f"{q}_mean"][()], equal_nan=True)
+                assert np.array_equal(gm[f"{q}_m2"][()], m2[name][f"{q}_m2"][()], equal_nan=True)
+            assert np.all((gb["PR_mean"][()] > 0) & (gb["PR_mean"][()] <= 1))
+    assert read_ensemble(tmp_path / "lb.h5").records["onset"].n_runs == 4
+
+
 @pytest.fixture(scope="module")
 def misfits(chunks, toml, tmp_path_factory):
     """Files that must not merge with chunk a (runs 0-1): one per refusal of the issue."""

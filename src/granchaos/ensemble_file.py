@@ -45,8 +45,13 @@ RECORDS_OF_KIND = {"onset": ("onset",), "decay": ("decay",), "pair": ("onset", "
 
 
 OBSERVABLES: dict[str, Observable] = {
-    q: BY_NAME[q] for q in ("lambda", "V", "rattlers", "max_overlap", "contacts")}
-"""Every per-step observable an ensemble can keep, by dataset name (``<name>_mean`` ...)."""
+    q: BY_NAME[q] for q in ("lambda", "V", "rattlers", "max_overlap", "contacts", "PR",
+                            "lambda_all", "lambda_si")}
+"""Every per-step observable an ensemble can keep, by dataset name (``<name>_mean`` ...), from
+the declared list of :mod:`granchaos.observables`.  Files written before PR, lambda_all and
+lambda_si existed (the shipped reference chunks) hold the first five; they still read, resume,
+merge and verify: a merge keeps the union of the observables, an observable a file lacks
+contributing count 0 (its ``<q>_count`` counts only the runs that had it)."""
 
 STEP_OBSERVABLES = ("lambda", "V", "rattlers")
 """Observables of a per-step file (each costs 3 x 8 bytes per step: ~24 MB per pair record)."""
@@ -54,9 +59,9 @@ STEP_OBSERVABLES = ("lambda", "V", "rattlers")
 BIN_OBSERVABLES = tuple(OBSERVABLES)
 """Observables of a binned file (all of them: a few kB per record each)."""
 
-MISSING_ALLOWED = ("lambda",)
+MISSING_ALLOWED = ("lambda", "PR", "lambda_all", "lambda_si")
 """Observables whose samples may be non-finite (missing data, with a count of their own:
-``lambda_count``); every other observable counts the runs merged (``count``)."""
+``lambda_count``, ``PR_count``, ...); every other observable counts the runs merged (``count``)."""
 
 BLOCK_QUANTITIES = ("lambda", "V")
 """Quantities whose per-run block averages are stored (``blocks/lambda``, ``blocks/V``)."""
@@ -190,8 +195,9 @@ class RecordPart:
             return f"{other.t.size} samples / {other.block_t.size} blocks vs {self.t.size} / {self.block_t.size}"
         if other.bin_steps != self.bin_steps:
             return f"steps per bin {other.bin_steps} vs {self.bin_steps}"
-        if set(other.stats) != set(self.stats):
-            return f"observables {sorted(other.stats)} vs {sorted(self.stats)}"
+        for q in set(other.stats) ^ set(self.stats):
+            if q not in MISSING_ALLOWED:
+                return f"observables {sorted(other.stats)} vs {sorted(self.stats)}"
         return None
 
     def merge(self, other: "RecordPart") -> None:
@@ -199,8 +205,14 @@ class RecordPart:
         if why is not None:
             raise GranchaosError(f"records differ ({why}): runs of one ensemble must share one "
                                  "config and one --bin")
+        # The union of the observables: one a part lacks contributes count 0 (exact in Chan's
+        # merge), e.g. PR of a shipped chunk written before PR existed.
+        for q in other.stats:
+            if q not in self.stats:
+                self.stats[q] = RunningStats.empty(self.t.size)
         for q, s in self.stats.items():
-            s.merge(other.stats[q])
+            if q in other.stats:
+                s.merge(other.stats[q])
         self.block_run_index += other.block_run_index
         for q in BLOCK_QUANTITIES:
             self.blocks[q] += other.blocks[q]
@@ -316,6 +328,7 @@ def _write_record(g: h5py.Group, part: RecordPart) -> None:
         g.create_dataset(f"{q}_m2", shape=part.t.shape, dtype="f8").attrs["units"] = ob.var_unit
     g.create_dataset("lambda_count", shape=part.t.shape, dtype="i8").attrs["units"] = "1"
     g.create_dataset("count", shape=part.t.shape, dtype="i8").attrs["units"] = "1"
+    _ensure_statistics(g, part)
     b = g.create_group("blocks")
     b.attrs["steps_per_block"] = int(part.block_steps)
     b.create_dataset("t", data=part.block_t).attrs["units"] = "s"
@@ -328,25 +341,43 @@ def _write_record(g: h5py.Group, part: RecordPart) -> None:
                          compression_opts=4, shuffle=True).attrs["units"] = OBSERVABLES[q].unit
 
 
-def _counts_of(part: RecordPart) -> tuple[np.ndarray, np.ndarray]:
-    """(lambda_count, count) of a part; GranchaosError if an observable that cannot be missing
-    has a count of its own (a non-finite V would be a blow-up, reported before this)."""
+def _ensure_statistics(g: h5py.Group, part: RecordPart) -> None:
+    """Create the statistics datasets of the part's observables that the group lacks (all of
+    them for a new group; PR, lambda_all, lambda_si when fresh runs are merged into a file
+    written before they existed) and record the observables held."""
+    for q in part.stats:
+        ob = OBSERVABLES[q]
+        for suffix, unit in (("mean", ob.unit), ("var", ob.var_unit), ("m2", ob.var_unit)):
+            if f"{q}_{suffix}" not in g:
+                g.create_dataset(f"{q}_{suffix}", shape=part.t.shape, dtype="f8").attrs["units"] = unit
+        if count_name(q) not in g:
+            g.create_dataset(count_name(q), shape=part.t.shape, dtype="i8").attrs["units"] = "1"
+    held = [q for q in OBSERVABLES if f"{q}_m2" in g]
+    g.attrs["observables"] = json.dumps(held)
+
+
+def _counts_of(part: RecordPart) -> dict[str, np.ndarray]:
+    """The count datasets of a part ({"count": ..., "lambda_count": ..., "PR_count": ...});
+    GranchaosError if an observable that cannot be missing has a count of its own (a non-finite
+    V would be a blow-up, reported before this)."""
     count = part.stats["V"].count
     for q, s in part.stats.items():
         if q not in MISSING_ALLOWED and not np.array_equal(s.count, count):
             raise GranchaosError(f"observable {q} has non-finite samples; cannot store it")
-    return part.stats["lambda"].count, count
+    out = {"count": count}
+    out.update({count_name(q): s.count for q, s in part.stats.items() if q in MISSING_ALLOWED})
+    return out
 
 
 def _update_record(g: h5py.Group, part: RecordPart) -> None:
     """Overwrite the statistics (same shapes) and append the blocks not yet written."""
-    lambda_count, count = _counts_of(part)
+    _ensure_statistics(g, part)
     for q, s in part.stats.items():
         g[f"{q}_mean"][...] = s.mean_or_nan()
         g[f"{q}_var"][...] = s.variance(ddof=0)
         g[f"{q}_m2"][...] = s.m2
-    g["lambda_count"][...] = lambda_count
-    g["count"][...] = count
+    for name, count in _counts_of(part).items():
+        g[name][...] = count
     if part.block_run_index:
         b = g["blocks"]
         n0, n1 = b["run_index"].shape[0], len(part.block_run_index)
@@ -370,7 +401,8 @@ def write_snapshots(f: h5py.File, index: int, snaps: dict[str, dict]) -> None:
             s.create_dataset(key, data=snap[key]).attrs["units"] = unit
         if "weights" in snap:  # w_i of the first tangent vector (runs with a perturbation)
             s.create_dataset("weights", data=snap["weights"]).attrs["units"] = "1"
-            for key in ("spearman_speed", "spearman_contacts"):
+        for key in ("spearman_speed", "spearman_contacts"):
+            if key in snap:
                 s.attrs[key] = float(snap[key])
         s.attrs["time"] = float(snap["record_time"])
         s.attrs["time_units"] = "s"
@@ -960,6 +992,8 @@ def read_stored(path) -> StoredEnsemble:
                     snaps[name].update(record_time=float(s.attrs["time"]),
                                        time=float(s.attrs.get("simulation_time", np.nan)),
                                        angle_deg=float(s.attrs.get("angle_deg", np.nan)))
+                    snaps[name].update({key: float(s.attrs[key]) for key in
+                                        ("spearman_speed", "spearman_contacts") if key in s.attrs})
     except (OSError, KeyError, ValueError) as exc:
         raise _fail(path, f"cannot read it ({type(exc).__name__}: {exc}); truncated or damaged?") from None
     return StoredEnsemble(path, attrs, records, unavailable, snap_index, snaps)
