@@ -210,3 +210,98 @@ def test_cli_vectors_and_qr_every(tmp_path):
     bad = granchaos_cmd("run", "--config", cfg, "--vectors", 100000, "--duration", 0.01,
                         "--out", tmp_path / "bad.h5")
     assert_one_line_error(bad, "lyapunov.vectors")
+
+
+# ------------------------------------------------------------------------------- pictures
+
+@pytest.fixture(scope="module")
+def snapshot_run(tmp_path_factory):
+    d = tmp_path_factory.mktemp("movie")
+    cfg = d / "fast.toml"
+    cfg.write_text(FAST_TOML)
+    out = d / "run.h5"
+    proc = granchaos_cmd("run", "--config", cfg, "--seed", 3, "--duration", 0.05,
+                         "--snapshot-every", 0.01, "--out", out, "--quiet")
+    assert proc.returncode == 0, proc.stderr
+    return out
+
+
+def test_snapshot_colours_side_by_side(snapshot_run, tmp_path):
+    png = tmp_path / "both.png"
+    proc = granchaos_cmd("snapshot", snapshot_run, "--color", "speed,lyapunov", "--out", png)
+    assert proc.returncode == 0, proc.stderr
+    from matplotlib.image import imread
+    both = imread(png)
+    one = tmp_path / "one.png"
+    assert granchaos_cmd("snapshot", snapshot_run, "--out", one).returncode == 0
+    assert both.shape[1] > 1.5 * imread(one).shape[1]  # two panels
+    bad = granchaos_cmd("snapshot", snapshot_run, "--color", "speed,colour", "--out", png)
+    assert_one_line_error(bad, "--color")
+
+
+def _probe(path):
+    """(frames, width, height, duration [s]) of a movie: ffprobe when installed, else the ffmpeg
+    of imageio-ffmpeg (count_frames_and_secs decodes every frame)."""
+    import shutil
+    import subprocess
+    if shutil.which("ffprobe"):
+        out = subprocess.run(["ffprobe", "-v", "error", "-count_frames", "-select_streams", "v:0",
+                              "-show_entries", "stream=nb_read_frames,width,height:format=duration",
+                              "-of", "json", str(path)], capture_output=True, text=True, check=True)
+        import json
+        info = json.loads(out.stdout)
+        s = info["streams"][0]
+        return int(s["nb_read_frames"]), int(s["width"]), int(s["height"]), float(info["format"]["duration"])
+    import imageio_ffmpeg
+    frames, secs = imageio_ffmpeg.count_frames_and_secs(str(path))
+    reader = imageio_ffmpeg.read_frames(str(path))
+    meta = next(reader)
+    reader.close()
+    return frames, meta["size"][0], meta["size"][1], secs
+
+
+def test_movie_frames_size_duration_and_pixels(snapshot_run, tmp_path):
+    from granchaos.io import read_snapshots
+    from granchaos.movie import color_ranges, render_frame
+    import imageio_ffmpeg
+
+    snaps = read_snapshots(snapshot_run)
+    n = len(snaps)
+    assert n == 6  # the start of the rotation and every 0.01 s of 0.05 s
+    mp4 = tmp_path / "avalanche.mp4"
+    proc = granchaos_cmd("movie", snapshot_run, "--out", mp4, "--color", "speed,lyapunov",
+                         "--fps", 5, "--dpi", 60)
+    assert proc.returncode == 0, proc.stderr
+    ranges = color_ranges(snaps)
+    frame2 = render_frame(snaps[2], ("speed", "lyapunov"), ranges, dpi=60)
+    frames, w, h, secs = _probe(mp4)
+    assert (frames, w, h) == (n, frame2.shape[1], frame2.shape[0])
+    assert secs == pytest.approx(n / 5, abs=0.05)  # frames / fps, to the container's rounding
+    # lossless: a decoded frame equals the rendered snapshot figure exactly (h264 yuv420p would
+    # differ by chroma subsampling and quantisation; libx264rgb at qp 0 loses nothing)
+    mkv = tmp_path / "lossless.mkv"
+    proc = granchaos_cmd("movie", snapshot_run, "--out", mkv, "--color", "speed,lyapunov",
+                         "--fps", 5, "--dpi", 60, "--codec", "lossless")
+    assert proc.returncode == 0, proc.stderr
+    reader = imageio_ffmpeg.read_frames(str(mkv), pix_fmt="rgb24")
+    meta = next(reader)
+    decoded = [np.frombuffer(f, np.uint8).reshape(meta["size"][1], meta["size"][0], 3)
+               for f in reader]
+    assert len(decoded) == n
+    assert np.array_equal(decoded[2], frame2)
+    # ... and the same figure saved as PNG (lossless) by matplotlib has the same pixels
+    from granchaos.plots import plot_snapshot_panels, snapshot_title
+    from matplotlib.image import imread
+    fig = plot_snapshot_panels(snaps[2], ("speed", "lyapunov"), title=snapshot_title(snaps[2]),
+                               **ranges)
+    png = tmp_path / "frame2.png"
+    fig.savefig(png, dpi=60)
+    pix = (imread(png)[..., :3] * 255).round().astype(np.uint8)[: frame2.shape[0], : frame2.shape[1]]
+    assert np.array_equal(pix, frame2)
+    # h264: close to the rendered frame (mean absolute error of a few levels of 255)
+    reader = imageio_ffmpeg.read_frames(str(mp4), pix_fmt="rgb24")
+    meta = next(reader)
+    lossy = [np.frombuffer(f, np.uint8).reshape(meta["size"][1], meta["size"][0], 3) for f in reader]
+    assert np.mean(np.abs(lossy[2].astype(int) - frame2)) < 3.0
+    bad = granchaos_cmd("movie", snapshot_run, "--out", tmp_path / "x.mp4", "--color", "spin")
+    assert_one_line_error(bad, "--color")

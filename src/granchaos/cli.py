@@ -5,7 +5,8 @@
     granchaos settle --seed S --out STATE.h5 [--lammps-data PILE.data]
     granchaos run --from-lammps-data PILE.data --trajectory TRAJ.h5md --every SECONDS --out FILE.h5
     granchaos export TRAJ.h5md --format lammps-dump|xyz --out FILE
-    granchaos snapshot FILE.h5 --out PNG
+    granchaos snapshot FILE.h5 --out PNG [--color speed,lyapunov]
+    granchaos movie FILE.h5 --out avalanche.mp4 [--color speed,lyapunov]
     granchaos ensemble onset|decay|pair --runs M --seed S --out FILE.h5 [--slurm ...]
     granchaos analyze FILE.h5 --out DIR
     granchaos reproduce --runs M --out DIR
@@ -233,22 +234,52 @@ def _nanmean(a):
     return np.nanmean(a) if len(a) and np.any(np.isfinite(a)) else float("nan")
 
 
+def _colors(text: str) -> tuple[str, ...]:
+    from .plots import COLOR_KEYS
+
+    keys = tuple(k.strip() for k in text.split(",") if k.strip())
+    bad = [k for k in keys if k not in COLOR_KEYS]
+    if bad or not keys:
+        raise GranchaosError(f"--color {text}: expected a comma-separated list of "
+                             f"{', '.join(COLOR_KEYS)}")
+    return keys
+
+
 def cmd_snapshot(args) -> int:
     from .analysis import disk_speeds
     from .io import read_snapshots
-    from .plots import plot_snapshot
+    from .plots import plot_snapshot, plot_snapshot_panels
 
     snaps = read_snapshots(args.file)
     if not -len(snaps) <= args.index < len(snaps):
         raise GranchaosError(f"--index {args.index}: {args.file} has {len(snaps)} snapshots")
     snap = snaps[args.index]
-    fig = plot_snapshot(None, snap["positions"], snap["diameters"],
-                        disk_speeds(snap["velocities"]), snap["is_wall"].astype(bool),
-                        title=f"t = {snap['time']:.2f} s, drum angle {snap['angle_deg']:.2f} deg")
+    title = f"t = {snap['time']:.2f} s, drum angle {snap['angle_deg']:.2f} deg"
+    colors = _colors(args.color)
+    if "lyapunov" in colors and "weights" not in snap:
+        raise GranchaosError(f"--color lyapunov: snapshot {args.index} of {args.file} carries no "
+                             "Lyapunov weights (a run without perturbation, or an older file)")
+    if colors == ("speed",):
+        fig = plot_snapshot(None, snap["positions"], snap["diameters"],
+                            disk_speeds(snap["velocities"]), snap["is_wall"].astype(bool),
+                            title=title)
+    else:
+        fig = plot_snapshot_panels(snap, colors, title=title)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=args.dpi)
     print(f"wrote {out}")
+    return 0
+
+
+def cmd_movie(args) -> int:
+    from .movie import write_movie
+
+    out = _check_out(args.out, args.force)
+    res = write_movie(args.file, out, _colors(args.color), fps=args.fps, dpi=args.dpi,
+                      codec=args.codec)
+    print(f"wrote {out}: {res['frames']} frames of {res['width']}x{res['height']} at "
+          f"{res['fps']:g} fps ({res['duration']:.3g} s)")
     return 0
 
 
@@ -542,7 +573,21 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, help="PNG (or PDF) to write")
     s.add_argument("--index", type=int, default=-1, help="which snapshot (default: the last)")
     s.add_argument("--dpi", type=int, default=150)
+    s.add_argument("--color", default="speed", metavar="KEYS",
+                   help="comma-separated panels: speed, lyapunov (w_i, log scale); default speed")
     s.set_defaults(func=cmd_snapshot)
+
+    mv = sub.add_parser("movie", help="render a run's snapshots as a movie (time, angle stamped)")
+    mv.add_argument("file", help="run file written by `granchaos run --snapshot-every`")
+    mv.add_argument("--out", required=True, help="movie to write (e.g. avalanche.mp4)")
+    mv.add_argument("--color", default="speed", metavar="KEYS",
+                    help="comma-separated panels: speed, lyapunov (default speed)")
+    mv.add_argument("--fps", type=pos_float, default=10.0, help="frames per second (default 10)")
+    mv.add_argument("--dpi", type=pos_int, default=100, help="frame resolution (default 100)")
+    mv.add_argument("--codec", choices=("h264", "lossless"), default="h264",
+                    help="h264 (yuv420p, default) or lossless (libx264rgb, qp 0)")
+    mv.add_argument("--force", action="store_true", help="overwrite an existing output")
+    mv.set_defaults(func=cmd_movie)
 
     ex = sub.add_parser("export", help="convert an H5MD trajectory to a LAMMPS dump or XYZ")
     ex.add_argument("file", help="H5MD trajectory written by `granchaos run --trajectory`")

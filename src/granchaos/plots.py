@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import EllipseCollection
-from matplotlib.colors import Normalize
+from matplotlib.colors import LogNorm, Normalize
 from matplotlib.figure import Figure
 
 from . import analysis
@@ -67,6 +67,87 @@ def plot_snapshot(ax, positions, diameters, speeds, is_wall, title=None, speed_r
     if title:
         ax.set_title(title)
     return ax.figure
+
+
+WEIGHT_CMAP = "viridis"
+"""Colour scale of the per-disk Lyapunov weights w_i (log scale)."""
+
+COLOR_KEYS = ("speed", "lyapunov")
+"""What a snapshot panel can colour the mobile disks by: speed |v_i| [m/s], or the weight w_i
+[1] of the disk in the first Lyapunov vector (log scale)."""
+
+
+def plot_weights(ax, positions, diameters, weights, is_wall, title=None, weight_range=None):
+    """Disks coloured by their weight w_i (N,) [1] in the Lyapunov vector, log colour scale
+    (weight_range (vmin, vmax), default (max(min w, 1e-6 max w), max w)); walls grey."""
+    positions = np.asarray(positions, dtype=float)
+    diameters = np.asarray(diameters, dtype=float)
+    is_wall = np.asarray(is_wall, dtype=bool)
+    mobile = ~is_wall
+    w = np.asarray(weights, dtype=float)
+    if weight_range is None:
+        top = float(np.nanmax(w)) if w.size and np.nanmax(w) > 0 else 1.0
+        positive = w[w > 0]
+        low = max(float(positive.min()) if positive.size else top * 1e-6, top * 1e-6)
+        weight_range = (low, top if top > low else low * 10)
+    norm = LogNorm(vmin=weight_range[0], vmax=weight_range[1], clip=True)
+    _draw_disks(ax, positions, diameters, is_wall,
+                np.clip(w, weight_range[0], None), WEIGHT_CMAP, norm,
+                "Lyapunov weight $w_i$ [1]", mobile_count=np.count_nonzero(mobile))
+    if title:
+        ax.set_title(title)
+    return ax.figure
+
+
+def _draw_disks(ax, positions, diameters, is_wall, values, cmap, norm, label, mobile_count):
+    mobile = ~is_wall
+
+    def disks(mask, **style):
+        return EllipseCollection(diameters[mask], diameters[mask], np.zeros(np.count_nonzero(mask)),
+                                 units="xy", offsets=positions[mask], offset_transform=ax.transData,
+                                 edgecolors="k", linewidths=0.2, **style)
+
+    ax.add_collection(disks(is_wall, facecolors=WALL_COLOR))
+    moving = disks(mobile, cmap=cmap, norm=norm)
+    moving.set_array(np.asarray(values)[:mobile_count])
+    ax.add_collection(moving)
+    ax.figure.colorbar(moving, ax=ax, label=label, shrink=0.8)
+    r = 0.5 * diameters.max()
+    ax.set_xlim(positions[:, 0].min() - r, positions[:, 0].max() + r)
+    ax.set_ylim(positions[:, 1].min() - r, positions[:, 1].max() + r)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+
+
+def plot_snapshot_panels(snap: dict, colors=("speed",), title=None, speed_range=None,
+                         weight_range=None, width_in=5.5, height_in=5.0) -> Figure:
+    """One snapshot (dict of SI arrays, as granchaos.io.read_snapshots gives) drawn once per
+    entry of `colors` ("speed" or "lyapunov", see COLOR_KEYS), side by side, Fig. 2 style;
+    title (e.g. time and drum angle) above all panels.  "lyapunov" needs the snapshot's
+    "weights" (runs with a perturbation)."""
+    fig, axes = _new_figure(ncols=len(colors), width_in=width_in * len(colors), height_in=height_in)
+    is_wall = np.asarray(snap["is_wall"]).astype(bool)
+    for ax, key in zip(axes, colors):
+        if key == "speed":
+            plot_snapshot(ax, snap["positions"], snap["diameters"],
+                          analysis.disk_speeds(snap["velocities"]), is_wall,
+                          speed_range=speed_range)
+            ax.set_title("speed")
+        elif key == "lyapunov":
+            plot_weights(ax, snap["positions"], snap["diameters"], snap["weights"], is_wall,
+                         weight_range=weight_range)
+            ax.set_title("Lyapunov vector: weight $w_i$")
+        else:
+            raise ValueError(f"colour {key!r}: expected one of {COLOR_KEYS}")
+    if title:
+        fig.suptitle(title)
+    return fig
+
+
+def snapshot_title(snap: dict) -> str:
+    """'t = ... s, drum angle ... deg' of a snapshot (the stamp of movie frames)."""
+    return f"t = {snap['time']:.3f} s, drum angle {snap['angle_deg']:.3f} deg"
 
 
 def plot_fig2(snap_a: dict, snap_b: dict | None, titles=("(a) before onset", "(b) avalanche")) -> Figure:
