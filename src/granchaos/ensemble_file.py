@@ -352,8 +352,11 @@ def _ensure_statistics(g: h5py.Group, part: RecordPart) -> None:
                 g.create_dataset(f"{q}_{suffix}", shape=part.t.shape, dtype="f8").attrs["units"] = unit
         if count_name(q) not in g:
             g.create_dataset(count_name(q), shape=part.t.shape, dtype="i8").attrs["units"] = "1"
-    held = [q for q in OBSERVABLES if f"{q}_m2" in g]
-    g.attrs["observables"] = json.dumps(held)
+    held = json.dumps([q for q in OBSERVABLES if f"{q}_m2" in g])
+    # Rewritten only when it changes (every new variable-length string attribute written into an
+    # existing file leaks a 4 KiB heap collection; checkpoints rewrite records thousands of times).
+    if as_str(g.attrs.get("observables")) != held:
+        g.attrs["observables"] = held
 
 
 def _counts_of(part: RecordPart) -> dict[str, np.ndarray]:
