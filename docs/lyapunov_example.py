@@ -84,9 +84,7 @@ def main() -> None:
         "lambda_all_mean_1_per_s": float(np.nanmean(rec.lam_all)),
         "PR_median": float(np.nanmedian(rec.pr)),
         "avalanche_snapshot": {"time_s": snap["time"], "angle_deg": snap["angle_deg"],
-                               "V_m_per_s": speeds[k], "PR": float(rec.pr[min(
-                                   len(rec.pr) - 1, int(round((k * SNAPSHOT_EVERY) / cfg.model.dt)) - 1)])
-                               if k else float("nan"),
+                               "V_m_per_s": speeds[k], "PR": float(rec.pr[(k + 1) * sim.steps_for(SNAPSHOT_EVERY) - 1]),
                                "spearman_speed": snap.get("spearman_speed"),
                                "spearman_contacts": snap.get("spearman_contacts")},
     }
