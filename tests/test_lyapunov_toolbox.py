@@ -305,3 +305,65 @@ def test_movie_frames_size_duration_and_pixels(snapshot_run, tmp_path):
     assert np.mean(np.abs(lossy[2].astype(int) - frame2)) < 3.0
     bad = granchaos_cmd("movie", snapshot_run, "--out", tmp_path / "x.mp4", "--color", "spin")
     assert_one_line_error(bad, "--color")
+
+
+# ----------------------------------------------------------------- tangent vs. real dynamics
+
+def _mobile_difference(a, b, n):
+    """(r, v) of state b minus state a over the mobile disks, and its norm (reduced metric)."""
+    dr = b.pos[:n] - a.pos[:n]
+    dv = b.vel[:n] - a.vel[:n]
+    return dr, dv, math.sqrt(float(np.sum(dr * dr) + np.sum(dv * dv)))
+
+
+@pytest.mark.slow
+def test_lambda1_agrees_with_two_trajectory_estimate(flowing):
+    """Steady rotation (the flowing Table 1 drum, T = 30 s): the time average of lambda_1 over
+    1 s (one vector, QR = renormalisation every step, all mobile disks) agrees within its
+    statistical error with the classic two-trajectory estimate from the real dynamics: a copy
+    of the state displaced by eps = 1e-9 along the same initial vector, both advanced by the
+    engine (no tangent), the separation (r, v, and the stored forces with it) renormalised to
+    eps every 50 steps (2 ms), lambda = sum ln(d_k/eps) / T."""
+    sim = flowing
+    cfg = sim.config
+    n, m = sim.state.n_mobile, sim.model
+    omega = m.omega
+    sim.seed = np.random.SeedSequence(11)
+    tangent = sim.init_perturbation()
+    ref = sim.state.copy()
+    pert = sim.state.copy()
+    eps, every, intervals = 1e-9, 50, 500
+    pert.pos[:n] += eps * tangent.dpos[:n]
+    pert.vel[:n] += eps * tangent.dvel[:n]
+    # the tangent run (lambda_1 = lambda_all)
+    rec = advance(sim.state, m, every * intervals, omega, tangent,
+                  overlap_limit=cfg.model.overlap_limit)
+    lam1 = rec.lam_all.reshape(intervals, every).mean(axis=1)  # per-interval means [reduced]
+    logs = np.empty(intervals)
+    for k in range(intervals):
+        advance(ref, m, every, omega, overlap_limit=cfg.model.overlap_limit)
+        advance(pert, m, every, omega, overlap_limit=cfg.model.overlap_limit)
+        dr, dv, d = _mobile_difference(ref, pert, n)
+        logs[k] = math.log(d / eps)
+        s = eps / d
+        df = pert.force - ref.force
+        pert.pos[:n] = ref.pos[:n] + s * dr
+        pert.vel[:n] = ref.vel[:n] + s * dv
+        pert.force[:] = ref.force + s * df
+        # same pair list: both copies rebuild on the same steps (sums in the same order)
+        pert.pairs, pert.npairs = ref.pairs.copy(), ref.npairs
+        pert.pos_at_build = ref.pos_at_build.copy()
+    dt = m.dt
+    two = logs / (every * dt)  # per-interval growth rates [reduced]
+    rate = m.units.to_si(1.0, "rate")
+    lam_tangent = float(lam1.mean()) * rate
+    lam_two = float(two.mean()) * rate
+    blocks = (two.reshape(20, -1).mean(axis=1)) * rate
+    err = float(blocks.std(ddof=1) / math.sqrt(blocks.size))
+    assert abs(lam_tangent - lam_two) <= err, (lam_tangent, lam_two, err)
+    # The same vector on the same trajectory: closer still.  Not to rounding: the map is only
+    # piecewise smooth (contacts open and close, the Coulomb branch switches), and a finite
+    # eps = 1e-9 displacement crosses those switches where the linearisation does not; measured
+    # 1.3e-3 relative (4.891 vs 4.885 1/s) -- 1 % leaves room for the machine's rounding paths.
+    assert abs(lam_tangent - lam_two) <= 1e-2 * abs(lam_tangent), (lam_tangent, lam_two, err)
+    assert err > 0 and abs(lam_tangent) > 3 * err  # a chaotic flow, resolved beyond its error

@@ -557,6 +557,10 @@ class Record:
     sampling: str = "step"
     bin_width: float | None = None
     unavailable: tuple = ()
+    extra: dict = field(default_factory=dict)
+    """Observables beyond the paper's when the file holds them (binned files since issue 11):
+    name -> {"mean", "var", "count"} arrays (K,) in the units of granchaos.observables (PR [1],
+    lambda_all and lambda_si [1/s])."""
 
     @property
     def n_runs(self) -> int:
@@ -749,7 +753,24 @@ class _Reader:
             block_V=np.asarray(b["V"], dtype=float), block_run_index=run_index.astype(np.int64),
             sampling=as_str(group.attrs.get("sampling")) or "step",
             bin_width=(float(group.attrs["bin_width"]) if "bin_width" in group.attrs else None),
-            unavailable=tuple(json.loads(as_str(group.attrs.get(UNAVAILABLE_ATTR)) or "[]")))
+            unavailable=tuple(json.loads(as_str(group.attrs.get(UNAVAILABLE_ATTR)) or "[]")),
+            extra=self.extra_observables(group, t.shape))
+
+    def extra_observables(self, group, shape) -> dict:
+        """{name: {"mean", "var", "count"}} of PR, lambda_all, lambda_si where present."""
+        out = {}
+        for q in ("PR", "lambda_all", "lambda_si"):
+            if f"{q}_mean" not in group:
+                continue
+            ob = OBSERVABLES[q]
+            d = {"mean": self.dataset(group, f"{q}_mean", ob.unit),
+                 "var": self.dataset(group, f"{q}_var", ob.var_unit),
+                 "count": self.dataset(group, count_name(q), "1")}
+            for key, value in d.items():
+                if value.shape != shape:
+                    self.fail(f"/{group.name}/{q}_{key} has shape {value.shape}, expected {shape}")
+            out[q] = {k: np.asarray(v, float if k != "count" else np.int64) for k, v in d.items()}
+        return out
 
     def snapshot(self, group, name: str) -> Snapshot:
         d = {key: self.dataset(group, key, unit) for key, unit in SNAPSHOT_UNITS.items()}

@@ -216,6 +216,36 @@ def plot_lambda_and_speed(t, lam, lam_avg, lam_lowpass, fit, fit_window, t_V, V,
     return fig
 
 
+def plot_localisation(t, extra: dict, lam_mean=None, title=None, events=()) -> Figure:
+    """Companion of Figs. 3 and 4 (issue 11): the ensemble means of the participation ratio PR(t)
+    [1] (log scale) and of the growth-rate variants lambda_all and lambda_si [1/s] with the
+    paper's lambda (lam_mean), against t (n,) [s].  extra: {name: {"mean": (n,)}} as in
+    granchaos.ensemble_file.Record.extra; missing entries are skipped."""
+    fig = Figure(figsize=(7.5, 5.5), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax_pr, ax_l = fig.subplots(2, 1, sharex=True)
+    if "PR" in extra:
+        ax_pr.semilogy(t, extra["PR"]["mean"], "-", color="tab:green", linewidth=1.0)
+    ax_pr.set_ylabel("PR [1] (mean over runs)")
+    if lam_mean is not None:
+        ax_l.plot(t, lam_mean, "-", color="tab:blue", linewidth=0.8, label=r"$\lambda$ (paper)")
+    styles = {"lambda_all": ("tab:orange", r"$\lambda_{all}$ (no rattler exclusion) = $\lambda_1$"),
+              "lambda_si": ("tab:purple", r"$\lambda_{SI}$ (SI metric)")}
+    for q, (color, label) in styles.items():
+        if q in extra:
+            ax_l.plot(t, extra[q]["mean"], "-", color=color, linewidth=0.8, label=label)
+    ax_l.axhline(0.0, color="k", linewidth=0.6)
+    ax_l.set_ylabel(r"mean growth rate [1/s]")
+    ax_l.set_xlabel("t [s]")
+    ax_l.legend(loc="best", fontsize="small")
+    for t_event, label in events:
+        for ax in (ax_pr, ax_l):
+            ax.axvline(float(t_event), color="0.3", linestyle=":", linewidth=1.2)
+    if title:
+        ax_pr.set_title(title)
+    return fig
+
+
 def _lambda_axis_range(lam, lam_avg, lam_lowpass) -> tuple[float, float]:
     """y-range of Figs. 3/4: the smooth curves with room around them (three times their span),
     but never beyond the 0.5-99.5 % range of the raw points.  With few runs the per-step points

@@ -727,6 +727,13 @@ def analyze_ensemble(path, out_dir, *, window_s: float = A.DEFAULT_WINDOW_WIDTH_
                                       d["t"], d["V"], f"{title} ({summary[name]['runs']['merged_max']} runs)",
                                       V_fit=d["vfit"], V_fit_window=d["V_window"], events=d["events"])
         figures[fig_name] = P.save_figure(fig, out_dir / fig_name)
+        extra = ens.records[name].extra
+        if extra:  # PR(t), lambda_all, lambda_si of files written since issue 11
+            rec = ens.records[name]
+            fig = P.plot_localisation(rec.t, extra, rec.lambda_mean,
+                                      f"{title}: localisation and growth-rate variants",
+                                      events=d["events"])
+            figures[f"{fig_name}_lyapunov"] = P.save_figure(fig, out_dir / f"{fig_name}_lyapunov")
     empty = np.empty(0)
     on, off = plot_data.get("onset", {}), plot_data.get("decay", {})
     fig = P.plot_lambda_vs_speed(on.get("V_branch", empty), on.get("lam_branch", empty),
