@@ -1,6 +1,7 @@
 """Lyapunov spectrum benchmark: cost per step against the number k of tangent vectors.
 
-    python3 benchmarks/spectrum.py [--state SETTLED.h5] [--steps 2000] [--repeats 7] [--json out.json]
+    python3 benchmarks/spectrum.py [--state SETTLED.h5] [--steps 2000] [--repeats 7] [--qr-every 1]
+                                   [--json out.json]
 
 A Table 1 drum (736 mobile + 150 wall disks; filled and settled from seed 0 unless --state gives
 a state saved by ``granchaos settle``), rotated 0.2 s, is timed while the drum turns: the state
@@ -51,6 +52,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--qr-every", type=int, default=1, help="steps between QRs (default 1)")
     args = ap.parse_args()
     sim = drum(args.state)
     m, omega, n = sim.model, sim.model.omega, args.steps
@@ -59,7 +61,8 @@ def main() -> None:
     cases = {"state": lambda s: advance(s, m, n, omega),
              "one vector (run_steps)": lambda s: advance(s, m, n, omega, sim.tangent.copy())}
     for k in KS:
-        cases[f"k = {k} (advance_k)"] = lambda s, k=k: advance_k(s, m, n, omega, sets[k].copy())
+        cases[f"k = {k} (advance_k)"] = lambda s, k=k: advance_k(s, m, n, omega, sets[k].copy(),
+                                                                 args.qr_every)
     for fn in cases.values():  # compile and warm up
         fn(sim.state.copy())
     times = {name: [] for name in cases}
@@ -70,10 +73,12 @@ def main() -> None:
     med = {name: statistics.median(t) for name, t in times.items()}
     low = {name: min(t) for name, t in times.items()}
     base_med, base_min = med["state"], low["state"]
-    print(f"{n} steps x {args.repeats} interleaved repeats, {sim.state.n_mobile} mobile disks")
+    print(f"{n} steps x {args.repeats} interleaved repeats, {sim.state.n_mobile} mobile disks, "
+          f"QR every {args.qr_every} steps")
     print(f"{'case':28s} {'median us/step':>15s} {'min us/step':>12s} {'/state (med)':>13s} "
           f"{'per vector (med)':>17s} {'per vector (min)':>17s}")
-    out = {"steps": n, "repeats": args.repeats, "median_us": med, "min_us": low}
+    out = {"steps": n, "repeats": args.repeats, "qr_every": args.qr_every, "median_us": med,
+           "min_us": low}
     for name in cases:
         k = 1 if name.startswith("one") else (int(name.split()[2]) if name.startswith("k") else 0)
         per_med = (med[name] - base_med) / (k * base_med) if k else float("nan")
