@@ -111,7 +111,8 @@ def cmd_run(args) -> int:
         config = load_config(args.config)
     config = _with_lyapunov_options(config, args)
     bin_steps = None if args.bin is None else steps_per_bin(args.bin, config.model.dt)
-    check_storable(out, args.duration, config.model.dt, bin_steps)
+    check_storable(out, args.duration, config.model.dt, bin_steps,
+                   vectors=config.lyapunov.vectors)
     sim = _settled_simulation(args)
     sim.config = _with_lyapunov_options(sim.config, args)
     sim.init_perturbation()

@@ -50,16 +50,23 @@ def record_samples(n_steps: int, bin_steps: int | None) -> int:
     return n_steps if bin_steps is None else n_steps // bin_steps
 
 
+def sample_bytes(vectors: int = 1) -> int:
+    """Uncompressed bytes of one stored sample of a run with `vectors` tangent vectors."""
+    return RECORD_BYTES_PER_SAMPLE + (16 * vectors if vectors > 1 else 0)
+
+
 def check_storable(out: Path, duration_s: float, dt_s: float, bin_steps: int | None,
-                   extra_bytes: int = 0) -> int:
+                   extra_bytes: int = 0, vectors: int = 1) -> int:
     """Number of steps of a run of duration_s at dt_s [s]; GranchaosError (one line) if its
-    record cannot be stored in out's directory (disk space) or the request is absurd."""
+    record (with `vectors` tangent vectors) cannot be stored in out's directory (disk space) or
+    the request is absurd."""
     steps = duration_s / dt_s
     if not math.isfinite(steps) or steps > MAX_STEPS:
         raise GranchaosError(f"--duration {duration_s:g} s is {steps:.3g} time steps of {dt_s:g} s: "
                              f"more than granchaos can count ({MAX_STEPS:.3g})")
     n = int(round(steps))
-    need = record_samples(n, bin_steps) * RECORD_BYTES_PER_SAMPLE + extra_bytes
+    per = sample_bytes(vectors)
+    need = record_samples(n, bin_steps) * per + extra_bytes
     directory = Path(out).resolve().parent
     free = shutil.disk_usage(directory if directory.exists() else Path.cwd()).free
     if need > free:
@@ -67,7 +74,7 @@ def check_storable(out: Path, duration_s: float, dt_s: float, bin_steps: int | N
         if bin_steps is None:
             bin_1s = max(1, int(round(1.0 / dt_s)))
             hint = (f"; --bin 1 stores one bin average per second instead "
-                    f"(~{_human(record_samples(n, bin_1s) * RECORD_BYTES_PER_SAMPLE)})")
+                    f"(~{_human(record_samples(n, bin_1s) * per)})")
         raise GranchaosError(f"the record of --duration {duration_s:g} s ({n:.4g} steps) needs up to "
                              f"{_human(need)}, but {directory} has {_human(free)} free{hint}")
     return n
