@@ -589,8 +589,9 @@ def test_merge_accepts_a_file_written_before_a_config_field_existed(chunks, tmp_
     _assert_same_statistics(whole, tmp_path / "m.h5")
 
 
-TINY_ANALYSIS = dict(window_s=0.03, narrow_window_s=0.01, onset_fit=(0.02, 0.08),
-                     decay_fit=(0.02, 0.08), onset_V_fit=(0.02, 0.08), n_boot=10, fit_bin_s=None)
+LOCALISATION_ANALYSIS = dict(window_s=0.03, narrow_window_s=0.01, onset_fit=(0.02, 0.08),
+                             decay_fit=(0.02, 0.08), onset_V_fit=(0.02, 0.08), n_boot=10,
+                             fit_bin_s=None)
 
 
 def test_analyze_draws_the_localisation_figure_when_present(chunks, tmp_path):
@@ -603,10 +604,10 @@ def test_analyze_draws_the_localisation_figure_when_present(chunks, tmp_path):
     assert set(rec.extra) == {"PR", "lambda_all", "lambda_si"}
     pr = rec.extra["PR"]["mean"]
     assert np.all((pr > 0) & (pr <= 1)) and np.array_equal(rec.extra["PR"]["count"], rec.count)
-    new = analyze_ensemble(whole, tmp_path / "new", **TINY_ANALYSIS)
+    new = analyze_ensemble(whole, tmp_path / "new", **LOCALISATION_ANALYSIS)
     assert new["figures"]["fig3_lyapunov"] and (tmp_path / "new" / "fig3_lyapunov.png").exists()
     assert (tmp_path / "new" / "fig4_lyapunov.png").exists()
     legacy = _strip_to_legacy(a, tmp_path / "legacy.h5")
     assert read_ensemble(legacy).records["onset"].extra == {}
-    old = analyze_ensemble(legacy, tmp_path / "old", **TINY_ANALYSIS)
+    old = analyze_ensemble(legacy, tmp_path / "old", **LOCALISATION_ANALYSIS)
     assert "fig3_lyapunov" not in old["figures"]
