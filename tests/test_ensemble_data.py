@@ -611,3 +611,25 @@ def test_analyze_draws_the_localisation_figure_when_present(chunks, tmp_path):
     assert read_ensemble(legacy).records["onset"].extra == {}
     old = analyze_ensemble(legacy, tmp_path / "old", **LOCALISATION_ANALYSIS)
     assert "fig3_lyapunov" not in old["figures"]
+
+
+def test_resume_of_a_legacy_chunk_adds_the_new_observables(chunks, toml, tmp_path, capsys):
+    """--resume of a file written before PR existed (runs 0-1) with runs 2-3: the file gains
+    PR, lambda_all, lambda_si counting runs 2-3 only, and its V statistics equal the whole
+    ensemble's."""
+    d, whole, a, b = chunks
+    legacy = _strip_to_legacy(a, tmp_path / "legacy.h5")
+    argv = ["ensemble", "pair", "--seed", str(SEED), "--bin", str(BIN), "--runs", "4",
+            "--config", str(toml), "--out", str(legacy), "--scheduler", "serial", "--quiet",
+            "--resume"]
+    assert cli_main(argv) == 0
+    capsys.readouterr()
+    with h5py.File(legacy, "r") as m, h5py.File(b, "r") as fb, h5py.File(whole, "r") as w:
+        assert list(m.attrs["runs_done"]) == [0, 1, 2, 3]
+        for name in ("onset", "decay"):
+            assert set(LYAPUNOV_EXTRAS) <= set(json.loads(m[name].attrs["observables"]))
+            for q in LYAPUNOV_EXTRAS:
+                assert np.array_equal(m[name][f"{q}_count"][()], fb[name][f"{q}_count"][()])
+                np.testing.assert_allclose(m[name][f"{q}_mean"][()], fb[name][f"{q}_mean"][()],
+                                           rtol=1e-12)
+            np.testing.assert_allclose(m[name]["V_mean"][()], w[name]["V_mean"][()], rtol=1e-12)
