@@ -360,10 +360,11 @@ def test_lambda1_agrees_with_two_trajectory_estimate(flowing):
     lam_two = float(two.mean()) * rate
     blocks = (two.reshape(20, -1).mean(axis=1)) * rate
     err = float(blocks.std(ddof=1) / math.sqrt(blocks.size))
+    print(f"lambda_1 = {lam_tangent:.5f} 1/s, two-trajectory {lam_two:.5f} 1/s, error {err:.3f}")
     assert abs(lam_tangent - lam_two) <= err, (lam_tangent, lam_two, err)
     # The same vector on the same trajectory: closer still.  Not to rounding: the map is only
     # piecewise smooth (contacts open and close, the Coulomb branch switches), and a finite
     # eps = 1e-9 displacement crosses those switches where the linearisation does not; measured
-    # ~1e-3 relative (1 s: 4.891 vs 4.885 1/s) -- 1 % leaves room for the machine's rounding paths.
+    # 1.7e-3 relative (2 s: 6.155 vs 6.144 1/s, error 1.55 1/s) -- 1 % leaves room for rounding.
     assert abs(lam_tangent - lam_two) <= 1e-2 * abs(lam_tangent), (lam_tangent, lam_two, err)
     assert lam_tangent > 0 and err > 0  # a chaotic flow; err ~ 1.4 1/s over 2 s (local rates swing)
