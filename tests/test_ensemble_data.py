@@ -192,6 +192,54 @@ def test_merged_chunks_equal_the_single_ensemble(chunks, capsys):
     assert read_ensemble(d / "ab.h5").records["onset"].n_runs == 4
 
 
+LYAPUNOV_EXTRAS = ("PR", "lambda_all", "lambda_si")
+
+
+def _strip_to_legacy(src, dst):
+    """A copy of a binned ensemble file as written before PR, lambda_all and lambda_si existed
+    (the shipped reference chunks): their datasets removed, the observables attribute of then."""
+    import shutil
+
+    shutil.copy(src, dst)
+    with h5py.File(dst, "r+") as f:
+        for name in ("onset", "decay"):
+            g = f[name]
+            for q in LYAPUNOV_EXTRAS:
+                for suffix in ("mean", "var", "m2", "count"):
+                    del g[f"{q}_{suffix}"]
+            g.attrs["observables"] = json.dumps(["lambda", "V", "rattlers", "max_overlap", "contacts"])
+    return dst
+
+
+def test_merge_with_a_legacy_chunk_keeps_the_union(chunks, tmp_path, capsys):
+    """A chunk without PR/lambda_all/lambda_si (as shipped) merges with fresh runs that have
+    them: the legacy observables are those of the whole ensemble, the new ones count only the
+    fresh runs (count 0 from the legacy chunk) and equal the fresh chunk's statistics; the merged
+    file reads for the analysis and merges in either order."""
+    d, whole, a, b = chunks
+    legacy = _strip_to_legacy(a, tmp_path / "legacy.h5")
+    assert read_ensemble(legacy).records["onset"].n_runs == 2
+    for order, out in (((legacy, b), tmp_path / "lb.h5"), ((b, legacy), tmp_path / "bl.h5")):
+        assert cli_main(["ensemble", "merge", *map(str, order), "--out", str(out)]) == 0
+    capsys.readouterr()
+    with h5py.File(tmp_path / "lb.h5", "r") as m, h5py.File(whole, "r") as w, \
+            h5py.File(b, "r") as fb, h5py.File(tmp_path / "bl.h5", "r") as m2:
+        for name in ("onset", "decay"):
+            gm, gw, gb = m[name], w[name], fb[name]
+            assert set(LYAPUNOV_EXTRAS) <= set(json.loads(gm.attrs["observables"]))
+            assert np.array_equal(gm["count"][()], gw["count"][()])
+            for q in ("V", "lambda", "rattlers"):
+                s = np.nan_to_num(np.abs(gw[f"{q}_mean"][()])) + np.sqrt(np.nan_to_num(gw[f"{q}_var"][()]))
+                assert np.all(np.abs(gm[f"{q}_mean"][()] - gw[f"{q}_mean"][()]) <= 1e-12 * s)
+            for q in LYAPUNOV_EXTRAS:
+                assert np.array_equal(gm[f"{q}_count"][()], gb[f"{q}_count"][()])
+                assert gb[f"{q}_count"][()].max() == 2  # the two fresh runs, none from legacy
+                assert np.array_equal(gm[f"{q}_mean"][()], gb[f"{q}_mean"][()], equal_nan=True)
+                assert np.array_equal(gm[f"{q}_m2"][()], m2[name][f"{q}_m2"][()], equal_nan=True)
+            assert np.all((gb["PR_mean"][()] > 0) & (gb["PR_mean"][()] <= 1))
+    assert read_ensemble(tmp_path / "lb.h5").records["onset"].n_runs == 4
+
+
 @pytest.fixture(scope="module")
 def misfits(chunks, toml, tmp_path_factory):
     """Files that must not merge with chunk a (runs 0-1): one per refusal of the issue."""
@@ -539,3 +587,49 @@ def test_merge_accepts_a_file_written_before_a_config_field_existed(chunks, tmp_
     assert cli_main(["ensemble", "merge", str(a), str(old), "--out", str(tmp_path / "m.h5")]) == 0
     capsys.readouterr()
     _assert_same_statistics(whole, tmp_path / "m.h5")
+
+
+LOCALISATION_ANALYSIS = dict(window_s=0.03, narrow_window_s=0.01, onset_fit=(0.02, 0.08),
+                             decay_fit=(0.02, 0.08), onset_V_fit=(0.02, 0.08), n_boot=10,
+                             fit_bin_s=None)
+
+
+def test_analyze_draws_the_localisation_figure_when_present(chunks, tmp_path):
+    """A binned file with PR, lambda_all, lambda_si gets fig3/fig4_lyapunov (PR(t) and the
+    growth-rate variants); a legacy chunk without them is analysed as before, without them."""
+    from granchaos.report import analyze_ensemble
+
+    d, whole, a, b = chunks
+    rec = read_ensemble(whole).records["onset"]
+    assert set(rec.extra) == {"PR", "lambda_all", "lambda_si"}
+    pr = rec.extra["PR"]["mean"]
+    assert np.all((pr > 0) & (pr <= 1)) and np.array_equal(rec.extra["PR"]["count"], rec.count)
+    new = analyze_ensemble(whole, tmp_path / "new", **LOCALISATION_ANALYSIS)
+    assert new["figures"]["fig3_lyapunov"] and (tmp_path / "new" / "fig3_lyapunov.png").exists()
+    assert (tmp_path / "new" / "fig4_lyapunov.png").exists()
+    legacy = _strip_to_legacy(a, tmp_path / "legacy.h5")
+    assert read_ensemble(legacy).records["onset"].extra == {}
+    old = analyze_ensemble(legacy, tmp_path / "old", **LOCALISATION_ANALYSIS)
+    assert "fig3_lyapunov" not in old["figures"]
+
+
+def test_resume_of_a_legacy_chunk_adds_the_new_observables(chunks, toml, tmp_path, capsys):
+    """--resume of a file written before PR existed (runs 0-1) with runs 2-3: the file gains
+    PR, lambda_all, lambda_si counting runs 2-3 only, and its V statistics equal the whole
+    ensemble's."""
+    d, whole, a, b = chunks
+    legacy = _strip_to_legacy(a, tmp_path / "legacy.h5")
+    argv = ["ensemble", "pair", "--seed", str(SEED), "--bin", str(BIN), "--runs", "4",
+            "--config", str(toml), "--out", str(legacy), "--scheduler", "serial", "--quiet",
+            "--resume"]
+    assert cli_main(argv) == 0
+    capsys.readouterr()
+    with h5py.File(legacy, "r") as m, h5py.File(b, "r") as fb, h5py.File(whole, "r") as w:
+        assert list(m.attrs["runs_done"]) == [0, 1, 2, 3]
+        for name in ("onset", "decay"):
+            assert set(LYAPUNOV_EXTRAS) <= set(json.loads(m[name].attrs["observables"]))
+            for q in LYAPUNOV_EXTRAS:
+                assert np.array_equal(m[name][f"{q}_count"][()], fb[name][f"{q}_count"][()])
+                np.testing.assert_allclose(m[name][f"{q}_mean"][()], fb[name][f"{q}_mean"][()],
+                                           rtol=1e-12)
+            np.testing.assert_allclose(m[name]["V_mean"][()], w[name]["V_mean"][()], rtol=1e-12)

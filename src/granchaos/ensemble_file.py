@@ -34,6 +34,7 @@ import numpy as np
 
 from .analysis import AnalysisError
 from .errors import GranchaosError
+from .observables import BY_NAME, Observable  # noqa: F401 (Observable re-exported)
 from .stats import RunningStats, block_means
 
 FORMAT = "granchaos-ensemble/1"
@@ -43,24 +44,14 @@ RECORDS_OF_KIND = {"onset": ("onset",), "decay": ("decay",), "pair": ("onset", "
 """The records (HDF5 groups) each protocol kind produces."""
 
 
-@dataclass(frozen=True)
-class Observable:
-    """A per-step observable of a run: the :class:`granchaos.simulation.Recording` attribute it
-    comes from, the unit of its values and of its variance (SI)."""
-
-    attr: str
-    unit: str
-    var_unit: str
-
-
 OBSERVABLES: dict[str, Observable] = {
-    "lambda": Observable("lam", "1/s", "1/s^2"),
-    "V": Observable("V", "m/s", "m^2/s^2"),
-    "rattlers": Observable("rattlers", "1", "1"),
-    "max_overlap": Observable("max_overlap", "1", "1"),
-    "contacts": Observable("contacts", "1", "1"),
-}
-"""Every per-step observable an ensemble can keep, by dataset name (``<name>_mean`` ...)."""
+    q: BY_NAME[q] for q in ("lambda", "V", "rattlers", "max_overlap", "contacts", "PR",
+                            "lambda_all", "lambda_si")}
+"""Every per-step observable an ensemble can keep, by dataset name (``<name>_mean`` ...), from
+the declared list of :mod:`granchaos.observables`.  Files written before PR, lambda_all and
+lambda_si existed (the shipped reference chunks) hold the first five; they still read, resume,
+merge and verify: a merge keeps the union of the observables, an observable a file lacks
+contributing count 0 (its ``<q>_count`` counts only the runs that had it)."""
 
 STEP_OBSERVABLES = ("lambda", "V", "rattlers")
 """Observables of a per-step file (each costs 3 x 8 bytes per step: ~24 MB per pair record)."""
@@ -68,9 +59,9 @@ STEP_OBSERVABLES = ("lambda", "V", "rattlers")
 BIN_OBSERVABLES = tuple(OBSERVABLES)
 """Observables of a binned file (all of them: a few kB per record each)."""
 
-MISSING_ALLOWED = ("lambda",)
+MISSING_ALLOWED = ("lambda", "PR", "lambda_all", "lambda_si")
 """Observables whose samples may be non-finite (missing data, with a count of their own:
-``lambda_count``); every other observable counts the runs merged (``count``)."""
+``lambda_count``, ``PR_count``, ...); every other observable counts the runs merged (``count``)."""
 
 BLOCK_QUANTITIES = ("lambda", "V")
 """Quantities whose per-run block averages are stored (``blocks/lambda``, ``blocks/V``)."""
@@ -204,8 +195,9 @@ class RecordPart:
             return f"{other.t.size} samples / {other.block_t.size} blocks vs {self.t.size} / {self.block_t.size}"
         if other.bin_steps != self.bin_steps:
             return f"steps per bin {other.bin_steps} vs {self.bin_steps}"
-        if set(other.stats) != set(self.stats):
-            return f"observables {sorted(other.stats)} vs {sorted(self.stats)}"
+        for q in set(other.stats) ^ set(self.stats):
+            if q not in MISSING_ALLOWED:
+                return f"observables {sorted(other.stats)} vs {sorted(self.stats)}"
         return None
 
     def merge(self, other: "RecordPart") -> None:
@@ -213,8 +205,14 @@ class RecordPart:
         if why is not None:
             raise GranchaosError(f"records differ ({why}): runs of one ensemble must share one "
                                  "config and one --bin")
+        # The union of the observables: one a part lacks contributes count 0 (exact in Chan's
+        # merge), e.g. PR of a shipped chunk written before PR existed.
+        for q in other.stats:
+            if q not in self.stats:
+                self.stats[q] = RunningStats.empty(self.t.size)
         for q, s in self.stats.items():
-            s.merge(other.stats[q])
+            if q in other.stats:
+                s.merge(other.stats[q])
         self.block_run_index += other.block_run_index
         for q in BLOCK_QUANTITIES:
             self.blocks[q] += other.blocks[q]
@@ -330,6 +328,7 @@ def _write_record(g: h5py.Group, part: RecordPart) -> None:
         g.create_dataset(f"{q}_m2", shape=part.t.shape, dtype="f8").attrs["units"] = ob.var_unit
     g.create_dataset("lambda_count", shape=part.t.shape, dtype="i8").attrs["units"] = "1"
     g.create_dataset("count", shape=part.t.shape, dtype="i8").attrs["units"] = "1"
+    _ensure_statistics(g, part)
     b = g.create_group("blocks")
     b.attrs["steps_per_block"] = int(part.block_steps)
     b.create_dataset("t", data=part.block_t).attrs["units"] = "s"
@@ -342,25 +341,46 @@ def _write_record(g: h5py.Group, part: RecordPart) -> None:
                          compression_opts=4, shuffle=True).attrs["units"] = OBSERVABLES[q].unit
 
 
-def _counts_of(part: RecordPart) -> tuple[np.ndarray, np.ndarray]:
-    """(lambda_count, count) of a part; GranchaosError if an observable that cannot be missing
-    has a count of its own (a non-finite V would be a blow-up, reported before this)."""
+def _ensure_statistics(g: h5py.Group, part: RecordPart) -> None:
+    """Create the statistics datasets of the part's observables that the group lacks (all of
+    them for a new group; PR, lambda_all, lambda_si when fresh runs are merged into a file
+    written before they existed) and record the observables held."""
+    for q in part.stats:
+        ob = OBSERVABLES[q]
+        for suffix, unit in (("mean", ob.unit), ("var", ob.var_unit), ("m2", ob.var_unit)):
+            if f"{q}_{suffix}" not in g:
+                g.create_dataset(f"{q}_{suffix}", shape=part.t.shape, dtype="f8").attrs["units"] = unit
+        if count_name(q) not in g:
+            g.create_dataset(count_name(q), shape=part.t.shape, dtype="i8").attrs["units"] = "1"
+    held = json.dumps([q for q in OBSERVABLES if f"{q}_m2" in g])
+    # Rewritten only when it changes (every new variable-length string attribute written into an
+    # existing file leaks a 4 KiB heap collection; checkpoints rewrite records thousands of times).
+    if as_str(g.attrs.get("observables")) != held:
+        g.attrs["observables"] = held
+
+
+def _counts_of(part: RecordPart) -> dict[str, np.ndarray]:
+    """The count datasets of a part ({"count": ..., "lambda_count": ..., "PR_count": ...});
+    GranchaosError if an observable that cannot be missing has a count of its own (a non-finite
+    V would be a blow-up, reported before this)."""
     count = part.stats["V"].count
     for q, s in part.stats.items():
         if q not in MISSING_ALLOWED and not np.array_equal(s.count, count):
             raise GranchaosError(f"observable {q} has non-finite samples; cannot store it")
-    return part.stats["lambda"].count, count
+    out = {"count": count}
+    out.update({count_name(q): s.count for q, s in part.stats.items() if q in MISSING_ALLOWED})
+    return out
 
 
 def _update_record(g: h5py.Group, part: RecordPart) -> None:
     """Overwrite the statistics (same shapes) and append the blocks not yet written."""
-    lambda_count, count = _counts_of(part)
+    _ensure_statistics(g, part)
     for q, s in part.stats.items():
         g[f"{q}_mean"][...] = s.mean_or_nan()
         g[f"{q}_var"][...] = s.variance(ddof=0)
         g[f"{q}_m2"][...] = s.m2
-    g["lambda_count"][...] = lambda_count
-    g["count"][...] = count
+    for name, count in _counts_of(part).items():
+        g[name][...] = count
     if part.block_run_index:
         b = g["blocks"]
         n0, n1 = b["run_index"].shape[0], len(part.block_run_index)
@@ -382,6 +402,11 @@ def write_snapshots(f: h5py.File, index: int, snaps: dict[str, dict]) -> None:
         s = g.create_group(name)
         for key, unit in units.items():
             s.create_dataset(key, data=snap[key]).attrs["units"] = unit
+        if "weights" in snap:  # w_i of the first tangent vector (runs with a perturbation)
+            s.create_dataset("weights", data=snap["weights"]).attrs["units"] = "1"
+        for key in ("spearman_speed", "spearman_contacts"):
+            if key in snap:
+                s.attrs[key] = float(snap[key])
         s.attrs["time"] = float(snap["record_time"])
         s.attrs["time_units"] = "s"
         s.attrs["simulation_time"] = float(snap["time"])
@@ -532,6 +557,10 @@ class Record:
     sampling: str = "step"
     bin_width: float | None = None
     unavailable: tuple = ()
+    extra: dict = field(default_factory=dict)
+    """Observables beyond the paper's when the file holds them (binned files since issue 11):
+    name -> {"mean", "var", "count"} arrays (K,) in the units of granchaos.observables (PR [1],
+    lambda_all and lambda_si [1/s])."""
 
     @property
     def n_runs(self) -> int:
@@ -724,7 +753,24 @@ class _Reader:
             block_V=np.asarray(b["V"], dtype=float), block_run_index=run_index.astype(np.int64),
             sampling=as_str(group.attrs.get("sampling")) or "step",
             bin_width=(float(group.attrs["bin_width"]) if "bin_width" in group.attrs else None),
-            unavailable=tuple(json.loads(as_str(group.attrs.get(UNAVAILABLE_ATTR)) or "[]")))
+            unavailable=tuple(json.loads(as_str(group.attrs.get(UNAVAILABLE_ATTR)) or "[]")),
+            extra=self.extra_observables(group, t.shape))
+
+    def extra_observables(self, group, shape) -> dict:
+        """{name: {"mean", "var", "count"}} of PR, lambda_all, lambda_si where present."""
+        out = {}
+        for q in ("PR", "lambda_all", "lambda_si"):
+            if f"{q}_mean" not in group:
+                continue
+            ob = OBSERVABLES[q]
+            d = {"mean": self.dataset(group, f"{q}_mean", ob.unit),
+                 "var": self.dataset(group, f"{q}_var", ob.var_unit),
+                 "count": self.dataset(group, count_name(q), "1")}
+            for key, value in d.items():
+                if value.shape != shape:
+                    self.fail(f"/{group.name}/{q}_{key} has shape {value.shape}, expected {shape}")
+            out[q] = {k: np.asarray(v, float if k != "count" else np.int64) for k, v in d.items()}
+        return out
 
     def snapshot(self, group, name: str) -> Snapshot:
         d = {key: self.dataset(group, key, unit) for key, unit in SNAPSHOT_UNITS.items()}
@@ -970,6 +1016,8 @@ def read_stored(path) -> StoredEnsemble:
                     snaps[name].update(record_time=float(s.attrs["time"]),
                                        time=float(s.attrs.get("simulation_time", np.nan)),
                                        angle_deg=float(s.attrs.get("angle_deg", np.nan)))
+                    snaps[name].update({key: float(s.attrs[key]) for key in
+                                        ("spearman_speed", "spearman_contacts") if key in s.attrs})
     except (OSError, KeyError, ValueError) as exc:
         raise _fail(path, f"cannot read it ({type(exc).__name__}: {exc}); truncated or damaged?") from None
     return StoredEnsemble(path, attrs, records, unavailable, snap_index, snaps)

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import EllipseCollection
-from matplotlib.colors import Normalize
+from matplotlib.colors import LogNorm, Normalize
 from matplotlib.figure import Figure
 
 from . import analysis
@@ -67,6 +67,87 @@ def plot_snapshot(ax, positions, diameters, speeds, is_wall, title=None, speed_r
     if title:
         ax.set_title(title)
     return ax.figure
+
+
+WEIGHT_CMAP = "viridis"
+"""Colour scale of the per-disk Lyapunov weights w_i (log scale)."""
+
+COLOR_KEYS = ("speed", "lyapunov")
+"""What a snapshot panel can colour the mobile disks by: speed |v_i| [m/s], or the weight w_i
+[1] of the disk in the first Lyapunov vector (log scale)."""
+
+
+def plot_weights(ax, positions, diameters, weights, is_wall, title=None, weight_range=None):
+    """Disks coloured by their weight w_i (N,) [1] in the Lyapunov vector, log colour scale
+    (weight_range (vmin, vmax), default (max(min w, 1e-6 max w), max w)); walls grey."""
+    positions = np.asarray(positions, dtype=float)
+    diameters = np.asarray(diameters, dtype=float)
+    is_wall = np.asarray(is_wall, dtype=bool)
+    mobile = ~is_wall
+    w = np.asarray(weights, dtype=float)
+    if weight_range is None:
+        top = float(np.nanmax(w)) if w.size and np.nanmax(w) > 0 else 1.0
+        positive = w[w > 0]
+        low = max(float(positive.min()) if positive.size else top * 1e-6, top * 1e-6)
+        weight_range = (low, top if top > low else low * 10)
+    norm = LogNorm(vmin=weight_range[0], vmax=weight_range[1], clip=True)
+    _draw_disks(ax, positions, diameters, is_wall,
+                np.clip(w, weight_range[0], None), WEIGHT_CMAP, norm,
+                "Lyapunov weight $w_i$ [1]", mobile_count=np.count_nonzero(mobile))
+    if title:
+        ax.set_title(title)
+    return ax.figure
+
+
+def _draw_disks(ax, positions, diameters, is_wall, values, cmap, norm, label, mobile_count):
+    mobile = ~is_wall
+
+    def disks(mask, **style):
+        return EllipseCollection(diameters[mask], diameters[mask], np.zeros(np.count_nonzero(mask)),
+                                 units="xy", offsets=positions[mask], offset_transform=ax.transData,
+                                 edgecolors="k", linewidths=0.2, **style)
+
+    ax.add_collection(disks(is_wall, facecolors=WALL_COLOR))
+    moving = disks(mobile, cmap=cmap, norm=norm)
+    moving.set_array(np.asarray(values)[:mobile_count])
+    ax.add_collection(moving)
+    ax.figure.colorbar(moving, ax=ax, label=label, shrink=0.8)
+    r = 0.5 * diameters.max()
+    ax.set_xlim(positions[:, 0].min() - r, positions[:, 0].max() + r)
+    ax.set_ylim(positions[:, 1].min() - r, positions[:, 1].max() + r)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+
+
+def plot_snapshot_panels(snap: dict, colors=("speed",), title=None, speed_range=None,
+                         weight_range=None, width_in=5.5, height_in=5.0) -> Figure:
+    """One snapshot (dict of SI arrays, as granchaos.io.read_snapshots gives) drawn once per
+    entry of `colors` ("speed" or "lyapunov", see COLOR_KEYS), side by side, Fig. 2 style;
+    title (e.g. time and drum angle) above all panels.  "lyapunov" needs the snapshot's
+    "weights" (runs with a perturbation)."""
+    fig, axes = _new_figure(ncols=len(colors), width_in=width_in * len(colors), height_in=height_in)
+    is_wall = np.asarray(snap["is_wall"]).astype(bool)
+    for ax, key in zip(axes, colors):
+        if key == "speed":
+            plot_snapshot(ax, snap["positions"], snap["diameters"],
+                          analysis.disk_speeds(snap["velocities"]), is_wall,
+                          speed_range=speed_range)
+            ax.set_title("speed")
+        elif key == "lyapunov":
+            plot_weights(ax, snap["positions"], snap["diameters"], snap["weights"], is_wall,
+                         weight_range=weight_range)
+            ax.set_title("Lyapunov vector: weight $w_i$")
+        else:
+            raise ValueError(f"colour {key!r}: expected one of {COLOR_KEYS}")
+    if title:
+        fig.suptitle(title)
+    return fig
+
+
+def snapshot_title(snap: dict) -> str:
+    """'t = ... s, drum angle ... deg' of a snapshot (the stamp of movie frames)."""
+    return f"t = {snap['time']:.3f} s, drum angle {snap['angle_deg']:.3f} deg"
 
 
 def plot_fig2(snap_a: dict, snap_b: dict | None, titles=("(a) before onset", "(b) avalanche")) -> Figure:
@@ -132,6 +213,36 @@ def plot_lambda_and_speed(t, lam, lam_avg, lam_lowpass, fit, fit_window, t_V, V,
     legend.legend_handles[0].set_markersize(6)  # the lambda(t) dots, legible in the legend
     if title:
         ax.set_title(title)
+    return fig
+
+
+def plot_localisation(t, extra: dict, lam_mean=None, title=None, events=()) -> Figure:
+    """Companion of Figs. 3 and 4 (issue 11): the ensemble means of the participation ratio PR(t)
+    [1] (log scale) and of the growth-rate variants lambda_all and lambda_si [1/s] with the
+    paper's lambda (lam_mean), against t (n,) [s].  extra: {name: {"mean": (n,)}} as in
+    granchaos.ensemble_file.Record.extra; missing entries are skipped."""
+    fig = Figure(figsize=(7.5, 5.5), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax_pr, ax_l = fig.subplots(2, 1, sharex=True)
+    if "PR" in extra:
+        ax_pr.semilogy(t, extra["PR"]["mean"], "-", color="tab:green", linewidth=1.0)
+    ax_pr.set_ylabel("PR [1] (mean over runs)")
+    if lam_mean is not None:
+        ax_l.plot(t, lam_mean, "-", color="tab:blue", linewidth=0.8, label=r"$\lambda$ (paper)")
+    styles = {"lambda_all": ("tab:orange", r"$\lambda_{all}$ (no rattler exclusion) = $\lambda_1$"),
+              "lambda_si": ("tab:purple", r"$\lambda_{SI}$ (SI metric)")}
+    for q, (color, label) in styles.items():
+        if q in extra:
+            ax_l.plot(t, extra[q]["mean"], "-", color=color, linewidth=0.8, label=label)
+    ax_l.axhline(0.0, color="k", linewidth=0.6)
+    ax_l.set_ylabel(r"mean growth rate [1/s]")
+    ax_l.set_xlabel("t [s]")
+    ax_l.legend(loc="best", fontsize="small")
+    for t_event, label in events:
+        for ax in (ax_pr, ax_l):
+            ax.axvline(float(t_event), color="0.3", linestyle=":", linewidth=1.2)
+    if title:
+        ax_pr.set_title(title)
     return fig
 
 

@@ -26,9 +26,10 @@ from .errors import GranchaosError
 CHUNK_STEPS = 100_000
 """Steps advanced and written per chunk (~5 MB of per-step record)."""
 
-RECORD_BYTES_PER_SAMPLE = 48
-"""Uncompressed bytes of one stored sample: t, V, lambda, max_overlap (float64) and rattlers,
-contacts (int64; float64 bin averages when binned)."""
+RECORD_BYTES_PER_SAMPLE = 72
+"""Uncompressed bytes of one stored sample: t, V, lambda, max_overlap, PR, lambda_all,
+lambda_si (float64) and rattlers, contacts (int64; float64 bin averages when binned); a run
+with k > 1 tangent vectors adds 16 k (lambda_q and its running average)."""
 
 MAX_STEPS = 2 ** 53
 """More steps than this cannot even be counted exactly in float64 time; refused."""
@@ -49,16 +50,23 @@ def record_samples(n_steps: int, bin_steps: int | None) -> int:
     return n_steps if bin_steps is None else n_steps // bin_steps
 
 
+def sample_bytes(vectors: int = 1) -> int:
+    """Uncompressed bytes of one stored sample of a run with `vectors` tangent vectors."""
+    return RECORD_BYTES_PER_SAMPLE + (16 * vectors if vectors > 1 else 0)
+
+
 def check_storable(out: Path, duration_s: float, dt_s: float, bin_steps: int | None,
-                   extra_bytes: int = 0) -> int:
+                   extra_bytes: int = 0, vectors: int = 1) -> int:
     """Number of steps of a run of duration_s at dt_s [s]; GranchaosError (one line) if its
-    record cannot be stored in out's directory (disk space) or the request is absurd."""
+    record (with `vectors` tangent vectors) cannot be stored in out's directory (disk space) or
+    the request is absurd."""
     steps = duration_s / dt_s
     if not math.isfinite(steps) or steps > MAX_STEPS:
         raise GranchaosError(f"--duration {duration_s:g} s is {steps:.3g} time steps of {dt_s:g} s: "
                              f"more than granchaos can count ({MAX_STEPS:.3g})")
     n = int(round(steps))
-    need = record_samples(n, bin_steps) * RECORD_BYTES_PER_SAMPLE + extra_bytes
+    per = sample_bytes(vectors)
+    need = record_samples(n, bin_steps) * per + extra_bytes
     directory = Path(out).resolve().parent
     free = shutil.disk_usage(directory if directory.exists() else Path.cwd()).free
     if need > free:
@@ -66,7 +74,7 @@ def check_storable(out: Path, duration_s: float, dt_s: float, bin_steps: int | N
         if bin_steps is None:
             bin_1s = max(1, int(round(1.0 / dt_s)))
             hint = (f"; --bin 1 stores one bin average per second instead "
-                    f"(~{_human(record_samples(n, bin_1s) * RECORD_BYTES_PER_SAMPLE)})")
+                    f"(~{_human(record_samples(n, bin_1s) * per)})")
         raise GranchaosError(f"the record of --duration {duration_s:g} s ({n:.4g} steps) needs up to "
                              f"{_human(need)}, but {directory} has {_human(free)} free{hint}")
     return n
@@ -111,8 +119,8 @@ def stream_run(sim, out, duration_s: float, *, seed, bin_steps: int | None = Non
 
     from .config import small_pair_contact_time
     from .ensemble_file import bin_times
-    from .io import RUN_FORMAT, _RECORD_NAMES, atomic_path, provenance, write_snapshot, write_state
-    from .simulation import Recording
+    from .io import RUN_FORMAT, atomic_path, provenance, write_snapshot, write_state
+    from .observables import observables_for
     from .stats import block_means
 
     out = Path(out)
@@ -120,12 +128,11 @@ def stream_run(sim, out, duration_s: float, *, seed, bin_steps: int | None = Non
     n = sim.steps_for(duration_s)
     every = None if not snapshot_every_s else max(1, sim.steps_for(snapshot_every_s))
     tmp = atomic_path(out)
-    names = {attr: name for attr, name in _RECORD_NAMES.items()}
-    units = {name: Recording.UNITS[attr] for attr, name in names.items()}
+    declared = observables_for(config.lyapunov.vectors)
     binned = bin_steps is not None
-    dtypes = {name: ("f8" if binned or attr not in ("rattlers", "contacts") else "i8")
-              for attr, name in names.items()}
-    pending = {attr: np.empty(0) for attr in names if attr != "t"}
+    units = {"t": "s", **{ob.name: ob.unit for ob in declared}}
+    dtypes = {"t": "f8", **{ob.name: "f8" if binned else ob.dtype for ob in declared}}
+    pending = {ob.name: np.empty(0) for ob in declared}
     done, lam_sum, lam_n, v_end, n_snap = 0, 0.0, 0, float("nan"), 0
     dt_reduced = sim.model.dt
     try:
@@ -161,20 +168,21 @@ def stream_run(sim, out, duration_s: float, *, seed, bin_steps: int | None = Non
                     lam_sum += float(part.lam[finite].sum())
                     lam_n += int(finite.sum())
                     v_end = float(part.V[-1])
+                    series = {ob.name: ob.values(part) for ob in declared}
                     if binned:
-                        for attr in pending:
-                            pending[attr] = np.concatenate([pending[attr],
-                                                            np.asarray(getattr(part, attr), float)])
+                        for q in pending:
+                            pending[q] = np.concatenate([pending[q],
+                                                         np.asarray(series[q], float)])
                         whole = (pending["V"].size // bin_steps) * bin_steps
                         if whole:
                             first_bin = rec.size
-                            data = {names[a]: block_means(pending[a][:whole], bin_steps) for a in pending}
+                            data = {q: block_means(pending[q][:whole], bin_steps) for q in pending}
                             data["t"] = bin_times(float(config.model.dt), float(config.model.dt),
                                                   bin_steps, first_bin + whole // bin_steps)[first_bin:]
                             rec.append(data)
                             pending = {a: x[whole:] for a, x in pending.items()}
                     else:
-                        data = {names[a]: getattr(part, a) for a in pending}
+                        data = dict(series)
                         data["t"] = t
                         rec.append(data)
                     done += k
