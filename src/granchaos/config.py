@@ -60,6 +60,13 @@ class SettleParams:
     fill_fraction_max: float = 0.45  # 1, largest area fraction the random fill accepts
 
 
+PROTOCOL_STARTS = ("settled", "drop_rotating")
+"""Values of ``protocol.start``: how a run begins (see :mod:`granchaos.protocols`)."""
+
+PERTURB_AT = ("rotation_start", "record_start")
+"""Values of ``protocol.perturb_at``: when the perturbation vector is drawn."""
+
+
 @dataclass(frozen=True)
 class ProtocolParams:
     """Durations of the onset and decay protocols (Section II.2), all in seconds or degrees."""
@@ -71,6 +78,10 @@ class ProtocolParams:
     decay_spinup: float = -1.0  # s, rotation before a decay-only record; <0 = as in a pair run
     block: float = 0.1  # s, width of the per-run block averages stored for bootstraps
     perturbation_fraction: float = 0.1  # 1, probability that a tangent component is non-zero
+    start: str = "settled"  # "settled": fill, settle at rest, then rotate; "drop_rotating": the
+    #   fill falls into the already turning drum (no settling; docs/model.md, "Unstated choices")
+    perturb_at: str = "rotation_start"  # when delta-u is drawn: "rotation_start" (the default;
+    #   the drop for start = "drop_rotating") or "record_start" (t = 0 of the first record)
 
 
 @dataclass(frozen=True)
@@ -126,7 +137,7 @@ FIELD_UNITS = {
     "settle": {"speed": "m/s", "hold": "s", "max_time": "s", "fill_fraction_max": "1"},
     "protocol": {"equilibration_angle": "deg", "onset_duration": "s", "decay_rotating": "s",
                  "decay_total": "s", "decay_spinup": "s", "block": "s",
-                 "perturbation_fraction": "1"},
+                 "perturbation_fraction": "1", "start": "", "perturb_at": ""},
 }
 
 
@@ -279,5 +290,11 @@ def validate(cfg: Config) -> None:
                           f"protocol.decay_rotating = {p.decay_rotating} s")
     if not (p.block >= m.dt):
         raise ConfigError(f"protocol.block = {p.block} s must be at least model.dt = {m.dt} s")
+    if p.start not in PROTOCOL_STARTS:
+        raise ConfigError(f"protocol.start = {p.start!r} must be one of "
+                          f"{', '.join(repr(x) for x in PROTOCOL_STARTS)}")
+    if p.perturb_at not in PERTURB_AT:
+        raise ConfigError(f"protocol.perturb_at = {p.perturb_at!r} must be one of "
+                          f"{', '.join(repr(x) for x in PERTURB_AT)}")
     if not (0 < p.perturbation_fraction <= 1):
         raise ConfigError(f"protocol.perturbation_fraction = {p.perturbation_fraction} must lie in (0, 1]")

@@ -200,7 +200,7 @@ class Simulation:
 
     def run(self, duration: float | None = None, *, steps: int | None = None,
             rotating: bool = True, progress: bool = False, snapshot_every: float | None = None,
-            desc: str = "run", writers=()) -> Recording:
+            desc: str = "run", writers=(), overlap_limit: float | None = None) -> Recording:
         """Advance by `duration` seconds (or `steps`), the drum turning or at rest.
 
         Starting or stopping the rotation relative to the previous call is abrupt, at this step.
@@ -208,8 +208,9 @@ class Simulation:
         stores snapshots along the way (and at the end).  writers: objects with ``period_steps``
         (int) and ``write(sim)`` (e.g. :class:`granchaos.trajectory.H5MDWriter`), called at the
         chunk boundaries every period_steps steps of this run and at its end; they only read the
-        state, so a run with writers is bitwise the run without.  Returns the per-step
-        Recording (SI).
+        state, so a run with writers is bitwise the run without.  overlap_limit [1]: the
+        blow-up threshold of this call (default ``model.overlap_limit``; a freshly dropped fill
+        needs ``model.settle_overlap_limit``).  Returns the per-step Recording (SI).
         """
         if (duration is None) == (steps is None):
             raise ValueError("give exactly one of duration (s) or steps")
@@ -217,6 +218,7 @@ class Simulation:
         if n < 0:
             raise ValueError(f"steps = {n} must be >= 0")
         omega = self.model.omega if rotating else 0.0
+        limit = self.config.model.overlap_limit if overlap_limit is None else overlap_limit
         every = None if snapshot_every is None else max(1, self.steps_for(snapshot_every))
         rec = Recording.empty(n)
         u = self.model.units
@@ -228,7 +230,7 @@ class Simulation:
                     if period is not None:
                         k = min(k, period - (done % period))
                 part = advance(self.state, self.model, k, omega, self.tangent,
-                               overlap_limit=self.config.model.overlap_limit)
+                               overlap_limit=limit)
                 sl = slice(done, done + k)
                 rec.V[sl] = u.to_si(part.speed, "velocity")
                 rec.lam[sl] = u.to_si(part.lam, "rate")

@@ -1,0 +1,109 @@
+"""The protocol options of the reproduction study (issue 14): protocol.perturb_at and
+protocol.start.  Tiny drums (conftest.SMALL_ENSEMBLE, 0.1 s records); each run takes ~0.2 s.
+
+* The defaults are today's protocol bit for bit: a stored fixture of pair runs made with the
+  code of commit d0301d6 (before the options existed), compared by sha256 of every series.
+* perturb_at = "record_start" leaves the trajectory bitwise unchanged and only moves the draw of
+  the tangent vector to t = 0.
+* start = "drop_rotating" skips settling and starts t = 0 after the equilibration angle of
+  rotation counted from the drop.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import SMALL_ENSEMBLE, write_toml
+from granchaos import Config
+from granchaos.cli import main
+from granchaos.protocols import equilibration_time, run_protocol
+from granchaos.simulation import Simulation
+
+FIXTURE = Path(__file__).parent / "data" / "protocol_default_d0301d6.json"
+
+
+def _config(**protocol) -> Config:
+    return Config.from_dict({**SMALL_ENSEMBLE, "protocol": {**SMALL_ENSEMBLE["protocol"], **protocol}})
+
+
+def _sha(a) -> str:
+    return hashlib.sha256(np.ascontiguousarray(a, dtype=np.float64).tobytes()).hexdigest()
+
+
+@pytest.mark.parametrize("explicit", [False, True])
+def test_default_protocol_is_bitwise_that_of_d0301d6(explicit):
+    stored = json.loads(FIXTURE.read_text())
+    cfg = _config(start="settled", perturb_at="rotation_start") if explicit else _config()
+    for seed in (3, 4):
+        res = run_protocol("pair", cfg, seed)
+        assert repr(res.settle_time) == stored[f"{seed}/settle_time"]
+        for name, rec in res.records.items():
+            for q in ("V", "lam", "rattlers"):
+                key = f"{seed}/{name}/{q}"
+                assert _sha(getattr(rec, q)) == stored[key]["sha256"], key
+
+
+def test_record_start_moves_only_the_tangent_draw():
+    base = run_protocol("pair", _config(), 5)
+    late = run_protocol("pair", _config(perturb_at="record_start"), 5)
+    assert late.settle_time == base.settle_time
+    for name in ("onset", "decay"):
+        a, b = base.records[name], late.records[name]
+        for q in ("V", "rattlers", "contacts", "max_overlap"):
+            assert np.array_equal(getattr(a, q), getattr(b, q)), (name, q)  # same trajectory
+    # lambda differs: the perturbation was drawn 1 degree of rotation later
+    assert not np.array_equal(base.records["onset"].lam, late.records["onset"].lam, equal_nan=True)
+    # ... and it is exactly the draw of rotation_start applied to the state at t = 0
+    cfg = _config(perturb_at="record_start")
+    sim = Simulation.from_seed(cfg, 5)
+    sim.settle()
+    sim.run(equilibration_time(cfg), rotating=True)
+    sim.init_perturbation()
+    rec = sim.run(cfg.protocol.onset_duration, rotating=True)
+    assert np.array_equal(rec.lam, late.records["onset"].lam, equal_nan=True)
+
+
+def test_drop_rotating_starts_t0_after_the_angle_from_the_drop():
+    cfg = _config(start="drop_rotating")
+    res = run_protocol("pair", cfg, 6)
+    assert res.settle_time == 0.0
+    assert res.snapshots["settled"]["time"] == 0.0  # the drop: rotation starts at once
+    # reproduce by hand: fill, perturb, rotate 1 degree (fill's overlap limit), record
+    sim = Simulation.from_seed(cfg, 6)
+    sim.init_perturbation()
+    lead = sim.run(equilibration_time(cfg), rotating=True,
+                   overlap_limit=cfg.model.settle_overlap_limit)
+    assert abs(sim.angle_deg + cfg.protocol.equilibration_angle) < 1e-9  # clockwise, 1 degree
+    rec = sim.run(cfg.protocol.onset_duration, rotating=True)
+    assert np.array_equal(rec.V, res.records["onset"].V)
+    assert np.array_equal(rec.lam, res.records["onset"].lam, equal_nan=True)
+    # the fill is still falling at t = 0: far faster than any settled pile
+    settled = run_protocol("onset", _config(), 6)
+    assert lead.V[0] < lead.V[-1]  # dropped at rest, accelerating
+    assert res.records["onset"].V.mean() > 10 * settled.records["onset"].V.mean()
+
+
+def test_no_equilibration_angle_starts_the_record_with_the_rotation():
+    res = run_protocol("onset", _config(equilibration_angle=0.0), 3)
+    ref = run_protocol("onset", _config(), 3)
+    assert res.settle_time == ref.settle_time  # same settled pile
+    rec = res.records["onset"]
+    assert rec.t[0] == pytest.approx(Config().model.dt) and rec.t.size == ref.records["onset"].t.size
+    assert not np.array_equal(rec.V, ref.records["onset"].V)
+
+
+@pytest.mark.parametrize("field, value, needle", [
+    ("start", "dropped", "protocol.start = 'dropped' must be one of 'settled', 'drop_rotating'"),
+    ("perturb_at", "t0", "protocol.perturb_at = 't0' must be one of"),
+])
+def test_bad_protocol_option_is_a_one_line_error(field, value, needle, tmp_path, capsys):
+    toml = write_toml(tmp_path / "bad.toml", {**SMALL_ENSEMBLE, "protocol": {field: value}})
+    assert main(["run", "--config", str(toml), "--duration", "0.01", "--out",
+                 str(tmp_path / "r.h5")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and needle in err and "\n" not in err
+    assert not (tmp_path / "r.h5").exists()
