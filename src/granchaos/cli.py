@@ -275,6 +275,33 @@ def cmd_reproduce(args) -> int:
     return 0
 
 
+def cmd_study_reproduction(args) -> int:
+    """docs/reproduction.md from the shipped (or given) reference ensemble and variant files
+    (granchaos.study)."""
+    from .reference_data import reference_ensemble
+    from .study import StudyError, StudyParams, parse_variant, run_study
+
+    ref = args.reference or reference_ensemble()
+    if ref is None:
+        raise StudyError("no reference ensemble: granchaos ships none here; pass --reference FILE")
+    variants = dict(parse_variant(v) for v in args.variant or [])
+    o = _analysis_options(args)
+    params = StudyParams(onset_fit=o["onset_fit"], decay_fit=o["decay_fit"], onset_V_fit=o["onset_V_fit"],
+                         window_s=o["window_s"], narrow_window_s=o["narrow_window_s"],
+                         fit_bin_s=o["fit_bin_s"], keep_fraction=o["keep_fraction"], n_boot=o["n_boot"], seed=o["seed"],
+                         vbar_bin_s=args.vbar_bin, vbar_until_s=args.vbar_until,
+                         sizes=tuple(args.sizes) if args.sizes else None)
+    summary = run_study(ref, args.out, variants=variants, markdown=args.markdown, params=params,
+                        command=getattr(args, "command_line", ""))
+    for r in summary["table"]:
+        ours = "n/a" if r["ours"] is None else f"{r['ours']:.4g}"
+        if r["ours_err"] is not None:
+            ours += f" +- {r['ours_err']:.2g}"
+        print(f"{r['quantity'][:60]:60s} {ours:>20s}  {r['verdict']}")
+    print(f"wrote {summary['markdown']} and its figures in {args.out} (N = {summary['reference']['runs']} runs)")
+    return 0
+
+
 # ------------------------------------------------------------------------------ ensemble
 
 ENSEMBLE_KINDS = ("onset", "decay", "pair")
@@ -540,6 +567,26 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--out", required=True, help="directory for figures and summary.{json,md}")
     _add_analysis_options(a)
     a.set_defaults(func=cmd_analyze)
+
+    sd = sub.add_parser("study", help="studies made from ensemble files (docs/reproduction.md)")
+    sds = sd.add_subparsers(dest="study", required=True, metavar="STUDY")
+    sr = sds.add_parser("reproduction", help="the paper's numbers with errors, convergence, cost and the "
+                        "sensitivity to the unstated choices -> docs/reproduction.md")
+    sr.add_argument("--out", required=True, help="directory for the figures and study.json "
+                    "(the markdown goes to OUT.md unless --markdown)")
+    sr.add_argument("--reference", default=None, metavar="FILE",
+                    help="reference pair ensemble (default: the shipped granchaos.reference_ensemble())")
+    sr.add_argument("--variant", action="append", metavar="NAME=FILE",
+                    help="a variant ensemble file (repeatable), e.g. b=onset-b.h5")
+    sr.add_argument("--markdown", default=None, metavar="FILE", help="markdown to write (default OUT.md)")
+    sr.add_argument("--sizes", type=pos_int, nargs="+", default=None, metavar="N",
+                    help="run counts of the convergence figure (default 25, 50, 100, ... and all)")
+    sr.add_argument("--vbar-bin", type=pos_float, default=0.25, metavar="SECONDS",
+                    help="bin width of the V-bar(t) figure (default 0.25 s)")
+    sr.add_argument("--vbar-until", type=pos_float, default=5.0, metavar="SECONDS",
+                    help="end of the V-bar(t) figure (default 5 s)")
+    _add_analysis_options(sr)
+    sr.set_defaults(func=cmd_study_reproduction)
 
     rp = sub.add_parser("reproduce", help="the paper at laptop size: pair ensemble + analysis")
     rp.add_argument("--runs", type=pos_int, default=REPRODUCE_RUNS,

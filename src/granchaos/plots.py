@@ -194,3 +194,54 @@ def save_figure(fig: Figure, path_stem) -> tuple[Path, Path]:
     for path in paths:
         fig.savefig(path, dpi=200)
     return paths
+
+
+def plot_convergence(panels: list[dict]) -> Figure:
+    """Estimates with their errors against the number of runs N (log axis), one panel each.
+
+    panels: dicts with title, unit, N (k,), value (k,), err (k,) (NaN = no estimate), and
+    optionally paper (value, err) drawn as a band.
+    """
+    ncols = min(3, max(1, len(panels)))
+    nrows = -(-len(panels) // ncols)
+    fig = Figure(figsize=(4.2 * ncols, 3.2 * nrows), layout="constrained")
+    FigureCanvasAgg(fig)
+    for i, p in enumerate(panels):
+        ax = fig.add_subplot(nrows, ncols, i + 1)
+        N = np.asarray(p["N"], float)
+        v = np.asarray(p["value"], float)
+        e = np.asarray(p["err"], float)
+        ax.errorbar(N, v, yerr=np.where(np.isfinite(e), e, 0.0), fmt="o-", color="tab:blue",
+                    capsize=3, label="granchaos")
+        if p.get("paper") is not None:
+            pv, pe = p["paper"]
+            ax.axhline(pv, color="tab:orange", lw=1, label="paper")
+            if pe:
+                ax.axhspan(pv - 2 * pe, pv + 2 * pe, color="tab:orange", alpha=0.25)
+        ax.set_xscale("log")
+        ax.set_xticks(N, [str(int(n)) for n in N])
+        ax.minorticks_off()
+        ax.set_xlabel("runs N")
+        ax.set_ylabel(f"{p['title']} [{p['unit']}]" if p.get("unit") else p["title"])
+        ax.grid(alpha=0.3)
+        if i == 0:
+            ax.legend(fontsize=8)
+    return fig
+
+
+def plot_speed_bins(t, V, V_err, fit_t=None, fit_V=None, events=()) -> Figure:
+    """V(t) [m/s] in bins with 1-sigma error bars against t [s]; optionally a fitted curve
+    (fit_t, fit_V) and vertical event lines [(t, label), ...]."""
+    fig, (ax,) = _new_figure()
+    ax.errorbar(t, V, yerr=V_err, fmt="o", color="tab:red", capsize=3, ms=4, label="V(t), bins")
+    if fit_t is not None and fit_V is not None:
+        ax.plot(fit_t, fit_V, color="tab:orange", lw=1.5, label="parabola fit")
+    for x, label in events:
+        ax.axvline(x, ls="--", lw=1, color="0.4")
+        ax.annotate(label, (x, 0.98), xycoords=("data", "axes fraction"), rotation=90,
+                    va="top", ha="right", fontsize=8)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("V [m/s]")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return fig

@@ -323,6 +323,19 @@ def _bootstrap(rec: Record, lam_window, V_window, n_boot, seed):
     return result
 
 
+def bootstrap_record(rec: Record, lam_window, V_window, n_boot: int, seed) -> dict:
+    """The bootstrap over runs of `analyze_ensemble` on a record's blocks (public for studies on
+    subsets of runs): {"sign_change", and with V_window "V_minimum", "lag"} each {median, err,
+    std, failed, reason} [s]; windows (t0, t1) [s]; seed an int or SeedSequence."""
+    return _bootstrap(rec, lam_window, V_window, n_boot, seed)
+
+
+def bootstrap_spread(samples, n_boot: int, what: str) -> dict:
+    """{median, err, std, failed, reason} of bootstrap replicates (NaN = failed), err the
+    half-width of their central 68.27 % interval, as everywhere in `analyze_ensemble`."""
+    return _bootstrap_column(np.asarray(samples, dtype=float), n_boot, what)
+
+
 def _estimate(fit_value, fit_err, boot) -> dict:
     """Best value with its error: the bootstrap error where there is one, else the fit's."""
     use_boot = boot["err"] is not None

@@ -45,7 +45,7 @@ def check_windows(onset_s: float, decay_s: float, stop_s: float) -> dict[str, li
     return {"onset": list(zip(on[:-1], on[1:])), "decay": list(zip(off[:-1], off[1:]))}
 
 
-def _run_window_means(block_t, blocks, window) -> np.ndarray:
+def run_window_means(block_t, blocks, window) -> np.ndarray:
     """Each run's mean of its finite block values with centres in [t0, t1) (NaN if none)."""
     inside = (block_t >= window[0]) & (block_t < window[1])
     b = np.asarray(blocks, float)[:, inside]
@@ -53,6 +53,9 @@ def _run_window_means(block_t, blocks, window) -> np.ndarray:
     n = finite.sum(axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(n > 0, np.where(finite, b, 0.0).sum(axis=1) / n, np.nan)
+
+
+_run_window_means = run_window_means
 
 
 def welch_z(a: np.ndarray, b: np.ndarray) -> dict:

@@ -1,0 +1,758 @@
+"""`granchaos study reproduction`: does granchaos reproduce the paper's numbers (issue 14)?
+
+From the shipped reference ensemble (or any pair ensemble file) and optional variant files this
+module writes docs/reproduction.md, its figures and a summary JSON; every number in the markdown
+is written here from the data, none by hand.  SI units throughout (times in s, lambda in 1/s,
+V in m/s).
+
+* **Table** (one row per paper number): the estimate of `report.analyze_ensemble` on the whole
+  file (fits of the 0.01 s bins, bootstrap errors over runs), the paper's value, (ours - paper)/sigma
+  with sigma = hypot(ours_err, paper_err), and a verdict (`verdict`).  Spearman rho(V, lambda-bar)
+  of Fig. 5 is estimated on the per-run 0.1 s blocks (Eq. (2) width 0.5 s = 5 blocks) so that it
+  has a bootstrap error.
+* **Convergence**: the same estimators on subsets of the runs (the N lowest run indices, N = 25,
+  50, 100, ... and all), from the per-run blocks (`report.bootstrap_record`: unweighted fits of
+  the run-averaged 0.1 s blocks, errors from the bootstrap).
+* **V-bar(t)** over the start of the onset record in bins (0.25 s) from the blocks, mean over runs
+  with its standard error, and the parabola of the table's fit.
+* **Cost**: core-hours per 100 runs from the files' `sessions` attribute (compute seconds of the
+  workers, summed over the sessions that computed runs).
+* **Sensitivity**: each variant file -> its onset sign change (and avalanche onset) in the same
+  table; a variant with the reference's seed whose common runs have bitwise the same V blocks is
+  a tangent-only variant (e.g. protocol.perturb_at): its paired differences of lambda per window
+  and of the sign change come from per-run differences.  Observables ``lambda_all`` (no rattler
+  exclusion) and ``lambda_si`` (SI metric) stored as blocks in the reference file are paired with
+  its ``lambda`` the same way; absent ones are named in one line.
+"""
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import os
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from . import analysis as A
+from .analysis import MIN_BOOTSTRAP_RUNS, AnalysisError
+from .errors import GranchaosError
+
+STUDY_FORMAT = "granchaos-study-reproduction/1"
+
+AGREE_SIGMAS = 2.0
+"""|ours - paper| / sigma at or below which a number 'agrees within 2 sigma'."""
+
+RESOLVED_FRACTION = 0.1
+"""A number is 'not resolved at this N' when its fit fails, it has no error, or its error exceeds
+this fraction of the paper's value (an agreement within 2 sigma then says little)."""
+
+SIZES_FROM = 25
+"""The convergence sizes are SIZES_FROM * 2^k (25, 50, 100, 200, 400, ...) up to the runs
+available, plus all runs."""
+
+PAIRED_OBSERVABLES = {"lambda_all": "f: no rattler exclusion (observable lambda_all)",
+                      "lambda_si": "g: metric in SI units, m and m/s (observable lambda_si)"}
+"""Tangent-only variants measured in the same runs as lambda (issue 11's observables)."""
+
+
+
+class StudyError(GranchaosError):
+    """Bad input to the study (a missing file, a bad --variant); one line."""
+
+
+@dataclass(frozen=True)
+class StudyParams:
+    """Analysis windows [s] (the paper's by default) and bootstrap settings of the study."""
+
+    onset_fit: tuple = (10.0, 20.0)
+    decay_fit: tuple = (7.0, 9.0)
+    onset_V_fit: tuple = (1.0, 4.0)
+    window_s: float = 0.5
+    narrow_window_s: float = 0.1
+    fit_bin_s: float | None = 0.01
+    keep_fraction: float = A.DEFAULT_KEEP_FRACTION
+    n_boot: int = 1000
+    seed: int = 0
+    vbar_bin_s: float = 0.25
+    vbar_until_s: float = 5.0
+    sizes: tuple | None = None
+
+    def analysis_kwargs(self) -> dict:
+        return {"window_s": self.window_s, "narrow_window_s": self.narrow_window_s,
+                "onset_fit": self.onset_fit, "decay_fit": self.decay_fit,
+                "onset_V_fit": self.onset_V_fit, "n_boot": self.n_boot, "seed": self.seed,
+                "fit_bin_s": self.fit_bin_s, "keep_fraction": self.keep_fraction}
+
+
+# ------------------------------------------------------------------------------ verdicts
+
+def verdict(ours, err, paper, paper_err, reason=None) -> tuple[str, float | None]:
+    """('agrees within 2σ' | 'differs' | 'not resolved at this N', z) for one number."""
+    if ours is None or err is None or not math.isfinite(err):
+        return "not resolved at this N", None
+    sigma = math.hypot(err, paper_err or 0.0)
+    z = (ours - paper) / sigma if sigma > 0 else None
+    if err > RESOLVED_FRACTION * abs(paper):
+        return "not resolved at this N", z
+    if z is not None and abs(z) <= AGREE_SIGMAS:
+        return "agrees within 2σ", z
+    return "differs", z
+
+
+def _row(quantity, key, unit, ours, err, paper, paper_err, runs, source, reason=None) -> dict:
+    v, z = verdict(ours, err, paper, paper_err)
+    return {"quantity": quantity, "key": key, "unit": unit, "ours": ours, "ours_err": err,
+            "paper": paper, "paper_err": paper_err, "runs": runs, "z": z, "verdict": v,
+            "source": source, "reason": reason}
+
+
+# ------------------------------------------------------------------------------ blocks
+
+def _subset(rec, n: int):
+    """The record's blocks restricted to its n lowest run indices (the bin statistics are those
+    of all runs and are not used on a subset)."""
+    order = np.argsort(rec.block_run_index, kind="stable")[:n]
+    return replace(rec, block_lambda=rec.block_lambda[order], block_V=rec.block_V[order],
+                   block_run_index=rec.block_run_index[order])
+
+
+def _block_means(blocks) -> np.ndarray:
+    b = np.asarray(blocks, float)
+    finite = np.isfinite(b)
+    n = finite.sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(n > 0, np.where(finite, b, 0.0).sum(axis=0) / n, np.nan)
+
+
+def _spearman_of_blocks(block_t, t_from, q):
+    """statistic(lam_means, V_means) -> Spearman rho of the Eq. (2) averages for t >= t_from."""
+    keep = block_t >= t_from
+
+    def statistic(lam, V):
+        lb = A.moving_average(lam, q, edges="nan")[keep]
+        vb = A.moving_average(V, q, edges="nan")[keep]
+        return A.spearman_monotonic(vb, lb)[0]
+    return statistic
+
+
+def block_spearman(rec, t_from: float, n_boot: int, seed, width_s: float = 0.5) -> dict:
+    """Spearman rho(V-bar, lambda-bar) of the run-averaged blocks from t_from [s] on, both
+    moving-averaged over width_s [s] (Eq. (2)), with the bootstrap over runs: {rho, err, median,
+    runs, t_from_s, reason}."""
+    from .report import bootstrap_spread
+
+    runs = int(rec.block_lambda.shape[0])
+    out = {"rho": None, "err": None, "median": None, "runs": runs, "t_from_s": float(t_from),
+           "reason": None}
+    dt = float(np.median(np.diff(rec.block_t))) if rec.block_t.size > 1 else float("nan")
+    if not (np.isfinite(dt) and width_s >= dt):
+        out["reason"] = "blocks too few or too wide for the Eq. (2) window"
+        return out
+    stat = _spearman_of_blocks(rec.block_t, t_from, A.window_samples(width_s, dt))
+    try:
+        out["rho"] = float(stat(_block_means(rec.block_lambda), _block_means(rec.block_V)))
+    except AnalysisError as err:
+        out["reason"] = str(err)
+        return out
+    if runs < MIN_BOOTSTRAP_RUNS:
+        out["reason"] = f"only {runs} runs; the bootstrap needs {MIN_BOOTSTRAP_RUNS}"
+        return out
+    samples = A.bootstrap_runs(stat, [rec.block_lambda, rec.block_V], n_boot=n_boot, seed=seed)[:, 0]
+    spread = bootstrap_spread(samples, n_boot, "Spearman rho")
+    out.update(err=spread["err"], median=spread["median"], reason=spread["reason"])
+    return out
+
+
+def block_estimates(rec, p: StudyParams, seed, t_from: float | None) -> dict:
+    """Estimates from a record's run-averaged blocks with bootstrap errors: sign_change, and for
+    onset V_minimum and lag, each {value, err}; spearman from t_from (None: the V minimum)."""
+    from .report import bootstrap_record
+
+    onset = rec.name == "onset"
+    lam_w = p.onset_fit if onset else p.decay_fit
+    V_w = p.onset_V_fit if onset else None
+    seq = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
+    seeds = seq.spawn(2)
+    bt = rec.block_t
+    out = {"runs": int(rec.block_lambda.shape[0])}
+    lam = _block_means(rec.block_lambda)
+    inside = (bt >= lam_w[0]) & (bt <= lam_w[1])
+    try:
+        t_star = A.linear_zero_crossing(bt[inside], lam[inside], lam_w).t_star
+    except AnalysisError:
+        t_star = None
+    t_min = None
+    if onset:
+        V = _block_means(rec.block_V)
+        inv = (bt >= V_w[0]) & (bt <= V_w[1])
+        try:
+            t_min = A.parabola_minimum(bt[inv], V[inv], V_w).t_min
+        except AnalysisError:
+            t_min = None
+    boot = bootstrap_record(rec, lam_w, V_w, p.n_boot, seeds[0]) if out["runs"] >= MIN_BOOTSTRAP_RUNS else None
+
+    def est(value, key):
+        return {"value": value, "err": None if boot is None else boot[key]["err"]}
+
+    out["sign_change"] = est(t_star, "sign_change")
+    if onset:
+        out["V_minimum"] = est(t_min, "V_minimum")
+        out["lag"] = est(None if t_star is None or t_min is None else t_star - t_min, "lag")
+        start = t_from if t_from is not None else t_min if t_min is not None else float(bt[0])
+    else:
+        stop = rec.stop_time
+        out["lag"] = {"value": None if t_star is None else t_star - stop,
+                      "err": out["sign_change"]["err"]}
+        start = stop if t_from is None else t_from
+    out["spearman"] = block_spearman(rec, start, p.n_boot, seeds[1], p.window_s)
+    return out
+
+
+def speed_bins(rec, bin_s: float, until_s: float) -> dict:
+    """V-bar(t) [m/s] in bins of bin_s [s] from the record start to until_s [s], from the per-run
+    blocks with centres in each bin: t (mean of the centres), V (mean over runs), err (standard
+    error over runs), runs."""
+    from .reproduce import run_window_means
+
+    t0 = float(rec.block_t[0] - 0.5 * (rec.block_t[1] - rec.block_t[0])) if rec.block_t.size > 1 else 0.0
+    edges = np.arange(t0, until_s + 0.5 * bin_s, bin_s)
+    out = {"bin_s": bin_s, "t": [], "V": [], "err": [], "runs": []}
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        centres = rec.block_t[(rec.block_t >= lo) & (rec.block_t < hi)]
+        if centres.size == 0:
+            continue
+        per_run = run_window_means(rec.block_t, rec.block_V, (lo, hi))
+        per_run = per_run[np.isfinite(per_run)]
+        out["t"].append(float(centres.mean()))
+        out["V"].append(float(per_run.mean()))
+        out["err"].append(float(per_run.std(ddof=1) / math.sqrt(per_run.size)) if per_run.size > 1 else None)
+        out["runs"].append(int(per_run.size))
+    return out
+
+
+# ------------------------------------------------------------------------------ paired
+
+def _read_blocks(path, record: str, name: str):
+    """(run_index, blocks) of /<record>/blocks/<name> of an ensemble file, or None if absent.
+    (The layout is docs/ensemble-format.md's; extra per-step observables such as lambda_all are
+    stored beside blocks/lambda.)"""
+    with h5py.File(path, "r") as f:
+        g = f.get(f"{record}/blocks")
+        if g is None or name not in g:
+            return None
+        return np.asarray(g["run_index"][...], np.int64), np.asarray(g[name][...], float)
+
+
+def _aligned(idx_a, a, idx_b, b):
+    common = np.intersect1d(idx_a, idx_b)
+    ia = np.searchsorted(idx_a, common, sorter=np.argsort(idx_a))
+    ib = np.searchsorted(idx_b, common, sorter=np.argsort(idx_b))
+    return common, a[np.argsort(idx_a)[ia]], b[np.argsort(idx_b)[ib]]
+
+
+def paired_difference(block_t, base, other, windows, fit_window, n_boot: int, seed) -> dict:
+    """Paired differences other - base of per-run blocks (rows = the same runs): per window the
+    mean over runs of each run's window-mean difference with its standard error, and the
+    difference of the sign changes of the linear fits over fit_window with a bootstrap error
+    (the same runs drawn for both)."""
+    from .report import bootstrap_spread
+    from .reproduce import run_window_means
+
+    runs = int(base.shape[0])
+    rows = []
+    for w in windows:
+        d = run_window_means(block_t, other, w) - run_window_means(block_t, base, w)
+        d = d[np.isfinite(d)]
+        rows.append({"window_s": [float(w[0]), float(w[1])], "runs": int(d.size),
+                     "difference": float(d.mean()) if d.size else None,
+                     "err": float(d.std(ddof=1) / math.sqrt(d.size)) if d.size > 1 else None})
+    inside = (block_t >= fit_window[0]) & (block_t <= fit_window[1])
+    t_w = block_t[inside]
+
+    def stat(a, b):
+        return (A.linear_zero_crossing(t_w, b, fit_window).t_star
+                - A.linear_zero_crossing(t_w, a, fit_window).t_star)
+
+    sc = {"value": None, "err": None, "reason": None, "fit_window_s": list(fit_window)}
+    try:
+        sc["value"] = float(stat(_block_means(base[:, inside]), _block_means(other[:, inside])))
+    except AnalysisError as err:
+        sc["reason"] = str(err)
+    if runs >= MIN_BOOTSTRAP_RUNS and np.count_nonzero(inside) >= 3:
+        samples = A.bootstrap_runs(stat, [base[:, inside], other[:, inside]], n_boot=n_boot,
+                                   seed=seed)[:, 0]
+        spread = bootstrap_spread(samples, n_boot, "paired sign-change difference")
+        sc["err"], sc["reason"] = spread["err"], sc["reason"] or spread["reason"]
+    return {"runs": runs, "windows": rows, "sign_change": sc}
+
+
+# ------------------------------------------------------------------------------ cost
+
+def session_cost(path) -> dict:
+    """Compute cost from the file's `sessions` attribute: seconds of one core per run and
+    core-hours per 100 runs, summed over the sessions that computed runs (merges compute none)."""
+    with h5py.File(path, "r") as f:
+        raw = f.attrs.get("sessions")
+    out = {"sessions": 0, "runs": 0, "compute_s": 0.0, "core_s_per_run": None,
+           "core_hours_per_100_runs": None, "engines": [], "source": "sessions attribute"}
+    if raw is None:
+        out["source"] = "no sessions attribute in the file"
+        return out
+    try:
+        sessions = json.loads(raw.decode() if isinstance(raw, bytes) else str(raw))
+    except ValueError:
+        out["source"] = "sessions attribute is not JSON"
+        return out
+    for s in sessions:
+        runs, sec = int(s.get("runs") or 0), float(s.get("compute_s") or 0.0)
+        if runs > 0 and sec > 0:
+            out["sessions"] += 1
+            out["runs"] += runs
+            out["compute_s"] += sec
+            if s.get("engine") and s["engine"] not in out["engines"]:
+                out["engines"].append(s["engine"])
+    if out["runs"]:
+        out["core_s_per_run"] = out["compute_s"] / out["runs"]
+        out["core_hours_per_100_runs"] = 100 * out["core_s_per_run"] / 3600.0
+    return out
+
+
+# ------------------------------------------------------------------------------ the study
+
+def default_sizes(runs: int) -> list[int]:
+    """SIZES_FROM * 2^k below `runs`, and `runs` itself."""
+    sizes, n = [], SIZES_FROM
+    while n < runs:
+        sizes.append(n)
+        n *= 2
+    return sizes + [runs]
+
+
+def parse_variant(text: str) -> tuple[str, Path]:
+    """'NAME=FILE' -> (NAME, Path); StudyError (one line) otherwise or if FILE is missing."""
+    name, sep, path = text.partition("=")
+    if not sep or not name or not path:
+        raise StudyError(f"--variant {text!r} must be NAME=FILE")
+    if not name.replace("_", "").replace("-", "").isalnum():
+        raise StudyError(f"--variant name {name!r} must be letters, digits, '-' or '_'")
+    if not Path(path).is_file():
+        raise StudyError(f"--variant {name}: file {path} does not exist")
+    return name, Path(path)
+
+
+def _config_change(ref_cfg: dict, cfg: dict) -> str:
+    changes = []
+    for section in sorted(set(ref_cfg) | set(cfg)):
+        a, b = ref_cfg.get(section, {}), cfg.get(section, {})
+        for k in sorted(set(a) | set(b)):
+            if a.get(k) != b.get(k):
+                changes.append(f"{section}.{k} = {b.get(k)!r}")
+    return ", ".join(changes) if changes else "same config"
+
+
+def _paper_rows(summ: dict, blocks: dict, runs: int) -> list[dict]:
+    """The table rows of the reference ensemble next to the paper."""
+    from .report import PAPER
+
+    on, off = summ["onset"], summ["decay"]
+    rows = []
+
+    def branch(b, getter):
+        return getter(b) if b.get("present") else (None, None)
+
+    def why(b, key):
+        if not b.get("present"):
+            return b.get("reason")
+        e = b[key]
+        return e.get("reason") or e.get("bootstrap_reason")
+
+    av = branch(on, lambda b: (b["avalanche_onset"]["t_s"], b["avalanche_onset"]["err_s"]))
+    rows.append(_row("avalanche onset (minimum of the parabola of V over the onset V fit window)",
+                     "onset_time", "s", *av, *PAPER["onset_time_s"], runs, "analyze_ensemble",
+                     why(on, "avalanche_onset")))
+    sc = branch(on, lambda b: (b["sign_change"]["t_s"], b["sign_change"]["err_s"]))
+    rows.append(_row("onset sign change of λ (linear fit)", "onset_sign_change", "s", *sc,
+                     *PAPER["onset_sign_change_s"], runs, "analyze_ensemble", why(on, "sign_change")))
+    lag = branch(on, lambda b: (b["lag"]["value_s"], b["lag"]["err_s"]))
+    rows.append(_row("onset lag (sign change − avalanche onset)", "onset_lag", "s", *lag,
+                     *PAPER["onset_lag_s"], runs, "analyze_ensemble", why(on, "lag")))
+    dsc = branch(off, lambda b: (b["sign_change"]["t_s"], b["sign_change"]["err_s"]))
+    rows.append(_row("decay sign change of λ (linear fit, drum stopped at the stop time)",
+                     "decay_sign_change", "s", *dsc, *PAPER["decay_sign_change_s"], runs,
+                     "analyze_ensemble", why(off, "sign_change")))
+    dlag = branch(off, lambda b: (b["lag"]["value_s"], b["lag"]["err_s"]))
+    rows.append(_row("decay lag (sign change − drum stop)", "decay_lag", "s", *dlag,
+                     *PAPER["decay_lag_s"], runs, "analyze_ensemble", why(off, "lag")))
+    for name, label in (("onset", "onset"), ("decay", "decay")):
+        sp = blocks.get(name, {}).get("spearman", {"rho": None, "err": None})
+        row = _row(f"Spearman ρ(V̄, λ̄), {label} (0.1 s blocks)", f"spearman_{name}", "1",
+                   sp.get("rho"), sp.get("err"), 1.0, 0.0, runs, "per-run blocks, bootstrap",
+                   sp.get("reason"))
+        row["paper"], row["paper_err"], row["z"] = None, None, None
+        row["verdict"] = _monotonic_verdict(sp.get("rho"), sp.get("err"))
+        rows.append(row)
+    return rows
+
+
+def _monotonic_verdict(rho, err) -> str:
+    """The paper says 'monotonic' (no number): rho - 2 err >= MONOTONIC_RHO agrees."""
+    from .report import MONOTONIC_RHO
+
+    if rho is None or err is None:
+        return "not resolved at this N"
+    if rho - AGREE_SIGMAS * err >= MONOTONIC_RHO:
+        return f"agrees (monotonic: ρ − 2σ ≥ {MONOTONIC_RHO})"
+    # The noise of a run average scrambles the ranks, biasing rho towards 0 at small N, so a
+    # rho below the threshold is no evidence against monotonicity: watch it grow with N.
+    return "not resolved at this N"
+
+
+def _convergence(ens, p: StudyParams) -> dict:
+    runs = min(int(r.block_lambda.shape[0]) for r in ens.records.values())
+    sizes = sorted({n for n in (p.sizes or default_sizes(runs)) if MIN_BOOTSTRAP_RUNS <= n <= runs})
+    out = {"sizes": sizes, "onset": [], "decay": []}
+    for name, rec in ens.records.items():
+        for n in sizes:
+            out[name].append({"N": n, **block_estimates(_subset(rec, n), p, p.seed + n, None)})
+    return out
+
+
+def _convergence_panels(conv: dict) -> list[dict]:
+    from .report import PAPER
+
+    def series(name, getter):
+        pts = conv.get(name, [])
+        vals = [getter(x) for x in pts]
+        return ([x["N"] for x in pts], [np.nan if v[0] is None else v[0] for v in vals],
+                [np.nan if v[1] is None else v[1] for v in vals])
+
+    specs = [("avalanche onset", "s", "onset", lambda x: (x["V_minimum"]["value"], x["V_minimum"]["err"]),
+              PAPER["onset_time_s"]),
+             ("onset sign change", "s", "onset", lambda x: (x["sign_change"]["value"], x["sign_change"]["err"]),
+              PAPER["onset_sign_change_s"]),
+             ("decay sign change", "s", "decay", lambda x: (x["sign_change"]["value"], x["sign_change"]["err"]),
+              PAPER["decay_sign_change_s"]),
+             ("decay lag", "s", "decay", lambda x: (x["lag"]["value"], x["lag"]["err"]), PAPER["decay_lag_s"]),
+             ("Spearman ρ onset", "", "onset", lambda x: (x["spearman"]["rho"], x["spearman"]["err"]), None),
+             ("Spearman ρ decay", "", "decay", lambda x: (x["spearman"]["rho"], x["spearman"]["err"]), None)]
+    panels = []
+    for title, unit, name, getter, paper in specs:
+        if not conv.get(name):
+            continue
+        N, v, e = series(name, getter)
+        panels.append({"title": title, "unit": unit, "N": N, "value": v, "err": e, "paper": paper})
+    return panels
+
+
+def _variant(name: str, path: Path, ref, ref_path: Path, ref_summary: dict, p: StudyParams,
+             out_dir: Path) -> dict:
+    from .report import analyze_ensemble, read_ensemble
+
+    ens = read_ensemble(path)
+    summ = analyze_ensemble(path, out_dir / "variants" / name, **p.analysis_kwargs())
+    on = summ["onset"]
+    v = {"name": name, "file": str(path), "kind": ens.kind, "seed": ens.seed,
+         "runs": int(ens.runs_done.size), "change": _config_change(ref.config_dict, ens.config_dict),
+         "onset_sign_change": None, "avalanche_onset": None, "difference_from_reference": None,
+         "paired": None, "cost": session_cost(path)}
+    if on.get("present"):
+        v["onset_sign_change"] = {"value": on["sign_change"]["t_s"], "err": on["sign_change"]["err_s"]}
+        v["avalanche_onset"] = {"value": on["avalanche_onset"]["t_s"], "err": on["avalanche_onset"]["err_s"]}
+        r = ref_summary["onset"]["sign_change"]
+        a = v["onset_sign_change"]
+        if a["value"] is not None and r["t_s"] is not None:
+            err = (math.hypot(a["err"], r["err_s"]) if a["err"] is not None and r["err_s"] is not None
+                   else None)
+            v["difference_from_reference"] = {"value": a["value"] - r["t_s"], "err": err,
+                                              "z": (a["value"] - r["t_s"]) / err if err else None}
+        v["paired"] = _paired_variant(ens, ref, p)
+    return v
+
+
+def _paired_variant(ens, ref, p: StudyParams) -> dict | None:
+    """Paired differences of a variant against the reference on their common runs, if it has the
+    same seed and the V blocks of the common runs are bitwise equal (same trajectories)."""
+    if ens.seed != ref.seed or "onset" not in ref.records:
+        return None
+    a, b = ref.records["onset"], ens.records["onset"]
+    if a.block_t.shape != b.block_t.shape or not np.array_equal(a.block_t, b.block_t):
+        return None
+    common, Va, Vb = _aligned(a.block_run_index, a.block_V, b.block_run_index, b.block_V)
+    if common.size < 2 or not np.array_equal(Va, Vb, equal_nan=True):
+        return None
+    _, La, Lb = _aligned(a.block_run_index, a.block_lambda, b.block_run_index, b.block_lambda)
+    out = paired_difference(a.block_t, La, Lb, onset_windows(ref), p.onset_fit, p.n_boot, p.seed)
+    out["same_trajectories"] = "V blocks of the common runs bitwise equal"
+    return out
+
+
+def onset_windows(ens) -> list[tuple[float, float]]:
+    """The onset windows of the reproduce check (0-2.5, 2.5-5, 5-10, 10-15, 15-20, 20-25 s at the
+    paper's 25 s record), scaled with the file's onset record."""
+    from .reproduce import check_windows
+
+    pr = ens.config_dict["protocol"]
+    return check_windows(pr["onset_duration"], pr["decay_total"], pr["decay_rotating"])["onset"]
+
+
+def _observable_pairs(ref_path: Path, ref, p: StudyParams) -> dict:
+    out = {}
+    for obs, what in PAIRED_OBSERVABLES.items():
+        got = _read_blocks(ref_path, "onset", obs)
+        if got is None:
+            out[obs] = {"description": what, "present": False,
+                        "reason": f"the reference file has no onset/blocks/{obs} (issue 11's observable)"}
+            continue
+        idx, other = got
+        rec = ref.records["onset"]
+        common, base, oth = _aligned(rec.block_run_index, rec.block_lambda, idx, other)
+        res = paired_difference(rec.block_t, base, oth, onset_windows(ref), p.onset_fit, p.n_boot, p.seed)
+        out[obs] = {"description": what, "present": True, **res}
+    return out
+
+
+def run_study(reference, out_dir, *, variants: dict | None = None, markdown=None,
+              params: StudyParams | None = None, command: str = "") -> dict:
+    """The reproduction study of `reference` (a pair ensemble file) and `variants` {name: path}:
+    figures and study.json into out_dir, the report into `markdown` (default out_dir + '.md').
+    Returns the summary written to out_dir/study.json.  Raises StudyError / EnsembleFileError /
+    AnalysisError (one line) before writing anything for bad input."""
+    from . import __version__
+    from . import plots as P
+    from .report import analyze_ensemble, read_ensemble
+
+    p = params or StudyParams()
+    ref_path = Path(reference)
+    if not ref_path.is_file():
+        raise StudyError(f"reference ensemble {ref_path} does not exist")
+    variants = {k: Path(v) for k, v in (variants or {}).items()}
+    ref = read_ensemble(ref_path)
+    if "onset" not in ref.records:
+        raise StudyError(f"{ref_path}: the reference needs an onset/ record (a pair ensemble)")
+    for name, path in variants.items():
+        read_ensemble(path)  # refuse an unreadable variant before any work
+    out_dir = Path(out_dir)
+    md_path = Path(markdown) if markdown else out_dir.parent / (out_dir.name + ".md")
+
+    ref_summary = analyze_ensemble(ref_path, out_dir / "reference", **p.analysis_kwargs())
+    runs = int(ref.runs_done.size)
+    seeds = np.random.SeedSequence(p.seed).spawn(2)
+    blocks = {name: block_estimates(rec, p, seeds[i], None) for i, (name, rec) in
+              enumerate(ref.records.items())}
+    onset_t = ref_summary["onset"]["avalanche_onset"]["t_s"]
+    blocks["onset"]["spearman"] = block_spearman(  # from the table's onset (record start: none)
+        ref.records["onset"], float(ref.records["onset"].block_t[0]) if onset_t is None else onset_t,
+        p.n_boot, seeds[0], p.window_s)
+    rows = _paper_rows(ref_summary, blocks, runs)
+    var_results = [_variant(n, path, ref, ref_path, ref_summary, p, out_dir) for n, path in variants.items()]
+    from .report import PAPER
+
+    for v in var_results:
+        sc = v["onset_sign_change"] or {"value": None, "err": None}
+        row = _row(f"onset sign change of λ, variant {v['name']} ({v['change']})",
+                   f"variant_{v['name']}", "s", sc["value"], sc["err"], *PAPER["onset_sign_change_s"],
+                   v["runs"], "analyze_ensemble of the variant file")
+        rows.append(row)
+    conv = _convergence(ref, p)
+    vb = speed_bins(ref.records["onset"], p.vbar_bin_s, p.vbar_until_s)
+
+    figures = {k: v for k, v in ref_summary["figures"].items()}
+    figures["convergence"] = [str(x) for x in P.save_figure(P.plot_convergence(_convergence_panels(conv)),
+                                                            out_dir / "convergence")]
+    av = ref_summary["onset"]["avalanche_onset"]
+    fit_t = fit_V = None
+    if av["t_s"] is not None:
+        fit = _parabola(ref.records["onset"], p)
+        if fit is not None:
+            fit_t = np.linspace(p.onset_V_fit[0], p.onset_V_fit[1], 100)
+            fit_V = fit.evaluate(fit_t)
+    events = [(PAPER["onset_time_s"][0], "paper onset")]
+    if av["t_s"] is not None:
+        events.append((av["t_s"], "granchaos onset"))
+    fig = P.plot_speed_bins(vb["t"], vb["V"], [np.nan if e is None else e for e in vb["err"]],
+                            fit_t, fit_V, events)
+    figures["speed_bins"] = [str(x) for x in P.save_figure(fig, out_dir / "speed_bins")]
+
+    summary = {"format": STUDY_FORMAT, "command": command,
+               "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+               "package_version": __version__,
+               "reference": {"path": str(ref_path), "runs": runs, "seed": ref.seed, "kind": ref.kind,
+                             "git_commit": ref.git_commit, "created": ref.created},
+               "params": {k: (list(v) if isinstance(v, tuple) else v) for k, v in p.__dict__.items()},
+               "rules": {"agree_sigmas": AGREE_SIGMAS, "resolved_fraction": RESOLVED_FRACTION},
+               "table": rows, "blocks": blocks, "convergence": conv, "speed_bins": vb,
+               "cost": session_cost(ref_path), "variants": var_results,
+               "observables": _observable_pairs(ref_path, ref, p),
+               "figures": figures, "markdown": str(md_path)}
+    from .report import _jsonable
+
+    summary = _jsonable(summary)
+    summary["verdicts"] = verdict_paragraphs(summary)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "study.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
+    md_path.parent.mkdir(parents=True, exist_ok=True)
+    md_path.write_text(study_markdown(summary, md_path))
+    return summary
+
+
+def _parabola(rec, p: StudyParams):
+    """The parabola of V over the onset V window fitted to the 0.01 s bins (drawn in the V-bar
+    figure; the table's estimate is analyze_ensemble's weighted fit)."""
+    try:
+        return A.parabola_minimum(rec.t, rec.V_mean, p.onset_V_fit)
+    except AnalysisError:
+        return None
+
+
+# ------------------------------------------------------------------------------ text
+
+def fmt(value, err=None, digits: int = 4) -> str:
+    """'value ± err' with `digits` significant digits of the value and 2 of the error; '—' for
+    None.  The markdown's numbers are written by this function from the summary JSON."""
+    if value is None:
+        return "—"
+    text = f"{value:.{digits}g}"
+    return text if err is None else f"{text} ± {err:.2g}"
+
+
+def verdict_paragraphs(s: dict) -> list[str]:
+    """One paragraph per paper number, generated from the table (and the variants)."""
+    out = []
+    n = s["reference"]["runs"]
+    for r in s["table"]:
+        if r["key"].startswith("variant_"):
+            continue
+        ours = fmt(r["ours"], r["ours_err"])
+        if r["paper"] is None:
+            text = (f"**{r['quantity']}**: granchaos gives ρ = {ours} from {n} runs; the paper states "
+                    f"a monotonic dependence without a number. Verdict: {r['verdict']}.")
+        else:
+            paper = fmt(r["paper"], r["paper_err"])
+            z = "—" if r["z"] is None else f"{r['z']:.2g}"
+            why = ""
+            if r["verdict"].startswith("not resolved"):
+                why = (f" (no estimate: {r['reason'] or 'the fit or the bootstrap failed'})"
+                       if r["ours"] is None or r["ours_err"] is None
+                       else f" (the error exceeds {RESOLVED_FRACTION:g} of the paper's value)")
+            unit = f" {r['unit']}" if r["ours"] is not None else ""
+            text = (f"**{r['quantity']}**: granchaos {ours}{unit} from {n} runs against the paper's "
+                    f"{paper} {r['unit']} (70,000 runs); (ours − paper)/σ = {z}. Verdict: {r['verdict']}{why}.")
+        if r["key"] == "onset_sign_change" and s["variants"]:
+            moved = [v for v in s["variants"] if v["difference_from_reference"]
+                     and v["difference_from_reference"]["z"] is not None
+                     and abs(v["difference_from_reference"]["z"]) > AGREE_SIGMAS]
+            text += (" Variants that move it by more than 2σ from the default: "
+                     + (", ".join(f"{v['name']} ({fmt(v['difference_from_reference']['value'], v['difference_from_reference']['err'])} s)"
+                                  for v in moved) if moved else "none") + ".")
+        out.append(text)
+    return out
+
+
+def _rel(path, md_path: Path) -> str:
+    return os.path.relpath(Path(path), md_path.parent)
+
+
+def study_markdown(s: dict, md_path: Path) -> str:
+    ref, n = s["reference"], s["reference"]["runs"]
+    L = [f"# Does granchaos reproduce Maghsoodi & Luijten (2016)? (N = {n} runs)", "",
+         f"Generated by `{s['command'] or 'granchaos study reproduction'}` (granchaos "
+         f"{s['package_version']}, {s['created']}) from `{ref['path']}`: the {ref['kind']} ensemble of "
+         f"ensemble seed {ref['seed']}, **{n} runs** (written by commit {ref['git_commit']}). "
+         "Every number below is written by that command from the data; regenerate it rather than "
+         "edit it.", "",
+         "## The paper's numbers", "",
+         f"| quantity | paper (70,000 runs) | granchaos (N runs) | (ours − paper)/σ | verdict |",
+         "|---|---|---|---|---|"]
+    for r in s["table"]:
+        unit = "" if r["unit"] in ("1", "") else f" {r['unit']}"
+        paper = "monotonic" if r["paper"] is None else fmt(r["paper"], r["paper_err"]) + unit
+        z = "—" if r["z"] is None else f"{r['z']:.2g}"
+        ours_unit = unit if r["ours"] is not None else ""
+        L.append(f"| {r['quantity']} | {paper} | {fmt(r['ours'], r['ours_err'])}{ours_unit} (N = {r['runs']}) "
+                 f"| {z} | {r['verdict']} |")
+    L += ["", f"σ = hypot(ours, paper). Errors are bootstraps over runs ({s['params']['n_boot']} replicates; "
+          "half-width of the central 68 % interval). 'Not resolved at this N': the fit or the bootstrap "
+          f"failed, or our error exceeds {RESOLVED_FRACTION:g} of the paper's value. Fit windows: onset λ "
+          f"{s['params']['onset_fit'][0]:g}–{s['params']['onset_fit'][1]:g} s, decay λ "
+          f"{s['params']['decay_fit'][0]:g}–{s['params']['decay_fit'][1]:g} s, V "
+          f"{s['params']['onset_V_fit'][0]:g}–{s['params']['onset_V_fit'][1]:g} s. Spearman ρ uses the "
+          "per-run 0.1 s blocks (Eq. (2) width 0.5 s) from the avalanche onset (onset) or the drum stop "
+          "(decay) to the record end.", "", "## Verdicts", ""]
+    L += [v + "\n" for v in s["verdicts"]]
+    L += ["## Figures 3–5 (full ensemble)", ""]
+    for key, caption in (("fig3", "Fig. 3, onset"), ("fig4", "Fig. 4, decay"), ("fig5", "Fig. 5")):
+        paths = s["figures"].get(key)
+        if paths:
+            L.append(f"![{caption}]({_rel(paths[0], md_path)})")
+    vb = s["speed_bins"]
+    L += ["", f"## V̄(t) at the start of the onset record ({vb['bin_s']:g} s bins)", "",
+          f"![V bins]({_rel(s['figures']['speed_bins'][0], md_path)})", "",
+          "Mean over runs of each run's average of its 0.1 s blocks in the bin, ± standard error over runs; "
+          "the line is the parabola fitted to the 0.01 s bins, dashed lines the onsets.", "",
+          "| t [s] | V̄ [m/s] |", "|---|---|"]
+    L += [f"| {fmt(t, digits=3)} | {fmt(v, e, digits=4)} |" for t, v, e in zip(vb["t"], vb["V"], vb["err"])]
+    conv = s["convergence"]
+    L += ["", "## Convergence with the number of runs", "",
+          f"![convergence]({_rel(s['figures']['convergence'][0], md_path)})", "",
+          "Subsets of the same ensemble (the N lowest run indices), estimated from the per-run 0.1 s "
+          "blocks (unweighted fits of the run-averaged blocks, bootstrap errors); the table above uses "
+          "the 0.01 s bins of all runs, so at the full N the two differ by a fraction of the error.", "",
+          "| N | avalanche onset [s] | onset sign change [s] | decay sign change [s] | decay lag [s] | ρ onset | ρ decay |",
+          "|---|---|---|---|---|---|---|"]
+    dec = {x["N"]: x for x in conv.get("decay", [])}
+    for x in conv.get("onset", []):
+        d = dec.get(x["N"], {})
+        cells = [fmt(x["V_minimum"]["value"], x["V_minimum"]["err"]),
+                 fmt(x["sign_change"]["value"], x["sign_change"]["err"]),
+                 fmt(d.get("sign_change", {}).get("value"), d.get("sign_change", {}).get("err")),
+                 fmt(d.get("lag", {}).get("value"), d.get("lag", {}).get("err")),
+                 fmt(x["spearman"]["rho"], x["spearman"]["err"], 3),
+                 fmt(d.get("spearman", {}).get("rho"), d.get("spearman", {}).get("err"), 3)]
+        L.append(f"| {x['N']} | " + " | ".join(cells) + " |")
+    c = s["cost"]
+    L += ["", "## Cost", ""]
+    if c["core_hours_per_100_runs"] is not None:
+        L.append(f"**{fmt(c['core_hours_per_100_runs'], digits=3)} core-hours per 100 pairs** "
+                 f"({fmt(c['core_s_per_run'], digits=3)} s of one core per pair run), from the reference file's "
+                 f"`sessions` attribute: {fmt(c['compute_s'], digits=5)} s of worker compute time over "
+                 f"{c['runs']} runs in {c['sessions']} sessions ({'; '.join(c['engines']) or 'engine not recorded'}).")
+    else:
+        L.append(f"Not available: {c['source']}.")
+    L += ["", "## Sensitivity of the onset sign change to the unstated choices", ""]
+    if s["variants"]:
+        L += ["| variant | change | runs | onset sign change [s] | avalanche onset [s] | − default [s] | z | core-h / 100 runs |",
+              "|---|---|---|---|---|---|---|---|"]
+        for v in s["variants"]:
+            sc, av, d = v["onset_sign_change"] or {}, v["avalanche_onset"] or {}, v["difference_from_reference"] or {}
+            z = "—" if d.get("z") is None else f"{d['z']:.2g}"
+            L.append(f"| {v['name']} | {v['change']} | {v['runs']} | {fmt(sc.get('value'), sc.get('err'))} | "
+                     f"{fmt(av.get('value'), av.get('err'))} | {fmt(d.get('value'), d.get('err'))} | {z} | "
+                     f"{fmt(v['cost']['core_hours_per_100_runs'], digits=3)} |")
+        L += ["", "'− default': the variant's estimate minus the reference's, errors in quadrature (independent "
+              "ensembles). Trajectory-changing variants need ≥ 100 onset runs "
+              "(studies/reproduction/README.md).", ""]
+    else:
+        L += ["No variant files were given (`--variant NAME=FILE`); see studies/reproduction/README.md.", ""]
+    L += ["### Paired variants (same trajectories)", ""]
+    paired = [(f"variant {v['name']} ({v['change']})", v["paired"]) for v in s["variants"] if v["paired"]]
+    paired += [(o["description"], o) for o in s["observables"].values() if o["present"]]
+    for label, pr in paired:
+        sc = pr["sign_change"]
+        L += [f"**{label}**, {pr['runs']} runs: paired difference of the onset sign change "
+              f"{fmt(sc['value'], sc['err'])} s" + (f" ({sc['reason']})" if sc.get("reason") else "") + ".", "",
+              "| window [s] | Δλ̄ [1/s] (variant − default) |", "|---|---|"]
+        L += [f"| {w['window_s'][0]:g}–{w['window_s'][1]:g} | {fmt(w['difference'], w['err'])} |"
+              for w in pr["windows"]]
+        L.append("")
+    for o in s["observables"].values():
+        if not o["present"]:
+            L.append(f"- {o['description']}: not measured — {o['reason']}.")
+    unpaired = [v["name"] for v in s["variants"] if not v["paired"]]
+    if unpaired:
+        L.append(f"- variants without paired runs (other seed or other trajectories): {', '.join(unpaired)}.")
+    L += ["", "Paired errors: standard error over runs of each run's difference (windows) and the "
+          "bootstrap over runs with the same draw for both series (sign change).", ""]
+    return "\n".join(L) + "\n"

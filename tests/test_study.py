@@ -1,0 +1,176 @@
+"""`granchaos study reproduction` on tiny ensembles (conftest.SMALL_ENSEMBLE: 60 disks, 0.1 s
+records, bins and blocks of 0.01 s): every table row and figure is produced, the markdown's
+numbers are the summary JSON's, the paired variant is recognised by its bitwise-equal
+trajectories, and bad input is a one-line error.  The analysis windows are scaled to the 0.1 s
+records as in test_ensemble_data.TINY_ANALYSIS."""
+from __future__ import annotations
+
+import json
+import math
+import re
+
+import h5py
+import numpy as np
+import pytest
+
+from conftest import SMALL_ENSEMBLE, write_toml
+from granchaos.cli import main as cli_main
+from granchaos.study import fmt, verdict
+
+BIN = 0.01
+TINY = ["--window", "0.03", "--narrow-window", "0.01", "--onset-fit", "0.02", "0.09",
+        "--decay-fit", "0.06", "0.09", "--onset-V-fit", "0.01", "0.09", "--bootstrap", "60",
+        "--sizes", "3", "4", "--vbar-bin", "0.02", "--vbar-until", "0.1"]
+ROWS = ["onset_time", "onset_sign_change", "onset_lag", "decay_sign_change", "decay_lag",
+        "spearman_onset", "spearman_decay", "variant_a", "variant_d"]
+
+
+def _ensemble(tmp, name, kind, runs, protocol=None):
+    tables = {**SMALL_ENSEMBLE, "protocol": {**SMALL_ENSEMBLE["protocol"], **(protocol or {})}}
+    toml = write_toml(tmp / f"{name}.toml", tables)
+    out = tmp / f"{name}.h5"
+    assert cli_main(["ensemble", kind, "--runs", str(runs), "--seed", "0", "--bin", str(BIN),
+                     "--config", str(toml), "--out", str(out), "--scheduler", "serial", "--quiet"]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("study")
+    return {"ref": _ensemble(tmp, "ref", "pair", 4),
+            "a": _ensemble(tmp, "a", "pair", 4, {"perturb_at": "record_start"}),  # same trajectories
+            "d": _ensemble(tmp, "d", "onset", 3, {"equilibration_angle": 0.0})}   # other trajectories
+
+
+@pytest.fixture(scope="module")
+def study(files, tmp_path_factory):
+    out = tmp_path_factory.mktemp("docs") / "reproduction"
+    argv = ["study", "reproduction", "--reference", str(files["ref"]), "--out", str(out),
+            "--variant", f"a={files['a']}", "--variant", f"d={files['d']}", *TINY]
+    assert cli_main(argv) == 0
+    summary = json.loads((out / "study.json").read_text())
+    md = (out.parent / "reproduction.md").read_text()
+    return out, summary, md
+
+
+def test_every_row_and_figure_is_produced(study):
+    out, s, md = study
+    assert [r["key"] for r in s["table"]] == ROWS
+    assert s["reference"]["runs"] == 4 and "(N = 4 runs)" in md.splitlines()[0]
+    for key in ("fig3", "fig4", "fig5", "convergence", "speed_bins"):
+        png = s["figures"][key][0]
+        assert png.endswith(".png") and (out.parent / out.name).exists()
+        with open(png, "rb") as f:
+            assert f.read(8) == b"\x89PNG\r\n\x1a\n", key
+        assert f"]({out.name}/" in md  # relative links from the markdown
+    for r in s["table"]:
+        assert r["verdict"] in ("agrees within 2σ", "differs", "not resolved at this N") or \
+            r["verdict"].startswith("agrees (monotonic")
+    assert len(s["verdicts"]) == 7 and all(v.startswith("**") for v in s["verdicts"])
+    assert [x["N"] for x in s["convergence"]["onset"]] == [3, 4]
+    assert [x["N"] for x in s["convergence"]["decay"]] == [3, 4]
+    vb = s["speed_bins"]
+    assert len(vb["t"]) == 5 and all(n == 4 for n in vb["runs"])
+
+
+def _cells(md, first_cell):
+    """The cells of the markdown table row whose first cell starts with first_cell."""
+    for line in md.splitlines():
+        if line.startswith("| " + first_cell):
+            return [c.strip() for c in line.strip("|").split("|")]
+    raise AssertionError(f"no row {first_cell!r}")
+
+
+def _numbers(cell):
+    return [float(x) for x in re.findall(r"-?\d+(?:\.\d+)?(?:e[-+]?\d+)?", cell.split("(N =")[0])]
+
+
+def _close(a, b, digits):
+    return math.isclose(a, float(f"{b:.{digits}g}"), rel_tol=1e-12, abs_tol=1e-300)
+
+
+def test_markdown_numbers_are_the_summary_json_numbers(study):
+    _, s, md = study
+    for r in s["table"]:
+        cells = _cells(md, r["quantity"])
+        got = _numbers(cells[2])
+        if r["ours"] is None:
+            assert cells[2].startswith("—")
+            continue
+        assert _close(got[0], r["ours"], 4), (r["key"], got, r["ours"])
+        if r["ours_err"] is not None:
+            assert _close(got[1], r["ours_err"], 2), (r["key"], got, r["ours_err"])
+        z = cells[3]
+        assert z == "—" if r["z"] is None else _close(float(z), r["z"], 2)
+        assert cells[4] == r["verdict"]
+    # convergence table, V bins and cost
+    for x in s["convergence"]["onset"]:
+        cells = _cells(md, f"{x['N']} |")
+        sc = x["sign_change"]
+        if sc["value"] is not None:
+            assert _close(_numbers(cells[2])[0], sc["value"], 4)
+    for t, v in zip(s["speed_bins"]["t"], s["speed_bins"]["V"]):
+        assert _close(_numbers(_cells(md, fmt(t, digits=3) + " |")[1])[0], v, 4)
+    c = s["cost"]
+    assert f"**{fmt(c['core_hours_per_100_runs'], digits=3)} core-hours per 100 pairs**" in md
+
+
+def test_cost_comes_from_the_sessions_attribute(study, files):
+    _, s, _ = study
+    with h5py.File(files["ref"]) as f:
+        sessions = json.loads(f.attrs["sessions"])
+    compute = sum(x["compute_s"] for x in sessions)
+    runs = sum(x["runs"] for x in sessions)
+    assert runs == 4 and s["cost"]["runs"] == 4
+    assert s["cost"]["core_hours_per_100_runs"] == pytest.approx(100 * compute / runs / 3600, rel=1e-9)
+
+
+def test_the_tangent_only_variant_is_paired_and_the_other_is_not(study, files):
+    _, s, md = study
+    a, d = s["variants"]
+    assert a["name"] == "a" and a["change"] == "protocol.perturb_at = 'record_start'"
+    assert a["paired"]["same_trajectories"] and a["paired"]["runs"] == 4
+    assert len(a["paired"]["windows"]) == 6
+    # the paired window differences are the mean of per-run differences of the blocks
+    with h5py.File(files["ref"]) as f, h5py.File(files["a"]) as g:
+        bt = f["onset/blocks/t"][...]
+        diff = g["onset/blocks/lambda"][...] - f["onset/blocks/lambda"][...]
+        assert np.array_equal(g["onset/blocks/V"][...], f["onset/blocks/V"][...])
+    w = a["paired"]["windows"][0]
+    inside = (bt >= w["window_s"][0]) & (bt < w["window_s"][1])
+    if inside.any():
+        assert w["difference"] == pytest.approx(np.nanmean(np.nanmean(diff[:, inside], axis=1)), rel=1e-9)
+    assert d["paired"] is None and d["change"] == "protocol.equilibration_angle = 0.0"
+    assert d["runs"] == 3 and d["kind"] == "onset"
+    assert "variant a (protocol.perturb_at = 'record_start')" in md
+    # f, g: the observables are not in these files, said in one line each
+    for obs in ("lambda_all", "lambda_si"):
+        assert s["observables"][obs]["present"] is False
+        assert sum(f"onset/blocks/{obs}" in line for line in md.splitlines()) == 1
+
+
+def test_verdicts():
+    assert verdict(14.6, 0.3, 14.5, 0.2)[0] == "agrees within 2σ"
+    assert verdict(16.0, 0.3, 14.5, 0.2) == ("differs", pytest.approx(1.5 / math.hypot(0.3, 0.2)))
+    assert verdict(30.0, 17.0, 14.5, 0.2)[0] == "not resolved at this N"  # error > 10 % of 14.5 s
+    assert verdict(None, None, 2.628, 0.002)[0] == "not resolved at this N"
+
+
+@pytest.mark.parametrize("extra, needle", [
+    (["--variant", "a"], "--variant 'a' must be NAME=FILE"),
+    (["--variant", "a=/nonexistent.h5"], "--variant a: file /nonexistent.h5 does not exist"),
+])
+def test_bad_variant_is_a_one_line_error(files, extra, needle, tmp_path, capsys):
+    out = tmp_path / "rep"
+    assert cli_main(["study", "reproduction", "--reference", str(files["ref"]), "--out", str(out),
+                     *extra, *TINY]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and needle in err and "\n" not in err
+    assert not out.exists() and not (tmp_path / "rep.md").exists()
+
+
+def test_missing_reference_is_a_one_line_error(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("GRANCHAOS_REFERENCE_DIR", str(tmp_path))
+    assert cli_main(["study", "reproduction", "--out", str(tmp_path / "rep")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: no reference ensemble") and "\n" not in err
