@@ -107,3 +107,29 @@ def test_bad_protocol_option_is_a_one_line_error(field, value, needle, tmp_path,
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: ") and needle in err and "\n" not in err
     assert not (tmp_path / "r.h5").exists()
+
+
+VARIANTS = Path(__file__).parent.parent / "studies" / "reproduction" / "variants"
+
+
+def test_variant_configs_load_and_change_only_what_they_say():
+    from granchaos.config import load_config, small_pair_contact_time
+    from granchaos.ensemble_file import steps_per_bin
+
+    default = Config().to_dict()
+    expected = {"a-perturb-at-t0.toml": {("protocol", "perturb_at")},
+                "b-strict-rest.toml": {("settle", "speed"), ("settle", "hold"), ("settle", "max_time")},
+                "c-tau-over-dt-82.toml": {("model", "dt")},
+                "d-no-equilibration.toml": {("protocol", "equilibration_angle")},
+                "e-drop-rotating.toml": {("protocol", "start")}}
+    assert sorted(p.name for p in VARIANTS.glob("*.toml")) == sorted(expected)
+    for name, fields in expected.items():
+        cfg = load_config(VARIANTS / name)
+        got = cfg.to_dict()
+        changed = {(s, k) for s in got for k in got[s] if got[s][k] != default[s][k]}
+        assert changed == fields, name
+        steps_per_bin(0.01, cfg.model.dt)  # --bin 0.01 must be whole steps
+        steps_per_bin(cfg.protocol.block, cfg.model.dt)
+    c = load_config(VARIANTS / "c-tau-over-dt-82.toml").model
+    assert round(small_pair_contact_time(c) / c.dt) == 82
+    assert load_config(VARIANTS / "b-strict-rest.toml").settle.speed == 1e-4

@@ -174,3 +174,26 @@ def test_missing_reference_is_a_one_line_error(tmp_path, monkeypatch, capsys):
     assert cli_main(["study", "reproduction", "--out", str(tmp_path / "rep")]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: no reference ensemble") and "\n" not in err
+
+
+def test_an_observable_in_the_file_is_paired_with_lambda(files, tmp_path):
+    """f/g: a file holding onset/blocks/lambda_all (here lambda + 0.5 1/s, written by hand) gives
+    a paired difference of exactly 0.5 1/s in every window, with zero error."""
+    import shutil
+
+    ref = tmp_path / "ref-with-lambda-all.h5"
+    shutil.copy(files["ref"], ref)
+    with h5py.File(ref, "a") as f:
+        g = f["onset/blocks"]
+        g.create_dataset("lambda_all", data=g["lambda"][...] + 0.5).attrs["units"] = "1/s"
+    out = tmp_path / "rep"
+    assert cli_main(["study", "reproduction", "--reference", str(ref), "--out", str(out), *TINY]) == 0
+    s = json.loads((out / "study.json").read_text())
+    o = s["observables"]["lambda_all"]
+    assert o["present"] and o["file_label"] == "reference" and o["runs"] == 4
+    filled = [w for w in o["windows"] if w["difference"] is not None]
+    assert filled and all(w["difference"] == pytest.approx(0.5, abs=1e-12) for w in filled)
+    assert all(w["err"] == pytest.approx(0.0, abs=1e-12) for w in filled if w["err"] is not None)
+    assert s["observables"]["lambda_si"]["present"] is False
+    md = (tmp_path / "rep.md").read_text()
+    assert "f: no rattler exclusion (observable lambda_all), in the reference file" in md

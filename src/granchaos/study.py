@@ -498,19 +498,25 @@ def onset_windows(ens) -> list[tuple[float, float]]:
     return check_windows(pr["onset_duration"], pr["decay_total"], pr["decay_rotating"])["onset"]
 
 
-def _observable_pairs(ref_path: Path, ref, p: StudyParams) -> dict:
+def _observable_pairs(files: list[tuple[str, Path, object]], p: StudyParams) -> dict:
+    """For each observable of PAIRED_OBSERVABLES: the paired difference against ``lambda`` in
+    the first file (reference, then the variants in order) that stores onset/blocks/<obs>."""
     out = {}
     for obs, what in PAIRED_OBSERVABLES.items():
-        got = _read_blocks(ref_path, "onset", obs)
-        if got is None:
-            out[obs] = {"description": what, "present": False,
-                        "reason": f"the reference file has no onset/blocks/{obs} (issue 11's observable)"}
-            continue
-        idx, other = got
-        rec = ref.records["onset"]
-        common, base, oth = _aligned(rec.block_run_index, rec.block_lambda, idx, other)
-        res = paired_difference(rec.block_t, base, oth, onset_windows(ref), p.onset_fit, p.n_boot, p.seed)
-        out[obs] = {"description": what, "present": True, **res}
+        out[obs] = {"description": what, "present": False,
+                    "reason": f"no file given has onset/blocks/{obs} (issue 11's observable)"}
+        for label, path, ens in files:
+            got = _read_blocks(path, "onset", obs) if "onset" in ens.records else None
+            if got is None:
+                continue
+            idx, other = got
+            rec = ens.records["onset"]
+            common, base, oth = _aligned(rec.block_run_index, rec.block_lambda, idx, other)
+            res = paired_difference(rec.block_t, base, oth, onset_windows(ens), p.onset_fit,
+                                    p.n_boot, p.seed)
+            out[obs] = {"description": what, "present": True, "file": str(path), "file_label": label,
+                        "reason": None, **res}
+            break
     return out
 
 
@@ -585,7 +591,8 @@ def run_study(reference, out_dir, *, variants: dict | None = None, markdown=None
                "rules": {"agree_sigmas": AGREE_SIGMAS, "resolved_fraction": RESOLVED_FRACTION},
                "table": rows, "blocks": blocks, "convergence": conv, "speed_bins": vb,
                "cost": session_cost(ref_path), "variants": var_results,
-               "observables": _observable_pairs(ref_path, ref, p),
+               "observables": _observable_pairs(
+                   [("reference", ref_path, ref)] + [(n, path, read_ensemble(path)) for n, path in variants.items()], p),
                "figures": figures, "markdown": str(md_path)}
     from .report import _jsonable
 
@@ -738,7 +745,8 @@ def study_markdown(s: dict, md_path: Path) -> str:
         L += ["No variant files were given (`--variant NAME=FILE`); see studies/reproduction/README.md.", ""]
     L += ["### Paired variants (same trajectories)", ""]
     paired = [(f"variant {v['name']} ({v['change']})", v["paired"]) for v in s["variants"] if v["paired"]]
-    paired += [(o["description"], o) for o in s["observables"].values() if o["present"]]
+    paired += [(f"{o['description']}, in the {o['file_label']} file", o)
+               for o in s["observables"].values() if o["present"]]
     for label, pr in paired:
         sc = pr["sign_change"]
         L += [f"**{label}**, {pr['runs']} runs: paired difference of the onset sign change "
