@@ -57,6 +57,7 @@ def test_every_row_and_figure_is_produced(study):
     out, s, md = study
     assert [r["key"] for r in s["table"]] == ROWS
     assert s["reference"]["runs"] == 4 and "(N = 4 runs)" in md.splitlines()[0]
+    assert "Runs: 0–3." in md and s["reference"]["shipped"] is False and "**Preliminary:**" in md
     for key in ("fig3", "fig4", "fig5", "convergence", "speed_bins"):
         png = s["figures"][key][0]
         assert png.endswith(".png") and (out.parent / out.name).exists()
@@ -197,3 +198,11 @@ def test_an_observable_in_the_file_is_paired_with_lambda(files, tmp_path):
     assert s["observables"]["lambda_si"]["present"] is False
     md = (tmp_path / "rep.md").read_text()
     assert "f: no rattler exclusion (observable lambda_all), in the reference file" in md
+
+
+def test_run_ranges():
+    from granchaos.study import run_ranges
+
+    assert run_ranges(range(40)) == "0–39"
+    assert run_ranges([100, 0, 1, 2, 5, 7, 8]) == "0–2, 5, 7–8, 100"
+    assert run_ranges([]) == "none"

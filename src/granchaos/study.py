@@ -586,7 +586,8 @@ def run_study(reference, out_dir, *, variants: dict | None = None, markdown=None
                "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
                "package_version": __version__,
                "reference": {"path": str(ref_path), "runs": runs, "seed": ref.seed, "kind": ref.kind,
-                             "git_commit": ref.git_commit, "created": ref.created},
+                             "git_commit": ref.git_commit, "created": ref.created,
+                             "run_ranges": run_ranges(ref.runs_done), "shipped": _is_shipped(ref_path)},
                "params": {k: (list(v) if isinstance(v, tuple) else v) for k, v in p.__dict__.items()},
                "rules": {"agree_sigmas": AGREE_SIGMAS, "resolved_fraction": RESOLVED_FRACTION},
                "table": rows, "blocks": blocks, "convergence": conv, "speed_bins": vb,
@@ -603,6 +604,13 @@ def run_study(reference, out_dir, *, variants: dict | None = None, markdown=None
     md_path.parent.mkdir(parents=True, exist_ok=True)
     md_path.write_text(study_markdown(summary, md_path))
     return summary
+
+
+def _is_shipped(path: Path) -> bool:
+    from .reference_data import reference_ensemble
+
+    shipped = reference_ensemble()
+    return shipped is not None and Path(shipped).resolve() == Path(path).resolve()
 
 
 def _parabola(rec, p: StudyParams):
@@ -658,6 +666,39 @@ def verdict_paragraphs(s: dict) -> list[str]:
     return out
 
 
+def run_ranges(indices) -> str:
+    """'0–39, 100–119' for sorted run indices."""
+    idx = sorted(int(i) for i in indices)
+    if not idx:
+        return "none"
+    parts, start, prev = [], idx[0], idx[0]
+    for i in idx[1:] + [None]:
+        if i is not None and i == prev + 1:
+            prev = i
+            continue
+        parts.append(f"{start}" if start == prev else f"{start}–{prev}")
+        if i is not None:
+            start = prev = i
+    return ", ".join(parts)
+
+
+def _full_n_agreement(s: dict) -> str:
+    """How the block estimates at the full N compare with the table's (in units of the error)."""
+    out = []
+    table = {r["key"]: r for r in s["table"]}
+    for name, key, label in (("onset", "onset_sign_change", "onset sign change"),
+                             ("decay", "decay_sign_change", "decay sign change")):
+        pts = s["convergence"].get(name) or []
+        r = table.get(key)
+        if not pts or r is None or r["ours"] is None or not r["ours_err"]:
+            continue
+        b = pts[-1]["sign_change"]["value"]
+        if b is None:
+            continue
+        out.append(f"{label} {fmt(b)} s vs {fmt(r['ours'])} s ({abs(b - r['ours']) / r['ours_err']:.2g} σ)")
+    return ("At the full N: " + "; ".join(out) + ".") if out else ""
+
+
 def _rel(path, md_path: Path) -> str:
     return os.path.relpath(Path(path), md_path.parent)
 
@@ -669,7 +710,11 @@ def study_markdown(s: dict, md_path: Path) -> str:
          f"{s['package_version']}, {s['created']}) from `{ref['path']}`: the {ref['kind']} ensemble of "
          f"ensemble seed {ref['seed']}, **{n} runs** (written by commit {ref['git_commit']}). "
          "Every number below is written by that command from the data; regenerate it rather than "
-         "edit it.", "",
+         f"edit it. Runs: {s['reference']['run_ranges']}.", ""]
+    if not s["reference"]["shipped"]:
+        L += [f"**Preliminary:** this reference is not the shipped ensemble "
+              f"(`granchaos.reference_ensemble()`); regenerate with it when it holds more runs.", ""]
+    L += [
          "## The paper's numbers", "",
          f"| quantity | paper (70,000 runs) | granchaos (N runs) | (ours − paper)/σ | verdict |",
          "|---|---|---|---|---|"]
@@ -705,8 +750,8 @@ def study_markdown(s: dict, md_path: Path) -> str:
     L += ["", "## Convergence with the number of runs", "",
           f"![convergence]({_rel(s['figures']['convergence'][0], md_path)})", "",
           "Subsets of the same ensemble (the N lowest run indices), estimated from the per-run 0.1 s "
-          "blocks (unweighted fits of the run-averaged blocks, bootstrap errors); the table above uses "
-          "the 0.01 s bins of all runs, so at the full N the two differ by a fraction of the error.", "",
+          "blocks (unweighted fits of the run-averaged blocks, bootstrap errors); the table above fits "
+          "the 0.01 s bins of all runs (weighted). " + _full_n_agreement(s), "",
           "| N | avalanche onset [s] | onset sign change [s] | decay sign change [s] | decay lag [s] | ρ onset | ρ decay |",
           "|---|---|---|---|---|---|---|"]
     dec = {x["N"]: x for x in conv.get("decay", [])}
@@ -724,7 +769,7 @@ def study_markdown(s: dict, md_path: Path) -> str:
     if c["core_hours_per_100_runs"] is not None:
         L.append(f"**{fmt(c['core_hours_per_100_runs'], digits=3)} core-hours per 100 pairs** "
                  f"({fmt(c['core_s_per_run'], digits=3)} s of one core per pair run), from the reference file's "
-                 f"`sessions` attribute: {fmt(c['compute_s'], digits=5)} s of worker compute time over "
+                 f"`sessions` attribute (the workers that computed it): {fmt(c['compute_s'], digits=5)} s of compute time over "
                  f"{c['runs']} runs in {c['sessions']} sessions ({'; '.join(c['engines']) or 'engine not recorded'}).")
     else:
         L.append(f"Not available: {c['source']}.")
