@@ -72,6 +72,10 @@ def test_every_row_and_figure_is_produced(study):
     assert [x["N"] for x in s["convergence"]["decay"]] == [3, 4]
     vb = s["speed_bins"]
     assert len(vb["t"]) == 5 and all(n == 4 for n in vb["runs"])
+    # each onset variant's V-bar(t) beside the reference's (issue 14, item e: start-up effects)
+    assert [len(v["speed_bins"]["t"]) for v in s["variants"]] == [5, 5]
+    assert s["variants"][1]["speed_bins"]["runs"] == [3] * 5
+    assert "| t [s] | V̄ [m/s] | variant a [m/s] | variant d [m/s] |" in md
 
 
 def _cells(md, first_cell):

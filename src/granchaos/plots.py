@@ -229,11 +229,14 @@ def plot_convergence(panels: list[dict]) -> Figure:
     return fig
 
 
-def plot_speed_bins(t, V, V_err, fit_t=None, fit_V=None, events=()) -> Figure:
+def plot_speed_bins(t, V, V_err, fit_t=None, fit_V=None, events=(), others=()) -> Figure:
     """V(t) [m/s] in bins with 1-sigma error bars against t [s]; optionally a fitted curve
-    (fit_t, fit_V) and vertical event lines [(t, label), ...]."""
+    (fit_t, fit_V), vertical event lines [(t, label), ...] and other series
+    [(label, t, V, V_err), ...] (e.g. variants) drawn beside it."""
     fig, (ax,) = _new_figure()
     ax.errorbar(t, V, yerr=V_err, fmt="o", color="tab:red", capsize=3, ms=4, label="V(t), bins")
+    for label, t_o, V_o, e_o in others:
+        ax.errorbar(t_o, V_o, yerr=e_o, fmt="s--", capsize=2, ms=3, lw=0.8, label=label)
     if fit_t is not None and fit_V is not None:
         ax.plot(fit_t, fit_V, color="tab:orange", lw=1.5, label="parabola fit")
     for x, label in events:

@@ -457,8 +457,9 @@ def _variant(name: str, path: Path, ref, ref_path: Path, ref_summary: dict, p: S
     v = {"name": name, "file": str(path), "kind": ens.kind, "seed": ens.seed,
          "runs": int(ens.runs_done.size), "change": _config_change(ref.config_dict, ens.config_dict),
          "onset_sign_change": None, "avalanche_onset": None, "difference_from_reference": None,
-         "paired": None, "cost": session_cost(path)}
+         "paired": None, "cost": session_cost(path), "speed_bins": None}
     if on.get("present"):
+        v["speed_bins"] = speed_bins(ens.records["onset"], p.vbar_bin_s, p.vbar_until_s)
         v["onset_sign_change"] = {"value": on["sign_change"]["t_s"], "err": on["sign_change"]["err_s"]}
         v["avalanche_onset"] = {"value": on["avalanche_onset"]["t_s"], "err": on["avalanche_onset"]["err_s"]}
         r = ref_summary["onset"]["sign_change"]
@@ -578,8 +579,13 @@ def run_study(reference, out_dir, *, variants: dict | None = None, markdown=None
     events = [(PAPER["onset_time_s"][0], "paper onset")]
     if av["t_s"] is not None:
         events.append((av["t_s"], "granchaos onset"))
+    others = []
+    for v in var_results:
+        if v.get("speed_bins"):
+            b = v["speed_bins"]
+            others.append((f"variant {v['name']}", b["t"], b["V"], [np.nan if e is None else e for e in b["err"]]))
     fig = P.plot_speed_bins(vb["t"], vb["V"], [np.nan if e is None else e for e in vb["err"]],
-                            fit_t, fit_V, events)
+                            fit_t, fit_V, events, others)
     figures["speed_bins"] = [str(x) for x in P.save_figure(fig, out_dir / "speed_bins")]
 
     summary = {"format": STUDY_FORMAT, "command": command,
@@ -744,8 +750,16 @@ def study_markdown(s: dict, md_path: Path) -> str:
           f"![V bins]({_rel(s['figures']['speed_bins'][0], md_path)})", "",
           "Mean over runs of each run's average of its 0.1 s blocks in the bin, ± standard error over runs; "
           "the line is the parabola fitted to the 0.01 s bins, dashed lines the onsets.", "",
-          "| t [s] | V̄ [m/s] |", "|---|---|"]
-    L += [f"| {fmt(t, digits=3)} | {fmt(v, e, digits=4)} |" for t, v, e in zip(vb["t"], vb["V"], vb["err"])]
+          "| t [s] | V̄ [m/s] |" + "".join(f" variant {v['name']} [m/s] |" for v in s["variants"] if v["speed_bins"]),
+          "|---|---|" + "---|" * sum(1 for v in s["variants"] if v["speed_bins"])]
+    for i, (t, v, e) in enumerate(zip(vb["t"], vb["V"], vb["err"])):
+        extra = ""
+        for var in s["variants"]:
+            b = var["speed_bins"]
+            if b:
+                extra += (f" {fmt(b['V'][i], b['err'][i], digits=4)} |" if i < len(b["V"]) and
+                          abs(b["t"][i] - t) < 1e-9 else " — |")
+        L.append(f"| {fmt(t, digits=3)} | {fmt(v, e, digits=4)} |{extra}")
     conv = s["convergence"]
     L += ["", "## Convergence with the number of runs", "",
           f"![convergence]({_rel(s['figures']['convergence'][0], md_path)})", "",
