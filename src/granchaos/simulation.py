@@ -237,9 +237,9 @@ class Simulation:
             self.tangent = random_perturbation(self.state, rng, frac)
         return self.tangent
 
-    def _advance(self, k: int, omega: float):
-        """One compiled call: the one-vector loop, or the k-vector loop when tangents are set."""
-        limit = self.config.model.overlap_limit
+    def _advance(self, k: int, omega: float, limit: float):
+        """One compiled call: the one-vector loop, or the k-vector loop when tangents are set;
+        limit is the blow-up overlap limit (a fraction of the smaller diameter)."""
         if self.tangents is not None:
             return advance_k(self.state, self.model, k, omega, self.tangents,
                              self.config.lyapunov.qr_every, overlap_limit=limit)
@@ -258,7 +258,7 @@ class Simulation:
 
     def run(self, duration: float | None = None, *, steps: int | None = None,
             rotating: bool = True, progress: bool = False, snapshot_every: float | None = None,
-            desc: str = "run", writers=()) -> Recording:
+            desc: str = "run", writers=(), overlap_limit: float | None = None) -> Recording:
         """Advance by `duration` seconds (or `steps`), the drum turning or at rest.
 
         Starting or stopping the rotation relative to the previous call is abrupt, at this step.
@@ -266,8 +266,9 @@ class Simulation:
         stores snapshots along the way (and at the end).  writers: objects with ``period_steps``
         (int) and ``write(sim)`` (e.g. :class:`granchaos.trajectory.H5MDWriter`), called at the
         chunk boundaries every period_steps steps of this run and at its end; they only read the
-        state, so a run with writers is bitwise the run without.  Returns the per-step
-        Recording (SI).
+        state, so a run with writers is bitwise the run without.  overlap_limit [1]: the
+        blow-up threshold of this call (default ``model.overlap_limit``; a freshly dropped fill
+        needs ``model.settle_overlap_limit``).  Returns the per-step Recording (SI).
         """
         if (duration is None) == (steps is None):
             raise ValueError("give exactly one of duration (s) or steps")
@@ -275,6 +276,7 @@ class Simulation:
         if n < 0:
             raise ValueError(f"steps = {n} must be >= 0")
         omega = self.model.omega if rotating else 0.0
+        limit = self.config.model.overlap_limit if overlap_limit is None else overlap_limit
         every = None if snapshot_every is None else max(1, self.steps_for(snapshot_every))
         rec = Recording.empty(n, 1 if self.tangents is None else self.tangents.k)
         u = self.model.units
@@ -285,7 +287,7 @@ class Simulation:
                 for period in [every] + [w.period_steps for w in writers]:
                     if period is not None:
                         k = min(k, period - (done % period))
-                part = self._advance(k, omega)
+                part = self._advance(k, omega, limit)
                 sl = slice(done, done + k)
                 for ob in RUN_OBSERVABLES:
                     x = getattr(part, ob.kernel)
