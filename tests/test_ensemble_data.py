@@ -633,3 +633,38 @@ def test_resume_of_a_legacy_chunk_adds_the_new_observables(chunks, toml, tmp_pat
                 np.testing.assert_allclose(m[name][f"{q}_mean"][()], fb[name][f"{q}_mean"][()],
                                            rtol=1e-12)
             np.testing.assert_allclose(m[name]["V_mean"][()], w[name]["V_mean"][()], rtol=1e-12)
+
+
+def test_ensemble_of_k_vectors_keeps_the_spectrum(tmp_path, capsys):
+    """With lyapunov.vectors = 2 a binned ensemble holds lambda_1, lambda_2 [1/s]: per bin the
+    mean over runs of each run's bin average of its local exponents (recomputed alone, 1e-12),
+    with their own counts (NaN-free here: QR every step); chunks merge to the single ensemble;
+    analyze draws them next to PR."""
+    tables = dict(SMALL_ENSEMBLE, lyapunov={"vectors": 2, "qr_every": 1})
+    toml2 = write_toml(tmp_path / "k2.toml", tables)
+    common = ["pair", "--seed", str(SEED), "--bin", str(BIN)]
+    whole = _ens([*common, "--runs", "2"], tmp_path / "whole.h5", toml2)
+    a = _ens([*common, "--runs", "1"], tmp_path / "a.h5", toml2)
+    b = _ens([*common, "--runs", "1", "--first", "1"], tmp_path / "b.h5", toml2)
+    assert cli_main(["ensemble", "merge", str(a), str(b), "--out", str(tmp_path / "ab.h5")]) == 0
+    capsys.readouterr()
+    _assert_same_statistics(whole, tmp_path / "ab.h5")
+    cfg = Config.from_dict(tables)
+    steps = int(round(BIN / cfg.model.dt))
+    per_run = [run_single("pair", cfg, SEED, i) for i in range(2)]
+    with h5py.File(whole, "r") as f:
+        for name in ("onset", "decay"):
+            g = f[name]
+            assert json.loads(g.attrs["observables"])[-2:] == ["lambda_1", "lambda_2"]
+            for q in range(2):
+                series = [block_means(r.records[name].local[:, q], steps) for r in per_run]
+                expected = np.mean(series, axis=0)
+                np.testing.assert_allclose(g[f"lambda_{q + 1}_mean"][()], expected, rtol=1e-12)
+                assert g[f"lambda_{q + 1}_mean"].attrs["units"] == "1/s"
+                assert np.all(g[f"lambda_{q + 1}_count"][()] == 2)
+    from granchaos.report import analyze_ensemble
+
+    ens = read_ensemble(whole)
+    assert {"lambda_1", "lambda_2", "PR"} <= set(ens.records["onset"].extra)
+    summary = analyze_ensemble(whole, tmp_path / "fig", **LOCALISATION_ANALYSIS)
+    assert summary["figures"]["fig3_lyapunov"] and (tmp_path / "fig" / "fig3_lyapunov.png").exists()

@@ -34,7 +34,7 @@ import numpy as np
 
 from .analysis import AnalysisError
 from .errors import GranchaosError
-from .observables import BY_NAME, Observable  # noqa: F401 (Observable re-exported)
+from .observables import BY_NAME, Observable, is_spectrum, spectrum_observable  # noqa: F401
 from .stats import RunningStats, block_means
 
 FORMAT = "granchaos-ensemble/1"
@@ -44,9 +44,28 @@ RECORDS_OF_KIND = {"onset": ("onset",), "decay": ("decay",), "pair": ("onset", "
 """The records (HDF5 groups) each protocol kind produces."""
 
 
-OBSERVABLES: dict[str, Observable] = {
-    q: BY_NAME[q] for q in ("lambda", "V", "rattlers", "max_overlap", "contacts", "PR",
-                            "lambda_all", "lambda_si")}
+class _Observables(dict):
+    """The fixed observables by name, which also resolves the spectrum's lambda_1, lambda_2, ...
+    (present in the records of ensembles with lyapunov.vectors = k > 1)."""
+
+    def __missing__(self, name):
+        ob = spectrum_observable(name)
+        if ob is None:
+            raise KeyError(name)
+        return ob
+
+
+class _MissingAllowed(tuple):
+    """Observables whose samples may be non-finite: the fixed ones listed, and every lambda_q
+    of the spectrum (NaN on the steps without a QR)."""
+
+    def __contains__(self, name) -> bool:
+        return tuple.__contains__(self, name) or (isinstance(name, str) and is_spectrum(name))
+
+
+OBSERVABLES: dict[str, Observable] = _Observables(
+    (q, BY_NAME[q]) for q in ("lambda", "V", "rattlers", "max_overlap", "contacts", "PR",
+                              "lambda_all", "lambda_si"))
 """Every per-step observable an ensemble can keep, by dataset name (``<name>_mean`` ...), from
 the declared list of :mod:`granchaos.observables`.  Files written before PR, lambda_all and
 lambda_si existed (the shipped reference chunks) hold the first five; they still read, resume,
@@ -59,9 +78,19 @@ STEP_OBSERVABLES = ("lambda", "V", "rattlers")
 BIN_OBSERVABLES = tuple(OBSERVABLES)
 """Observables of a binned file (all of them: a few kB per record each)."""
 
-MISSING_ALLOWED = ("lambda", "PR", "lambda_all", "lambda_si")
+MISSING_ALLOWED = _MissingAllowed(("lambda", "PR", "lambda_all", "lambda_si"))
 """Observables whose samples may be non-finite (missing data, with a count of their own:
-``lambda_count``, ``PR_count``, ...); every other observable counts the runs merged (``count``)."""
+``lambda_count``, ``PR_count``, ``lambda_1_count``, ...); every other observable counts the runs
+merged (``count``)."""
+
+
+def held_observables(g) -> list[str]:
+    """The observables whose statistics a record group holds (fixed ones first, then the
+    spectrum's lambda_1 .. lambda_k in order)."""
+    fixed = [q for q in OBSERVABLES if f"{q}_m2" in g]
+    spectrum = sorted((name[:-3] for name in g if name.endswith("_m2") and is_spectrum(name[:-3])),
+                      key=lambda q: int(q.split("_")[1]))
+    return fixed + spectrum
 
 BLOCK_QUANTITIES = ("lambda", "V")
 """Quantities whose per-run block averages are stored (``blocks/lambda``, ``blocks/V``)."""
@@ -123,7 +152,7 @@ def run_series(rec, names, bin_steps: int | None) -> dict[str, np.ndarray]:
     bin_steps consecutive steps (NaN if none; a trailing partial bin is dropped)."""
     out = {}
     for q in names:
-        x = np.asarray(getattr(rec, OBSERVABLES[q].attr), np.float64)
+        x = np.asarray(OBSERVABLES[q].values(rec), np.float64)
         out[q] = x if bin_steps is None else block_means(x, bin_steps)
     return out
 
@@ -156,7 +185,8 @@ class RecordPart:
                    bin_steps: int | None = None) -> "RecordPart":
         """An empty part shaped like the per-step record `rec` (a Recording)."""
         t_steps = record_times(rec, model_dt)
-        names = STEP_OBSERVABLES if bin_steps is None else BIN_OBSERVABLES
+        names = STEP_OBSERVABLES if bin_steps is None else BIN_OBSERVABLES + tuple(
+            f"lambda_{q + 1}" for q in range(getattr(rec, "k", 0)))
         if bin_steps is None:
             t, dt = t_steps, float(model_dt)
         else:
@@ -352,7 +382,7 @@ def _ensure_statistics(g: h5py.Group, part: RecordPart) -> None:
                 g.create_dataset(f"{q}_{suffix}", shape=part.t.shape, dtype="f8").attrs["units"] = unit
         if count_name(q) not in g:
             g.create_dataset(count_name(q), shape=part.t.shape, dtype="i8").attrs["units"] = "1"
-    held = json.dumps([q for q in OBSERVABLES if f"{q}_m2" in g])
+    held = json.dumps(held_observables(g))
     # Rewritten only when it changes (every new variable-length string attribute written into an
     # existing file leaks a 4 KiB heap collection; checkpoints rewrite records thousands of times).
     if as_str(g.attrs.get("observables")) != held:
@@ -757,9 +787,12 @@ class _Reader:
             extra=self.extra_observables(group, t.shape))
 
     def extra_observables(self, group, shape) -> dict:
-        """{name: {"mean", "var", "count"}} of PR, lambda_all, lambda_si where present."""
+        """{name: {"mean", "var", "count"}} of PR, lambda_all, lambda_si and the spectrum's
+        lambda_1 .. lambda_k where present."""
         out = {}
-        for q in ("PR", "lambda_all", "lambda_si"):
+        for q in ("PR", "lambda_all", "lambda_si", *held_observables(group)):
+            if q in out or q not in ("PR", "lambda_all", "lambda_si") and not is_spectrum(q):
+                continue
             if f"{q}_mean" not in group:
                 continue
             ob = OBSERVABLES[q]
@@ -861,7 +894,7 @@ def file_sampling(f: h5py.File) -> tuple[str, int | None]:
 def read_record_part(g: h5py.Group) -> RecordPart:
     """A record group back as a RecordPart with its full statistics and no unwritten blocks."""
     t = g["t"][()]
-    names = [q for q in OBSERVABLES if f"{q}_m2" in g]
+    names = held_observables(g)
     stats = {}
     for q in names:
         count = g[count_name(q)][()].astype(np.int64)

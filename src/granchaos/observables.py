@@ -14,6 +14,7 @@ per k by :func:`spectrum_observables`.
 """
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -89,6 +90,23 @@ def spectrum_observables(k: int) -> tuple[Observable, ...]:
         out.append(Observable(f"lambda_{q + 1}_running", "running", "1/s", "1/s^2", "f8", None,
                               "rate", True, f"running time average of lambda_{q + 1}", q))
     return tuple(out)
+
+
+_SPECTRUM_NAME = re.compile(r"lambda_([1-9][0-9]*)(_running)?$")
+
+
+def spectrum_observable(name: str) -> Observable | None:
+    """The declared spectrum observable called `name` (lambda_q or lambda_q_running), else None."""
+    m = _SPECTRUM_NAME.match(name)
+    if m is None:
+        return None
+    q = int(m.group(1))
+    return spectrum_observables(max(q, 2))[(q - 1) + (max(q, 2) if m.group(2) else 0)]
+
+
+def is_spectrum(name: str) -> bool:
+    """True for lambda_1, lambda_2, ... (and their _running averages)."""
+    return _SPECTRUM_NAME.match(name) is not None
 
 
 def observables_for(k: int = 1) -> tuple[Observable, ...]:

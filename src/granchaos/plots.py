@@ -218,7 +218,8 @@ def plot_lambda_and_speed(t, lam, lam_avg, lam_lowpass, fit, fit_window, t_V, V,
 
 def plot_localisation(t, extra: dict, lam_mean=None, title=None, events=()) -> Figure:
     """Companion of Figs. 3 and 4 (issue 11): the ensemble means of the participation ratio PR(t)
-    [1] (log scale) and of the growth-rate variants lambda_all and lambda_si [1/s] with the
+    [1] (log scale) and of the growth-rate variants lambda_all and lambda_si [1/s], and of the
+    local exponents lambda_1..lambda_k [1/s] when the ensemble had k > 1 vectors, with the
     paper's lambda (lam_mean), against t (n,) [s].  extra: {name: {"mean": (n,)}} as in
     granchaos.ensemble_file.Record.extra; missing entries are skipped."""
     fig = Figure(figsize=(7.5, 5.5), layout="constrained")
@@ -234,6 +235,11 @@ def plot_localisation(t, extra: dict, lam_mean=None, title=None, events=()) -> F
     for q, (color, label) in styles.items():
         if q in extra:
             ax_l.plot(t, extra[q]["mean"], "-", color=color, linewidth=0.8, label=label)
+    spectrum = sorted((q for q in extra if q.startswith("lambda_") and q[7:].isdigit()),
+                      key=lambda q: int(q[7:]))
+    for q in spectrum:  # the local exponents lambda_1..lambda_k of ensembles with k > 1 vectors
+        ax_l.plot(t, extra[q]["mean"], "-", linewidth=0.7, alpha=0.8,
+                  label=rf"$\lambda_{{{q[7:]}}}$ (QR)")
     ax_l.axhline(0.0, color="k", linewidth=0.6)
     ax_l.set_ylabel(r"mean growth rate [1/s]")
     ax_l.set_xlabel("t [s]")
