@@ -183,13 +183,7 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
         place_walls_rotated(pos, vel, n_mobile, wall_radius, cos_phase, sin_phase, center, theta,
                             omega)
         if not moved:
-            for kk in range(n_wall):
-                x = 2 * np.uint64(n_mobile + kk)
-                ex = p[x] - pb[x]
-                ey = p[x + 1] - pb[x + 1]
-                if ex * ex + ey * ey > limit:
-                    moved = True
-                    break
+            moved = walls_moved(p, pb, n_mobile, n_wall, limit)
         if moved:
             pairs, npairs = build_pairs(pos, diam, is_wall, skin, pairs)
             pos_at_build[:, :] = pos
@@ -250,6 +244,19 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
             return STATUS_OVERLAP, k, wi, wj, pairs, npairs, n_rebuilds
     finish_scaling(dpos, dvel, dforce, n_mobile, scale, tangent_on)
     return STATUS_OK, nsteps, -1, -1, pairs, npairs, n_rebuilds
+
+
+@njit(cache=True, inline="always")
+def walls_moved(p, pb, n_mobile, n_wall, limit):
+    """True when a wall disk moved more than sqrt(limit) since the list was built (flat (2M,)
+    views of the positions now and at the build; the mobile disks are tested in the drift)."""
+    for kk in range(n_wall):
+        x = 2 * np.uint64(n_mobile + kk)
+        ex = p[x] - pb[x]
+        ey = p[x + 1] - pb[x + 1]
+        if ex * ex + ey * ey > limit:
+            return True
+    return False
 
 
 @njit(cache=True, inline="always")

@@ -36,7 +36,7 @@ from numba import njit
 from .contact import VISCOUS, COULOMB
 from .integrate import (P_DT, P_G, P_GN, P_GT, P_KN, P_MU, P_OVERLAP, P_SKIN, STATUS_NAN,
                         STATUS_OK, STATUS_OVERLAP, first_bad_disk, growth_rate,
-                        participation_ratio, place_walls_rotated)
+                        participation_ratio, place_walls_rotated, walls_moved)
 from .neighbors import build_pairs
 
 
@@ -256,13 +256,7 @@ def run_steps_k(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_
         place_walls_rotated(pos, vel, n_mobile, wall_radius, cos_phase, sin_phase, center, theta,
                             omega)
         if not moved:
-            for kk in range(n_wall):
-                x = 2 * np.uint64(n_mobile + kk)
-                ex = p[x] - pb[x]
-                ey = p[x + 1] - pb[x + 1]
-                if ex * ex + ey * ey > limit:
-                    moved = True
-                    break
+            moved = walls_moved(p, pb, n_mobile, n_wall, limit)
         if moved:
             pairs, npairs = build_pairs(pos, diam, is_wall, skin, pairs)
             pos_at_build[:, :] = pos
