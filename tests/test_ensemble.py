@@ -441,3 +441,24 @@ def test_checkpoints_do_not_grow_the_file(cfg, tmp_path, bin_s):
         sizes.append(out.stat().st_size)
     assert sizes[-1] - sizes[1] < 40_000, sizes[::10]  # a leak costs >= 4 KiB per checkpoint
     assert read_ensemble(out).records["decay"].block_V.shape == (60, 10)
+
+
+def test_worker_compiles_after_its_environment_changed_numba_threads():
+    """A spawned Dask worker imports numba (through the parent's ``granchaos`` script) before its
+    environment is applied; the first kernel it compiles then rereads NUMBA_NUM_THREADS. That
+    made every static-friction ensemble fail in its first batch ("Cannot set NUMBA_NUM_THREADS to
+    a different value once the threads have been launched"). Replays the sequence in a fresh
+    interpreter: import numba, change the variable, prepare the worker, compile a new kernel."""
+    code = (
+        "import os, numba\n"
+        "os.environ['NUMBA_NUM_THREADS'] = str(numba.config.NUMBA_NUM_THREADS + 1)\n"
+        "from granchaos.ensemble import _single_numba_thread\n"
+        "_single_numba_thread()\n"
+        "f = numba.njit(lambda x: x + 1)\n"
+        "assert f(1) == 2\n"
+        "print(numba.get_num_threads())\n")
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_NUM_THREADS"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split() == ["1"]

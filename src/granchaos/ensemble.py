@@ -146,9 +146,17 @@ def record_times(rec, config: Config) -> np.ndarray:
 
 
 def _single_numba_thread() -> None:
+    """Run this worker's kernels on one Numba thread.
+
+    Numba rereads NUMBA_NUM_THREADS from the environment at every compilation and refuses a
+    value that differs from the one it was imported with once its thread pool exists. A spawned
+    Dask worker re-imports the parent's ``__main__`` (the ``granchaos`` script, hence numba)
+    before its Nanny applies any environment, so the variable is aligned with what numba read
+    at import; ``set_num_threads(1)`` then limits the work to one thread."""
     try:
         import numba
 
+        os.environ["NUMBA_NUM_THREADS"] = str(numba.config.NUMBA_NUM_THREADS)
         numba.set_num_threads(1)
     except Exception:  # noqa: BLE001 - a threading layer that cannot start is irrelevant here
         pass
@@ -341,8 +349,7 @@ class _DaskEngine:
             n = n_workers or os.cpu_count() or 1
             self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                         host="127.0.0.1", dashboard_address=None,
-                                        scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
-                                        env={"NUMBA_NUM_THREADS": "1"})
+                                        scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
             self.client = Client(self.cluster)
             self.where = f"LocalCluster, {n} single-threaded worker processes"
         else:

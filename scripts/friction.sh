@@ -1,0 +1,59 @@
+#!/usr/bin/env bash
+# The static-friction pair ensembles of docs/friction.md (issue 12): ensemble seed 0, bins of 0.01 s.
+#
+#   bash scripts/friction.sh compute MODEL FIRST LAST [SIZE]   # MODEL: spring | spring-rotation;
+#                                                              # chunks of SIZE runs (default 20),
+#                                                              # one worker, nice; resumes a chunk
+#   bash scripts/friction.sh merge MODEL                       # chunks -> data/friction/MODEL.h5
+#
+# The configs are studies/friction/MODEL.toml; the Eq. (1) baseline is the shipped reference ensemble
+# (same seed, so run i starts from the same random fill before settling).
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$ROOT"
+source scripts/setup.sh
+model=${2:?MODEL (spring | spring-rotation)}
+config=studies/friction/$model.toml
+[ -f "$config" ] || { echo "friction.sh: no config $config" >&2; exit 2; }
+CHUNKS=data/chunks/friction
+mkdir -p "$CHUNKS"
+
+chunk_name() { printf '%s/pair-%s-seed0-runs%05d-%05d.h5' "$CHUNKS" "$model" "$1" "$(($1 + $2 - 1))"; }
+
+chunk_complete() {
+    python - "$1" <<'PY'
+import sys, json, h5py
+with h5py.File(sys.argv[1], "r") as f:
+    done = len(f.attrs["runs_done"]) + len(json.loads(f.attrs["runs_failed"]))
+    sys.exit(0 if done == int(f.attrs["n_runs_requested"]) else 1)
+PY
+}
+
+case "${1:-}" in
+compute)
+    first=${3:?FIRST}; last=${4:?LAST}; size=${5:-20}
+    for ((i = first; i < last; i += size)); do
+        f=$(chunk_name "$i" "$size")
+        if [ -f "$f" ] && chunk_complete "$f"; then continue; fi
+        resume=(); [ -f "$f" ] && resume=(--resume)
+        nice -n 10 granchaos ensemble pair --seed 0 --first "$i" --runs "$size" --bin 0.01 \
+            --config "$config" --workers 1 --quiet --out "$f" "${resume[@]}"
+    done
+    ;;
+merge)
+    files=()
+    for f in "$CHUNKS"/pair-"$model"-seed0-runs*.h5; do
+        if chunk_complete "$f"; then files+=("$f"); else echo "skipping unfinished $f"; fi
+    done
+    mkdir -p data/friction
+    out=data/friction/pair-$model-seed0.h5
+    rm -f "$out.new"
+    if [ "${#files[@]}" -eq 1 ]; then cp "${files[0]}" "$out.new"
+    else granchaos ensemble merge "${files[@]}" --out "$out.new"; fi
+    mv "$out.new" "$out"
+    ;;
+*)
+    echo "usage: bash scripts/friction.sh compute MODEL FIRST LAST [SIZE] | merge MODEL" >&2
+    exit 2
+    ;;
+esac
