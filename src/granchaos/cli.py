@@ -321,6 +321,33 @@ def cmd_reproduce(args) -> int:
     return 0
 
 
+def cmd_study_compare(args) -> int:
+    """Ensembles of different models side by side (granchaos.compare)."""
+    from .compare import compare_ensembles, parse_labelled
+    from .study import StudyParams
+
+    files = dict(parse_labelled(f) for f in args.files)
+    if len(files) != len(args.files):
+        raise GranchaosError("each LABEL must be given once")
+    o = _analysis_options(args)
+    params = StudyParams(onset_fit=o["onset_fit"], decay_fit=o["decay_fit"], onset_V_fit=o["onset_V_fit"],
+                         window_s=o["window_s"], narrow_window_s=o["narrow_window_s"],
+                         fit_bin_s=o["fit_bin_s"], keep_fraction=o["keep_fraction"], n_boot=o["n_boot"],
+                         seed=o["seed"])
+    s = compare_ensembles(files, args.out, markdown=args.markdown, params=params, title=args.title,
+                          command=getattr(args, "command_line", ""))
+    for m in s["models"]:
+        cells = []
+        for name in ("onset", "decay"):
+            r = m[name]
+            if r is not None and r["lag"]["value"] is not None:
+                err = "" if r["lag"]["err"] is None else f" +- {r['lag']['err']:.2g}"
+                cells.append(f"{name} lag {r['lag']['value']:.4g}{err} s ({r['lag_verdict']})")
+        print(f"{m['label']:20s} {m['runs']:5d} runs  " + "; ".join(cells))
+    print(f"wrote {s['markdown']} and {args.out}/models.png")
+    return 0
+
+
 def cmd_study_reproduction(args) -> int:
     """docs/reproduction.md from the shipped (or given) reference ensemble and variant files
     (granchaos.study)."""
@@ -651,6 +678,17 @@ def build_parser() -> argparse.ArgumentParser:
                     help="end of the V-bar(t) figure (default 5 s)")
     _add_analysis_options(sr)
     sr.set_defaults(func=cmd_study_reproduction)
+
+    sc = sds.add_parser("compare", help="ensembles of different models (e.g. static friction) "
+                        "through the same analysis, side by side -> markdown + figure")
+    sc.add_argument("files", nargs="+", metavar="LABEL=FILE",
+                    help="ensemble files with a label each; the first is the baseline")
+    sc.add_argument("--out", required=True, help="directory for the figure, compare.json and each "
+                    "file's analysis (the markdown goes to OUT.md unless --markdown)")
+    sc.add_argument("--markdown", default=None, metavar="FILE", help="markdown to write (default OUT.md)")
+    sc.add_argument("--title", default="Models side by side", help="title of the markdown")
+    _add_analysis_options(sc)
+    sc.set_defaults(func=cmd_study_compare)
 
     rp = sub.add_parser("reproduce", help="the paper at laptop size: pair ensemble + analysis")
     rp.add_argument("--runs", type=pos_int, default=REPRODUCE_RUNS,

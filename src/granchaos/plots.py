@@ -365,3 +365,38 @@ def plot_speed_bins(t, V, V_err, fit_t=None, fit_V=None, events=(), others=()) -
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     return fig
+
+
+def plot_model_comparison(models, starts=None) -> Figure:
+    """lambda-bar(t) [1/s] (top) and V-bar(t) [m/s] (bottom, log scale) of several ensembles
+    through onset (left) and decay (right), one colour per model.
+
+    models: [(label, runs, curves)] with curves {"onset"|"decay": {"t", "lambda_bar", "V_bar"}}
+    (arrays, SI units); starts: {"onset": avalanche onset [s] of the baseline, "decay": drum stop
+    [s]} drawn as dashed vertical lines where given."""
+    fig = Figure(figsize=(10.0, 6.4), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(2, 2, sharex="col")
+    starts = starts or {}
+    for col, name in enumerate(("onset", "decay")):
+        ax_l, ax_v = axes[0, col], axes[1, col]
+        for i, (label, runs, curves) in enumerate(models):
+            c = curves.get(name)
+            if c is None:
+                continue
+            color = f"C{i}"
+            ax_l.plot(c["t"], c["lambda_bar"], color=color, lw=1.2, label=f"{label} ({runs} runs)")
+            V = np.asarray(c["V_bar"], float)
+            ax_v.plot(c["t"], np.where(V > 0, V, np.nan), color=color, lw=1.2)
+        ax_l.axhline(0.0, color="0.3", lw=0.8)
+        for ax in (ax_l, ax_v):
+            if starts.get(name) is not None:
+                ax.axvline(starts[name], ls="--", lw=1, color="0.5")
+            ax.grid(alpha=0.3)
+        ax_v.set_yscale("log")
+        ax_l.set_title(f"avalanche {name}")
+        ax_l.set_ylabel("λ̄ [1/s]")
+        ax_v.set_ylabel("V̄ [m/s]")
+        ax_v.set_xlabel("t [s]")
+        ax_l.legend(fontsize=8)
+    return fig
