@@ -210,3 +210,16 @@ def test_run_ranges():
     assert run_ranges(range(40)) == "0–39"
     assert run_ranges([100, 0, 1, 2, 5, 7, 8]) == "0–2, 5, 7–8, 100"
     assert run_ranges([]) == "none"
+
+
+def test_readme_results_table_is_the_study_table():
+    """README.md's results table is docs/reproduction.md's (scripts/readme_results.py copies it;
+    numbers are never typed by hand)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run([sys.executable, str(root / "scripts" / "readme_results.py"), "--check"],
+                         capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
