@@ -321,19 +321,25 @@ def cmd_reproduce(args) -> int:
     return 0
 
 
+def _study_params(args, **extra):
+    """StudyParams from the analysis options of a study command, plus `extra` fields."""
+    from .study import StudyParams
+
+    o = _analysis_options(args)
+    return StudyParams(onset_fit=o["onset_fit"], decay_fit=o["decay_fit"], onset_V_fit=o["onset_V_fit"],
+                       window_s=o["window_s"], narrow_window_s=o["narrow_window_s"],
+                       fit_bin_s=o["fit_bin_s"], keep_fraction=o["keep_fraction"], n_boot=o["n_boot"],
+                       seed=o["seed"], **extra)
+
+
 def cmd_study_compare(args) -> int:
     """Ensembles of different models side by side (granchaos.compare)."""
     from .compare import compare_ensembles, parse_labelled
-    from .study import StudyParams
 
     files = dict(parse_labelled(f) for f in args.files)
     if len(files) != len(args.files):
         raise GranchaosError("each LABEL must be given once")
-    o = _analysis_options(args)
-    params = StudyParams(onset_fit=o["onset_fit"], decay_fit=o["decay_fit"], onset_V_fit=o["onset_V_fit"],
-                         window_s=o["window_s"], narrow_window_s=o["narrow_window_s"],
-                         fit_bin_s=o["fit_bin_s"], keep_fraction=o["keep_fraction"], n_boot=o["n_boot"],
-                         seed=o["seed"])
+    params = _study_params(args)
     s = compare_ensembles(files, args.out, markdown=args.markdown, params=params, title=args.title,
                           command=getattr(args, "command_line", ""))
     for m in s["models"]:
@@ -352,18 +358,14 @@ def cmd_study_reproduction(args) -> int:
     """docs/reproduction.md from the shipped (or given) reference ensemble and variant files
     (granchaos.study)."""
     from .reference_data import reference_ensemble
-    from .study import StudyError, StudyParams, parse_variant, run_study
+    from .study import StudyError, parse_variant, run_study
 
     ref = args.reference or reference_ensemble()
     if ref is None:
         raise StudyError("no reference ensemble: granchaos ships none here; pass --reference FILE")
     variants = dict(parse_variant(v) for v in args.variant or [])
-    o = _analysis_options(args)
-    params = StudyParams(onset_fit=o["onset_fit"], decay_fit=o["decay_fit"], onset_V_fit=o["onset_V_fit"],
-                         window_s=o["window_s"], narrow_window_s=o["narrow_window_s"],
-                         fit_bin_s=o["fit_bin_s"], keep_fraction=o["keep_fraction"], n_boot=o["n_boot"], seed=o["seed"],
-                         vbar_bin_s=args.vbar_bin, vbar_until_s=args.vbar_until,
-                         sizes=tuple(args.sizes) if args.sizes else None)
+    params = _study_params(args, vbar_bin_s=args.vbar_bin, vbar_until_s=args.vbar_until,
+                           sizes=tuple(args.sizes) if args.sizes else None)
     summary = run_study(ref, args.out, variants=variants, markdown=args.markdown, params=params,
                         command=getattr(args, "command_line", ""))
     for r in summary["table"]:
