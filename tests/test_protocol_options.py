@@ -121,7 +121,9 @@ def test_variant_configs_load_and_change_only_what_they_say():
                 "b-strict-rest.toml": {("settle", "speed"), ("settle", "hold"), ("settle", "max_time")},
                 "c-tau-over-dt-82.toml": {("model", "dt")},
                 "d-no-equilibration.toml": {("protocol", "equilibration_angle")},
-                "e-drop-rotating.toml": {("protocol", "start")}}
+                "e-drop-rotating.toml": {("protocol", "start")},
+                "f-si-metric.toml": {("lyapunov", "growth_rate")},
+                "g-all-disks.toml": {("lyapunov", "growth_rate")}}
     assert sorted(p.name for p in VARIANTS.glob("*.toml")) == sorted(expected)
     for name, fields in expected.items():
         cfg = load_config(VARIANTS / name)
@@ -133,3 +135,38 @@ def test_variant_configs_load_and_change_only_what_they_say():
     c = load_config(VARIANTS / "c-tau-over-dt-82.toml").model
     assert round(small_pair_contact_time(c) / c.dt) == 82
     assert load_config(VARIANTS / "b-strict-rest.toml").settle.speed == 1e-4
+
+
+@pytest.mark.parametrize("growth_rate, observable", [("all_disks", "lam_all"), ("si_metric", "lam_si")])
+def test_growth_rate_swaps_only_the_record_lambda(growth_rate, observable):
+    """lyapunov.growth_rate (variants f, g): the trajectory and every other series are bitwise
+    the default's; the record lambda is bitwise the default run's lambda_all / lambda_si."""
+    base = run_protocol("pair", _config(), 6)
+    cfg = Config.from_dict({**SMALL_ENSEMBLE, "lyapunov": {"growth_rate": growth_rate}})
+    other = run_protocol("pair", cfg, 6)
+    assert other.settle_time == base.settle_time
+    for name in ("onset", "decay"):
+        a, b = base.records[name], other.records[name]
+        for q in ("V", "rattlers", "contacts", "max_overlap", "pr", "lam_all", "lam_si"):
+            assert np.array_equal(getattr(a, q), getattr(b, q), equal_nan=True), (name, q)
+        assert np.array_equal(b.lam, getattr(a, observable), equal_nan=True), name
+        if growth_rate == "si_metric":
+            assert not np.allclose(b.lam, a.lam, equal_nan=True), name  # a real change
+        else:  # with no rattler at a step, both norms run over the same disks
+            none = a.rattlers == 0
+            assert np.allclose(b.lam[none], a.lam[none], rtol=1e-12, atol=0, equal_nan=True), name
+
+
+@pytest.mark.parametrize("tables, needle", [
+    ({"lyapunov": {"growth_rate": "full"}}, "lyapunov.growth_rate = 'full' must be one of 'paper'"),
+    ({"lyapunov": {"growth_rate": "si_metric"}, "model": {"friction": "spring"}},
+     "lyapunov.growth_rate = 'si_metric' is available for Eq. (1) only"),
+])
+def test_bad_growth_rate_is_a_one_line_error(tables, needle, tmp_path, capsys):
+    toml = write_toml(tmp_path / "bad.toml", {**SMALL_ENSEMBLE, **tables,
+                                              "model": {**SMALL_ENSEMBLE["model"], **tables.get("model", {})}})
+    assert main(["run", "--config", str(toml), "--duration", "0.01", "--out",
+                 str(tmp_path / "r.h5")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and needle in err and "\n" not in err
+    assert not (tmp_path / "r.h5").exists()

@@ -66,6 +66,11 @@ PROTOCOL_STARTS = ("settled", "drop_rotating")
 PERTURB_AT = ("rotation_start", "record_start")
 """Values of ``protocol.perturb_at``: when the perturbation vector is drawn."""
 
+GROWTH_RATES = {"paper": "lam", "all_disks": "lam_all", "si_metric": "lam_si"}
+"""Values of ``lyapunov.growth_rate`` and the kernel output each makes the record ``lambda``:
+the paper's (non-rattlers, reduced metric), all mobile disks (no rattler exclusion), or the
+non-rattlers with the metric in SI units (docs/model.md, variants f and g)."""
+
 
 @dataclass(frozen=True)
 class ProtocolParams:
@@ -90,6 +95,9 @@ class LyapunovParams:
 
     vectors: int = 1  # 1, number k of tangent vectors (1 = the paper's lambda(t) alone)
     qr_every: int = 1  # 1, steps between QR re-orthonormalisations of k > 1 vectors
+    growth_rate: str = "paper"  # which growth rate [1/s] of the (same) first vector is the
+    #   record lambda: "paper" (non-rattlers, reduced metric), "all_disks" (no rattler
+    #   exclusion) or "si_metric" (metric in m and m/s); the trajectory does not depend on it
 
 
 @dataclass(frozen=True)
@@ -148,7 +156,7 @@ FIELD_UNITS = {
     "protocol": {"equilibration_angle": "deg", "onset_duration": "s", "decay_rotating": "s",
                  "decay_total": "s", "decay_spinup": "s", "block": "s",
                  "perturbation_fraction": "1", "start": "", "perturb_at": ""},
-    "lyapunov": {"vectors": "1", "qr_every": "1"},
+    "lyapunov": {"vectors": "1", "qr_every": "1", "growth_rate": ""},
 }
 
 
@@ -317,6 +325,12 @@ def validate(cfg: Config) -> None:
     if ly.vectors > 4 * m.n_mobile:
         raise ConfigError(f"lyapunov.vectors = {ly.vectors} exceeds the 4N = {4 * m.n_mobile} "
                           "dimensions of the mobile disks' (dr, dv)")
+    if ly.growth_rate not in GROWTH_RATES:
+        raise ConfigError(f"lyapunov.growth_rate = {ly.growth_rate!r} must be one of "
+                          f"{', '.join(repr(x) for x in GROWTH_RATES)}")
+    if ly.growth_rate != "paper" and (m.friction != "viscous" or m.rotation):
+        raise ConfigError(f"lyapunov.growth_rate = {ly.growth_rate!r} is available for Eq. (1) "
+                          "only (model.friction = 'viscous', model.rotation = false)")
     if ly.vectors > 1 and (m.friction != "viscous" or m.rotation):
         raise ConfigError(f"lyapunov.vectors = {ly.vectors}: the spectrum supports Eq. (1) only "
                           "(model.friction = 'viscous', model.rotation = false)")

@@ -20,7 +20,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from . import drum
-from .config import Config, small_pair_contact_time
+from .config import GROWTH_RATES, Config, small_pair_contact_time
 from .errors import SimulationError
 from .integrate import State, Tangent, TangentSet, advance, advance_k, new_state
 from .lyapunov import random_perturbation, random_tangent_set
@@ -280,6 +280,7 @@ class Simulation:
         every = None if snapshot_every is None else max(1, self.steps_for(snapshot_every))
         rec = Recording.empty(n, 1 if self.tangents is None else self.tangents.k)
         u = self.model.units
+        lam_source = GROWTH_RATES[self.config.lyapunov.growth_rate]
         done = 0
         with tqdm(total=n, desc=desc, unit="step", disable=not progress, leave=False) as bar:
             while done < n:
@@ -290,7 +291,7 @@ class Simulation:
                 part = self._advance(k, omega, limit)
                 sl = slice(done, done + k)
                 for ob in RUN_OBSERVABLES:
-                    x = getattr(part, ob.kernel)
+                    x = getattr(part, lam_source if ob.name == "lambda" else ob.kernel)
                     getattr(rec, ob.attr)[sl] = x if ob.kind is None else u.to_si(x, ob.kind)
                 if rec.k:
                     rec.local[sl] = u.to_si(part.local, "rate")
