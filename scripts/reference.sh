@@ -5,6 +5,8 @@
 #                                                         # FIRST..LAST-1, one worker, nice;
 #                                                         # an unfinished chunk is resumed
 #   bash scripts/reference.sh merge                       # every chunk -> the package file
+#   bash scripts/reference.sh report                      # docs/reproduction.md + figures from
+#                                                         # the package file, README table from it
 #
 # Chunks live in data/chunks/pair-seed0/ (committed as they finish: each is a valid, resumable
 # ensemble file); the merged file is src/granchaos/data/reference/pair-seed0.h5.
@@ -52,8 +54,12 @@ merge)
     fi
     mv "$new" "$OUT"
     ;;
+report)
+    granchaos study reproduction --out docs/reproduction/
+    python3 scripts/readme_results.py
+    ;;
 *)
-    echo "usage: bash scripts/reference.sh compute FIRST LAST [SIZE] | merge" >&2
+    echo "usage: bash scripts/reference.sh compute FIRST LAST [SIZE] | merge | report" >&2
     exit 2
     ;;
 esac
