@@ -137,9 +137,9 @@ def _single_pile_state():
 
 
 def test_lambda_1_does_not_depend_on_k():
-    """Vector 0 and its QR diagonal are computed independently of the later vectors (modified
-    Gram-Schmidt processes vectors in order), so lambda_1 is bitwise the same for every k; so is
-    lambda_2 for every k >= 2 from the same first two vectors."""
+    """Vector 0 and its QR diagonal are computed independently of the later vectors (the QR
+    processes vectors in order: column q uses columns 0..q only), so lambda_1 is bitwise the
+    same for every k; so is lambda_2 for every k >= 2 from the same first two vectors."""
     model, state = _single_pile_state()
     full = random_tangent_set(state, np.random.default_rng(5), 6)
     results = {}
@@ -181,3 +181,83 @@ def test_tangent_set_rejects_bad_sizes():
     with pytest.raises(ValueError, match="qr_every"):
         advance_k(state, model, 10, 0.0, random_tangent_set(state, np.random.default_rng(0), 2),
                   qr_every=0)
+
+
+def _columns(tangents, n, field="pv"):
+    """The vectors as the columns of a (4N, K) matrix (dr, dv of the mobile disks), or of the
+    (2N, K) matrix of their stored-force perturbations (field "f")."""
+    if field == "f":
+        return tangents.dforce[:, :n].reshape(tangents.k, -1).T
+    return np.concatenate([tangents.dpos[:, :n].reshape(tangents.k, -1),
+                           tangents.dvel[:, :n].reshape(tangents.k, -1)], axis=1).T
+
+
+@pytest.mark.parametrize("k", [3, 12])
+def test_qr_step_equals_numpy_qr_also_for_nearly_dependent_vectors(k):
+    """One step ending with a QR equals numpy's (Householder) QR of the vectors advanced one step
+    without it, R with a positive diagonal: ln R_qq, Q, and the stored-force perturbation
+    transformed by the same R^-1.  A well-conditioned set takes the Cholesky QR of the Gram
+    matrix; a set with a nearly dependent vector and a zero one takes the Gram-Schmidt fallback
+    (the dependent column to the accuracy its conditioning allows, the zero vector -inf and
+    kept at zero; the columns after the dependent one inherit its error through their
+    projections, so they are checked to 1e-8).  k = 12 exercises the kernel with the number of
+    vectors known at run time."""
+    model, state = _single_pile_state()
+    n = state.n_mobile
+    good = random_tangent_set(state, np.random.default_rng(4), k)
+    bad = good.copy()
+    bad.dpos[1] = good.dpos[0] + 1e-7 * good.dpos[1]
+    bad.dvel[1] = good.dvel[0] + 1e-7 * good.dvel[1]
+    bad.dpos[k - 1] = 0.0
+    bad.dvel[k - 1] = 0.0
+    for ts, fallback in ((good, False), (bad, True)):
+        plain, with_qr = ts.copy(), ts.copy()
+        advance_k(state.copy(), model, 1, 0.0, plain, qr_every=10**9)
+        rec = advance_k(state.copy(), model, 1, 0.0, with_qr, qr_every=1)
+        v = _columns(plain, n)
+        q, r = np.linalg.qr(v)
+        signs = np.where(np.diag(r) < 0, -1.0, 1.0)
+        q, r = q * signs, r * signs[:, None]
+        got_q = _columns(with_qr, n)
+        ln_r = rec.local[0] * model.dt
+        live = slice(0, k - 1) if fallback else slice(0, k)
+        tight = slice(0, 1) if fallback else slice(0, k)
+        np.testing.assert_allclose(ln_r[tight], np.log(np.diag(r)[tight]), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(got_q[:, tight], q[:, tight], rtol=0, atol=1e-12)
+        gram = got_q[:, live].T @ got_q[:, live]
+        np.testing.assert_allclose(gram, np.eye(gram.shape[0]), rtol=0, atol=1e-12)
+        if fallback:
+            assert abs(ln_r[1] - math.log(r[1, 1])) <= 1e-6
+            np.testing.assert_allclose(got_q[:, 1], q[:, 1], rtol=0, atol=1e-6)
+            rest = slice(2, k - 1)
+            np.testing.assert_allclose(ln_r[rest], np.log(np.diag(r)[rest]), rtol=0, atol=1e-8)
+            np.testing.assert_allclose(got_q[:, rest], q[:, rest], rtol=0, atol=1e-8)
+            assert ln_r[k - 1] == -math.inf
+            assert not np.any(with_qr.dpos[k - 1]) and not np.any(with_qr.dvel[k - 1])
+        else:
+            np.testing.assert_allclose(_columns(with_qr, n, "f"),
+                                       _columns(plain, n, "f") @ np.linalg.inv(r),
+                                       rtol=0, atol=1e-10 * np.abs(_columns(plain, n, "f")).max())
+
+
+@pytest.mark.parametrize("k", [1, 2, 5, 9])
+def test_vector_0_is_the_one_vector_engine_bit_for_bit(k):
+    """With QR every step, vector 0 of the k-vector kernel is the one-vector engine's tangent bit
+    for bit: the same tangent-force arithmetic (pair_force_jvp's, lane by lane), the same
+    renormalisation (R_00 = the norm run_steps divides by), so lambda, PR, lambda_all and
+    lambda_SI are equal, and lambda_1 = ln R_00 / dt is the full-norm growth lambda_all up to the
+    rounding of the renormalised norm.  k = 5 and 9 have padded lanes and k = 9 the kernel with
+    the number of vectors known at run time only."""
+    model, state = _single_pile_state()
+    tangents = random_tangent_set(state, np.random.default_rng(9), k)
+    one = zero_tangent(state)
+    one.dpos[:], one.dvel[:] = tangents.dpos[0], tangents.dvel[0]
+    s1, s2 = state.copy(), state.copy()
+    ref = advance(s1, model, 400, 0.0, one)
+    rec = advance_k(s2, model, 400, 0.0, tangents)
+    for name in ("lam", "pr", "lam_all", "lam_si", "speed", "contacts"):
+        assert np.array_equal(getattr(rec, name), getattr(ref, name), equal_nan=True), name
+    for a, b in ((tangents.dpos[0], one.dpos), (tangents.dvel[0], one.dvel),
+                 (tangents.dforce[0], one.dforce)):
+        assert np.array_equal(a, b)
+    np.testing.assert_allclose(rec.local[:, 0], rec.lam_all, rtol=0, atol=1e-10)

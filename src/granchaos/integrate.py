@@ -306,7 +306,7 @@ def advance_k(state: State, model: ReducedModel, nsteps: int, omega: float,
     The vectors are advanced by the exact Jacobian of each step (kernels/spectrum.py) and
     orthonormalised in the reduced metric over the mobile disks' (dr, dv).  Updated in place.
     """
-    from .kernels.spectrum import run_steps_k
+    from .kernels.spectrum import lanes_per_row, run_steps_k, token_for
 
     nsteps = int(nsteps)
     if nsteps < 0:
@@ -317,16 +317,27 @@ def advance_k(state: State, model: ReducedModel, nsteps: int, omega: float,
         raise ValueError("the Lyapunov spectrum (advance_k) supports Eq. (1) only, not "
                          "model.friction = 'spring' or model.rotation = true")
     _start_segment(state, omega)
-    out = SpectrumStepRecord.empty(nsteps, local=np.empty((nsteps, tangents.k)))
+    k = tangents.k
+    out = SpectrumStepRecord.empty(nsteps, local=np.empty((nsteps, k)))
+    # the kernel's layout is (M, 2, L), the vectors of a disk contiguous, L = k rounded up to a
+    # multiple of the SIMD lane width (kernels/spectrum.py): converted here, once a call
+    lanes = lanes_per_row(k)
+    work = []
+    for a in (tangents.dpos, tangents.dvel, tangents.dforce):
+        w = np.zeros(a.shape[1:] + (lanes,))
+        w[:, :, :k] = a.transpose(1, 2, 0)
+        work.append(w)
     (status, done, bad, other, state.pairs, state.npairs, rebuilds,
      tangents.qr_phase) = run_steps_k(
-        state.pos, state.vel, state.force, tangents.dpos, tangents.dvel, tangents.dforce,
+        state.pos, state.vel, state.force, *work, k, token_for(k),
         state.diam, state.is_wall, state.inv_mass, state.n_mobile, state.wall_radius,
         state.wall_phase, state.center, state.segment_theta, state.omega, state.segment_step,
         packed_params(model, overlap_limit), state.pairs, state.npairs, state.pos_at_build,
         nsteps, int(qr_every), int(tangents.qr_phase), out.speed, out.contacts, out.lam,
         out.rattlers, out.max_overlap, out.local, state.ncontact, si_metric(model), out.pr,
         out.lam_all, out.lam_si)
+    for a, w in zip((tangents.dpos, tangents.dvel, tangents.dforce), work):
+        a[...] = w[:, :, :k].transpose(2, 0, 1)
     _finish_call(state, model, status, done, bad, other, rebuilds, overlap_limit)
     return out
 

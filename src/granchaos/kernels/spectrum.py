@@ -4,8 +4,8 @@ The run loop :func:`run_steps_k` is :func:`granchaos.kernels.integrate.run_steps
 vectors instead of one: the same LAMMPS ``fix nve`` form of velocity Verlet for the state, the
 exact Jacobian of that step for every vector (dv' = dv + (dt/2) dF/m, dr' = dr + dt dv',
 dF' = J_r dr' + J_v dv', dv'' = dv' + (dt/2) dF'/m), and every ``qr_every`` steps a QR
-decomposition of the K vectors by modified Gram-Schmidt (Benettin et al. 1980; Shimada & Nagashima
-1979).  The local exponents are lambda_q = ln(R_qq) / (qr_every dt) in reduced units.
+decomposition of the K vectors (Benettin et al. 1980; Shimada & Nagashima 1979).  The local
+exponents are lambda_q = ln(R_qq) / (qr_every dt) in reduced units.
 
 Coordinates and metric.  The QR acts on the 4N components (dr_i, dv_i) of the mobile disks with
 the reduced metric |du|^2 = sum_i |dr_i|^2 + |dv_i|^2 (the metric of Section II.3, without rattler
@@ -13,18 +13,38 @@ exclusion).  The stored-force perturbation dF is a linear function of (dr, dv) (
 a map of (r, v) once F is slaved to them), so it is carried along with the same linear
 combinations and never enters an inner product.
 
-Pair Jacobian.  With n = r_ij/|r_ij|, t = (-n_y, n_x) and the projections A = n.dr, B = t.dr,
-C = n.dv, D = t.dv of a pair's relative perturbation, the JVP of Eq. (1) (kernels/contact.py) is
+Tangent forces.  Each vector's tangent force is that of the one-vector engine,
+:func:`granchaos.kernels.contact.pair_force_jvp`'s arithmetic, with the per-pair quantities
+(n, v_n, v_t, f_n, f_t, the branch) computed once and the perturbation-dependent part applied to
+the vectors of a pair in SIMD blocks (kernels/simd.py), lane by lane the same IEEE operations.
+:func:`pair_linearization` / :func:`apply_linearization` give the same Jacobian as eight
+coefficients per pair (the closed form below; used by the tests, not by the run loop): with
+n = r_ij/|r_ij|, t = (-n_y, n_x) and the projections A = n.dr, B = t.dr, C = n.dv, D = t.dv of
+a pair's relative perturbation,
 
     d f_ij = (aA A + aB B + aC C) n + (bA A + bB B + bC C + bD D) t
 
 with, in the viscous branch, aA = -k_n, aB = (-gamma_n v_t - f_t)/|r|, aC = -gamma_n, bA = bC = 0,
 bB = (gamma_t v_n + f_n)/|r|, bD = -gamma_t; in the Coulomb branch (c = -mu sign(f_n) sign(v_t))
 the a's are the same and bA = -c k_n, bB = (f_n - c gamma_n v_t)/|r|, bC = -c gamma_n, bD = 0.
-These eight numbers are computed once per pair and applied to the K vectors.
+
+QR.  On a QR step the Gram matrix G = V^T V of the K vectors is summed in the step's last loop
+over the disks, R (R^T R = G) and T = R^-1 follow from its Cholesky factorisation (K x K), and
+V <- V T is applied disk by disk in the next step's first loop, fused with the half kick and
+drift (or before the kernel returns): no pass of its own over the vectors.  G_00 is the vector-0
+norm that loop sums for the growth rates, and T_00 = 1/sqrt(G_00) the one-vector engine's
+renormalisation, so vector 0 (and with it lambda_1, lambda, PR, lambda_all, lambda_SI) is
+bitwise the one-vector engine's (:func:`granchaos.kernels.integrate.run_steps`) for every K,
+and column q depends on columns 0..q only.  The Cholesky QR of a near-orthonormal set (every
+step, or every few) is accurate to rounding; should the vectors become close to dependent (a
+pivot keeping less than :data:`CHOLESKY_TOL` of its column's norm, e.g. with a very large
+qr_every), the step falls back to modified Gram-Schmidt with reorthogonalisation from that
+column on (:func:`qr_fallback`).  The vector set's initial orthonormalisation
+(:func:`qr_orthonormalize`, (K, M, 2) arrays) is modified Gram-Schmidt.
 
 Everything is in reduced units.  Disk layout: mobile disks 0..n_mobile-1, walls n_mobile..M-1.
-Tangent arrays are (K, M, 2), one (M, 2) vector per row, wall rows zero.
+The Python API's tangent arrays are (K, M, 2) (:class:`granchaos.integrate.TangentSet`);
+:func:`run_steps_k` works on (M, 2, L) copies (see the section "The run loop" below).
 """
 from __future__ import annotations
 
@@ -38,6 +58,7 @@ from .integrate import (P_DT, P_G, P_GN, P_GT, P_KN, P_MU, P_OVERLAP, P_SKIN, ST
                         STATUS_OK, STATUS_OVERLAP, first_bad_disk, growth_rate,
                         participation_ratio, place_walls_rotated, walls_moved)
 from .neighbors import build_pairs
+from .simd import lanes_token, vload, vstore
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -97,64 +118,6 @@ def apply_linearization(coef, drx, dry, dvx, dvy):
 
 
 @njit(cache=True, error_model="numpy")
-def accumulate_forces_k(pos, vel, dpos, dvel, diam, pairs, npairs, kn, gamma_n, gamma_t, mu,
-                        force, dforce, ncontact):
-    """Contact forces (M, 2) and the tangent forces dforce (K, M, 2) of K vectors (K, M, 2).
-
-    Returns (largest overlap, its disk i, its disk j, number of contacts), as
-    :func:`granchaos.kernels.contact.accumulate_forces`.
-    """
-    nvec = dpos.shape[0]
-    p = pos.reshape(pos.size)
-    v = vel.reshape(vel.size)
-    f = force.reshape(force.size)
-    pr = pairs.reshape(pairs.size)
-    m2 = pos.size
-    dp = dpos.reshape(nvec, m2)
-    dv = dvel.reshape(nvec, m2)
-    df = dforce.reshape(nvec, m2)
-    f[:] = 0.0
-    df[:, :] = 0.0
-    ncontact[:] = 0
-    coef = np.zeros(10)
-    worst = 0.0
-    wi = -1
-    wj = -1
-    contacts = 0
-    for k in range(npairs):
-        i = np.uint64(pr[2 * k])
-        j = np.uint64(pr[2 * k + 1])
-        xi = 2 * i
-        xj = 2 * j
-        fx, fy, delta, branch = pair_linearization(
-            p[xi] - p[xj], p[xi + 1] - p[xj + 1], v[xi] - v[xj], v[xi + 1] - v[xj + 1],
-            0.5 * (diam[i] + diam[j]), kn, gamma_n, gamma_t, mu, coef)
-        if branch == 0:
-            continue
-        f[xi] += fx
-        f[xi + 1] += fy
-        f[xj] -= fx
-        f[xj + 1] -= fy
-        for q in range(nvec):
-            dfx, dfy = apply_linearization(coef, dp[q, xi] - dp[q, xj],
-                                           dp[q, xi + 1] - dp[q, xj + 1],
-                                           dv[q, xi] - dv[q, xj], dv[q, xi + 1] - dv[q, xj + 1])
-            df[q, xi] += dfx
-            df[q, xi + 1] += dfy
-            df[q, xj] -= dfx
-            df[q, xj + 1] -= dfy
-        ncontact[i] += 1
-        ncontact[j] += 1
-        contacts += 1
-        overlap = -delta / min(diam[i], diam[j])
-        if overlap > worst:
-            worst = overlap
-            wi = np.int64(i)
-            wj = np.int64(j)
-    return worst, wi, wj, contacts
-
-
-@njit(cache=True, error_model="numpy")
 def qr_orthonormalize(dpos, dvel, dforce, n_mobile, log_r):
     """Modified Gram-Schmidt on the K vectors' (dr, dv) components of the mobile disks.
 
@@ -189,20 +152,309 @@ def qr_orthonormalize(dpos, dvel, dforce, n_mobile, log_r):
                 df[q, c] *= inv
 
 
+# ---------------------------------------------------------------------------------------------
+# The run loop.  Internal layout: dpos, dvel, dforce (M, 2, L) C-contiguous, with L the number K
+# of vectors rounded up to 1, 2, 4, 8 or a multiple of 4 (:func:`lanes_per_row`; the extra
+# vectors are zero and stay zero): flat index (2 i + c) L + q for component c of disk i in
+# vector q, so that the values a pair or a disk needs are contiguous.  Every loop over the
+# vectors runs over blocks of W = min(L, 4) of them as one SIMD value (kernels/simd.py).  W, and
+# L up to 8, are compile-time constants read from the type of the `token` argument
+# (:func:`token_for`): the kernel compiles once per (W, L) and its loops over blocks unroll.
+# ---------------------------------------------------------------------------------------------
+
+# Index arithmetic is unsigned throughout (Numba types uint64 +- an int literal as int64, whose
+# indexing carries the negative-index wrap-around).
+U0 = np.uint64(0)
+U1 = np.uint64(1)
+U2 = np.uint64(2)
+
+CHOLESKY_TOL = 0.5
+"""A QR step uses the Cholesky factor of the Gram matrix while every pivot keeps more than this
+fraction of its column's squared norm (R_qq^2 > tol G_qq); from the first column that does not
+(vectors close to dependent, e.g. with a large qr_every) it falls back to modified Gram-Schmidt
+with reorthogonalisation (:func:`qr_fallback`)."""
+
+
+def lanes_per_row(k: int) -> int:
+    """L for k vectors: 1, 2, 4 or 8 (the smallest that holds k), 4 ceil(k / 4) beyond 8."""
+    return next((n for n in (1, 2, 4, 8) if k <= n), -(-k // 4) * 4)
+
+
+def token_for(k: int) -> tuple:
+    """The `token` argument of the kernels for k vectors: its length (part of its Numba type) is
+    L for L <= 8 (L then a compile-time constant, the loops over blocks unrolled), 16 beyond
+    (L read from the arrays at run time); the lane width is min(len(token), 4)."""
+    n = lanes_per_row(k)
+    return lanes_token(n if n <= 8 else 16)
+
+
+@njit(cache=True, inline="always")
+def lane_layout(token, nl):
+    """(lane width W, vectors per row L) as unsigned indices from the token (see
+    :func:`token_for`) and the run-time L."""
+    n = np.uint64(len(token))
+    return min(n, np.uint64(4)), (n if n <= np.uint64(8) else np.uint64(nl))
+
+
 @njit(cache=True, error_model="numpy")
-def run_steps_k(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mobile,
+def accumulate_forces_lanes(pos, vel, dp, dv, df, token, diam, pairs, npairs, kn, gamma_n,
+                            gamma_t, mu, force, ncontact):
+    """Contact forces (M, 2) and the tangent forces df of the vectors (dp, dv), flat (2 M L,)
+    views of the (M, 2, L) layout, in blocks of W lanes (:func:`lane_layout`).
+
+    The arithmetic is that of :func:`granchaos.kernels.contact.accumulate_forces_jvp` (the
+    pair_force_jvp formulae, the per-pair part once, the tangent part lane by lane), so every
+    vector's tangent force is bitwise the one-vector engine's for that vector.  Returns as
+    :func:`granchaos.kernels.contact.accumulate_forces`.
+    """
+    width, nl = lane_layout(token, dp.size // pos.size)
+    p = pos.reshape(pos.size)
+    v = vel.reshape(vel.size)
+    f = force.reshape(force.size)
+    pr = pairs.reshape(pairs.size)
+    f[:] = 0.0
+    df[:] = 0.0
+    ncontact[:] = 0
+    worst = 0.0
+    wi = -1
+    wj = -1
+    contacts = 0
+    for k in range(npairs):
+        i = np.uint64(pr[U2 * np.uint64(k)])
+        j = np.uint64(pr[U2 * np.uint64(k) + U1])
+        xi = U2 * i
+        xj = U2 * j
+        rx = p[xi] - p[xj]
+        ry = p[xi + U1] - p[xj + U1]
+        vx = v[xi] - v[xj]
+        vy = v[xi + U1] - v[xj + U1]
+        dist = math.sqrt(rx * rx + ry * ry)
+        delta = dist - 0.5 * (diam[i] + diam[j])
+        if delta > 0.0:
+            continue
+        nx = rx / dist
+        ny = ry / dist
+        vn = vx * nx + vy * ny
+        vt = -vx * ny + vy * nx
+        fn = -kn * delta - gamma_n * vn
+        cap = mu * abs(fn)
+        viscous = gamma_t * abs(vt) <= cap
+        if viscous:
+            ft = -gamma_t * vt
+            c_ft = -gamma_t
+        else:
+            sign_vt = 1.0 if vt > 0.0 else -1.0
+            sign_fn = 1.0 if fn > 0.0 else -1.0
+            ft = -cap * sign_vt
+            c_ft = -mu * sign_fn * sign_vt
+        fx = fn * nx - ft * ny
+        fy = fn * ny + ft * nx
+        f[xi] += fx
+        f[xi + U1] += fy
+        f[xj] -= fx
+        f[xj + U1] -= fy
+        bi = xi * nl
+        bj = xj * nl
+        for o in range(U0, nl, width):
+            xi_ = bi + o
+            xj_ = bj + o
+            yi_ = xi_ + nl
+            yj_ = xj_ + nl
+            drx = vload(dp, xi_, token) - vload(dp, xj_, token)
+            dry = vload(dp, yi_, token) - vload(dp, yj_, token)
+            dvx = vload(dv, xi_, token) - vload(dv, xj_, token)
+            dvy = vload(dv, yi_, token) - vload(dv, yj_, token)
+            a = (-drx * ny + dry * nx) / dist
+            d_delta = drx * nx + dry * ny
+            d_vn = dvx * nx + dvy * ny + a * vt
+            d_vt = -dvx * ny + dvy * nx - a * vn
+            d_fn = -kn * d_delta - gamma_n * d_vn
+            d_ft = c_ft * d_vt if viscous else c_ft * d_fn
+            d_normal = d_fn - a * ft
+            d_tangent = d_ft + a * fn
+            dfx = d_normal * nx - d_tangent * ny
+            dfy = d_normal * ny + d_tangent * nx
+            vstore(df, xi_, vload(df, xi_, token) + dfx)
+            vstore(df, yi_, vload(df, yi_, token) + dfy)
+            vstore(df, xj_, vload(df, xj_, token) - dfx)
+            vstore(df, yj_, vload(df, yj_, token) - dfy)
+        ncontact[i] += 1
+        ncontact[j] += 1
+        contacts += 1
+        overlap = -delta / min(diam[i], diam[j])
+        if overlap > worst:
+            worst = overlap
+            wi = np.int64(i)
+            wj = np.int64(j)
+    return worst, wi, wj, contacts
+
+
+@njit(cache=True, inline="always")
+def gram_update(gram, dp, dv, bx, by, nvec, nl, token):
+    """gram[s, q] += (dr, dv)_s . (dr, dv)_q of one disk, for s < nvec and q from the block of s
+    on (gram (L, L) flat; entries left of the diagonal in a block are summed but unused), the
+    per-disk term ((x_s x_q + y_s y_q) + u_s u_q) + w_s w_q as the vector-0 norm."""
+    width = lane_layout(token, nl)[0]
+    for s in range(np.uint64(nvec)):
+        pxs = dp[bx + s]
+        pys = dp[by + s]
+        vxs = dv[bx + s]
+        vys = dv[by + s]
+        row = s * nl
+        for o in range(s - s % width, nl, width):
+            vstore(gram, row + o, vload(gram, row + o, token)
+                   + (((pxs * vload(dp, bx + o, token) + pys * vload(dp, by + o, token))
+                       + vxs * vload(dv, bx + o, token)) + vys * vload(dv, by + o, token)))
+
+
+@njit(cache=True, inline="always")
+def transform_disk(dp, dv, df, bx, by, nvec, tmat, nl, token):
+    """One disk's six components of the vectors replaced by V T (T = tmat (L, L) flat, upper
+    triangular, zero beyond the vectors): in block o..o+W-1, column q = sum_s v_s T[s, q] over
+    s = 0, 1, .. up to the end of the block (T[s, q] = 0 for s > q, so no term but the sign of
+    an exact zero depends on K).  Blocks are done last to first, each reading old values only."""
+    width = lane_layout(token, nl)[0]
+    nblk = nl // width
+    for b in range(nblk):
+        o = (nblk - U1 - b) * width
+        nsrc = min(o + width, np.uint64(nvec))
+        t = vload(tmat, o, token)
+        r0 = dp[bx] * t
+        r1 = dp[by] * t
+        r2 = dv[bx] * t
+        r3 = dv[by] * t
+        r4 = df[bx] * t
+        r5 = df[by] * t
+        for s in range(U1, nsrc):
+            t = vload(tmat, s * nl + o, token)
+            r0 = r0 + dp[bx + s] * t
+            r1 = r1 + dp[by + s] * t
+            r2 = r2 + dv[bx + s] * t
+            r3 = r3 + dv[by + s] * t
+            r4 = r4 + df[bx + s] * t
+            r5 = r5 + df[by + s] * t
+        vstore(dp, bx + o, r0)
+        vstore(dp, by + o, r1)
+        vstore(dv, bx + o, r2)
+        vstore(dv, by + o, r3)
+        vstore(df, bx + o, r4)
+        vstore(df, by + o, r5)
+
+
+@njit(cache=True)
+def transform_all(dp, dv, df, n_mobile, nvec, tmat, nl, token):
+    """:func:`transform_disk` for every mobile disk."""
+    for ii in range(n_mobile):
+        bx = U2 * np.uint64(ii) * nl
+        transform_disk(dp, dv, df, bx, bx + nl, nvec, tmat, nl, token)
+
+
+@njit(cache=True)
+def cholesky_inverse(gram, nvec, nl, rmat, tmat, log_r, tol):
+    """R (upper, R^T R = G) of the Gram matrix gram (L, L) flat (upper triangle used), its
+    inverse T (zero below the diagonal and beyond the vectors) and ln R_qq, column by column
+    (column q uses columns 0..q only).  Stops at the first column whose pivot keeps no more than
+    tol of G_qq (or is not finite) and returns it; returns nvec when all pass."""
+    tmat[:] = 0.0
+    for q in range(nvec):
+        for s in range(q):
+            r = gram[s * nl + q]
+            for t in range(s):
+                r -= rmat[t * nl + s] * rmat[t * nl + q]
+            rmat[s * nl + q] = r / rmat[s * nl + s]
+        d = gram[q * nl + q]
+        for s in range(q):
+            d -= rmat[s * nl + q] ** 2
+        if not (d > tol * gram[q * nl + q] and d < math.inf):
+            return q
+        rqq = math.sqrt(d)
+        rmat[q * nl + q] = rqq
+        log_r[q] = math.log(rqq)
+        inv = 1.0 / rqq
+        tmat[q * nl + q] = inv
+        for s in range(q):
+            r = 0.0
+            for t in range(s, q):
+                r += tmat[s * nl + t] * rmat[t * nl + q]
+            tmat[s * nl + q] = -r * inv
+    return nvec
+
+
+@njit(cache=True, error_model="numpy")
+def qr_fallback(dp, dv, df, n_mobile, q0, nvec, nl, tmat, log_r, token):
+    """Finish a QR step whose Cholesky pivot failed at column q0: columns below q0 are
+    transformed by T (T's columns from q0 on set to the identity, so those columns are kept),
+    then columns q0.. are orthogonalised by modified Gram-Schmidt against all previous ones,
+    twice, and normalised (a zero or dependent column gives ln R_qq = -inf and stays zero)."""
+    for q in range(q0, nvec):
+        for s in range(q):
+            tmat[s * nl + q] = 0.0
+        tmat[q * nl + q] = 1.0
+    transform_all(dp, dv, df, n_mobile, nvec, tmat, nl, token)
+    for qq in range(q0, nvec):
+        q = np.uint64(qq)
+        for _ in range(2):
+            for ss in range(qq):
+                s = np.uint64(ss)
+                r = 0.0
+                for ii in range(n_mobile):
+                    bx = U2 * np.uint64(ii) * nl
+                    by = bx + nl
+                    r += (((dp[bx + q] * dp[bx + s] + dp[by + q] * dp[by + s])
+                           + dv[bx + q] * dv[bx + s]) + dv[by + q] * dv[by + s])
+                for ii in range(n_mobile):
+                    bx = U2 * np.uint64(ii) * nl
+                    by = bx + nl
+                    dp[bx + q] -= r * dp[bx + s]
+                    dp[by + q] -= r * dp[by + s]
+                    dv[bx + q] -= r * dv[bx + s]
+                    dv[by + q] -= r * dv[by + s]
+                    df[bx + q] -= r * df[bx + s]
+                    df[by + q] -= r * df[by + s]
+        sq = 0.0
+        for ii in range(n_mobile):
+            bx = U2 * np.uint64(ii) * nl
+            by = bx + nl
+            sq += ((dp[bx + q] ** 2 + dp[by + q] ** 2) + dv[bx + q] ** 2) + dv[by + q] ** 2
+        norm = math.sqrt(sq)
+        log_r[qq] = math.log(norm) if norm > 0.0 else -math.inf
+        inv = 1.0 / norm if norm > 0.0 else 0.0
+        for ii in range(n_mobile):
+            bx = U2 * np.uint64(ii) * nl
+            by = bx + nl
+            dp[bx + q] *= inv
+            dp[by + q] *= inv
+            dv[bx + q] *= inv
+            dv[by + q] *= inv
+            df[bx + q] *= inv
+            df[by + q] *= inv
+
+
+@njit(cache=True, error_model="numpy")
+def run_steps_k(pos, vel, force, dpos, dvel, dforce, nvec, token, diam, is_wall, inv_mass, n_mobile,
                 wall_radius, wall_phase, center, theta_start, omega, segment_step, prm,
                 pairs, npairs, pos_at_build, nsteps, qr_every, qr_phase,
                 out_speed, out_contacts, out_lambda, out_rattlers, out_overlap, out_local,
                 ncontact, metric, out_pr, out_lambda_all, out_lambda_si):
-    """Advance the state and K tangent vectors (K, M, 2) by nsteps; QR every qr_every steps.
+    """Advance the state and nvec = K tangent vectors by nsteps; QR every qr_every steps.
 
-    Arguments as :func:`granchaos.kernels.integrate.run_steps`; qr_phase is the number of steps
-    since the last QR when the call starts (so a run split into calls orthonormalises on the same
-    steps).  Outputs (nsteps,) as run_steps, with out_lambda the growth rate of vector 0 over
-    the non-rattlers (Section II.3's lambda, reduced units), and out_local (nsteps, K) the local
+    dpos, dvel, dforce: (M, 2, L) C-contiguous, L = :func:`lanes_per_row` (K), token =
+    :func:`token_for` (K) (vector q of disk i at [i, :, q]; wall rows and vectors q >= K zero).
+    The last QR step's V T is applied before returning.  Other arguments as
+    :func:`granchaos.kernels.integrate.run_steps`; qr_phase is the number of steps since the
+    last QR when the call starts (so a run split into calls orthonormalises on the same steps;
+    one that has reached qr_every, after a change of qr_every, QRs at the first step).
+    Outputs (nsteps,) as run_steps, with out_lambda the growth rate of vector 0 over the
+    non-rattlers (Section II.3's lambda, reduced units), and out_local (nsteps, K) the local
     exponents ln(R_qq) / (qr_every dt) on the steps that end with a QR, NaN on the others.
     metric, out_pr, out_lambda_all, out_lambda_si: as run_steps, for vector 0.
+
+    QR: on a QR step the Gram matrix G = V^T V of the vectors is summed in the second half-kick
+    loop (G_00 is the norm of vector 0 that loop sums anyway), R and T = R^-1 follow from its
+    Cholesky factorisation, and V is replaced by V T disk by disk in the next step's first loop
+    (or before returning).  Vector 0 is only normalised, as run_steps renormalises, so with
+    qr_every = 1 it is bitwise run_steps' vector for every K (and lambda_1 does not depend on
+    K); column q depends on columns 0..q only.  See :data:`CHOLESKY_TOL` for the fallback.
 
     Returns (status, steps_done, bad_disk, other_disk, pairs, npairs, n_rebuilds, qr_phase).
     """
@@ -211,12 +463,15 @@ def run_steps_k(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_
     skin = prm[P_SKIN]
     limit = 0.25 * skin * skin
     half = 0.5 * dt
-    nvec = dpos.shape[0]
     m2 = pos.size
+    width, nl = lane_layout(token, dpos.shape[2])
     before = np.zeros(n_mobile)
     before_si = np.zeros(n_mobile)
     w_r = metric[0]
     w_v = metric[1]
+    gram = np.zeros(nl * nl)
+    rmat = np.zeros(nl * nl)
+    tmat = np.zeros(nl * nl)
     log_r = np.zeros(nvec)
     n_rebuilds = 0
     cos_phase = np.cos(wall_phase)
@@ -225,33 +480,42 @@ def run_steps_k(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_
     v = vel.reshape(m2)
     f = force.reshape(m2)
     pb = pos_at_build.reshape(m2)
-    dp = dpos.reshape(nvec, m2)
-    dv = dvel.reshape(nvec, m2)
-    df = dforce.reshape(nvec, m2)
+    dp = dpos.reshape(dpos.size)
+    dv = dvel.reshape(dvel.size)
+    df = dforce.reshape(dforce.size)
     n_wall = wall_radius.shape[0]
     rate = 1.0 / (qr_every * dt)
+    pending = False  # V T not yet applied (done in the next step's first loop)
     for k in range(nsteps):
+        qr_now = qr_phase + 1 >= qr_every
         moved = False
         for ii in range(n_mobile):
             i = np.uint64(ii)
-            x = 2 * i
+            x = U2 * i
             w = half * inv_mass[i]
             v[x] += w * f[x]
-            v[x + 1] += w * f[x + 1] - half * g
+            v[x + U1] += w * f[x + U1] - half * g
             p[x] += dt * v[x]
-            p[x + 1] += dt * v[x + 1]
+            p[x + U1] += dt * v[x + U1]
             ex = p[x] - pb[x]
-            ey = p[x + 1] - pb[x + 1]
+            ey = p[x + U1] - pb[x + U1]
             if ex * ex + ey * ey > limit:
                 moved = True
-            before[i] = dp[0, x] ** 2 + dp[0, x + 1] ** 2 + dv[0, x] ** 2 + dv[0, x + 1] ** 2
-            before_si[i] = (w_r * (dp[0, x] ** 2 + dp[0, x + 1] ** 2)
-                            + w_v * (dv[0, x] ** 2 + dv[0, x + 1] ** 2))
-            for q in range(nvec):
-                dv[q, x] += w * df[q, x]
-                dv[q, x + 1] += w * df[q, x + 1]
-                dp[q, x] += dt * dv[q, x]
-                dp[q, x + 1] += dt * dv[q, x + 1]
+            bx = x * nl
+            by = bx + nl
+            if pending:
+                transform_disk(dp, dv, df, bx, by, nvec, tmat, nl, token)
+            before[i] = dp[bx] ** 2 + dp[by] ** 2 + dv[bx] ** 2 + dv[by] ** 2
+            before_si[i] = (w_r * (dp[bx] ** 2 + dp[by] ** 2)
+                            + w_v * (dv[bx] ** 2 + dv[by] ** 2))
+            for o in range(U0, nl, width):
+                ux = vload(dv, bx + o, token) + w * vload(df, bx + o, token)
+                uy = vload(dv, by + o, token) + w * vload(df, by + o, token)
+                vstore(dv, bx + o, ux)
+                vstore(dv, by + o, uy)
+                vstore(dp, bx + o, vload(dp, bx + o, token) + dt * ux)
+                vstore(dp, by + o, vload(dp, by + o, token) + dt * uy)
+        pending = False
         theta = theta_start + omega * dt * (segment_step + k + 1)
         place_walls_rotated(pos, vel, n_mobile, wall_radius, cos_phase, sin_phase, center, theta,
                             omega)
@@ -261,9 +525,12 @@ def run_steps_k(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_
             pairs, npairs = build_pairs(pos, diam, is_wall, skin, pairs)
             pos_at_build[:, :] = pos
             n_rebuilds += 1
-        worst, wi, wj, contacts = accumulate_forces_k(pos, vel, dpos, dvel, diam, pairs, npairs,
-                                                      prm[P_KN], prm[P_GN], prm[P_GT], prm[P_MU],
-                                                      force, dforce, ncontact)
+        worst, wi, wj, contacts = accumulate_forces_lanes(pos, vel, dp, dv, df, token, diam,
+                                                          pairs, npairs, prm[P_KN], prm[P_GN],
+                                                          prm[P_GT], prm[P_MU], force, ncontact)
+        gram_now = qr_now and nvec > 1
+        if gram_now:
+            gram[:] = 0.0
         v2 = 0.0
         rattlers = 0
         num = 0.0
@@ -275,26 +542,30 @@ def run_steps_k(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_
         den_si = 0.0
         for ii in range(n_mobile):
             i = np.uint64(ii)
-            x = 2 * i
+            x = U2 * i
             w = half * inv_mass[i]
             v[x] += w * f[x]
-            v[x + 1] += w * f[x + 1] - half * g
-            v2 += v[x] ** 2 + v[x + 1] ** 2
+            v[x + U1] += w * f[x + U1] - half * g
+            v2 += v[x] ** 2 + v[x + U1] ** 2
             if ncontact[i] <= 1:
                 rattlers += 1
-            for q in range(nvec):
-                dv[q, x] += w * df[q, x]
-                dv[q, x + 1] += w * df[q, x + 1]
-            sq = dp[0, x] ** 2 + dp[0, x + 1] ** 2 + dv[0, x] ** 2 + dv[0, x + 1] ** 2
+            bx = x * nl
+            by = bx + nl
+            for o in range(U0, nl, width):
+                vstore(dv, bx + o, vload(dv, bx + o, token) + w * vload(df, bx + o, token))
+                vstore(dv, by + o, vload(dv, by + o, token) + w * vload(df, by + o, token))
+            sq = dp[bx] ** 2 + dp[by] ** 2 + dv[bx] ** 2 + dv[by] ** 2
             total += sq
             total2 += sq * sq
             den_all += before[i]
             if ncontact[i] > 1:
                 num += sq
                 den += before[i]
-                num_si += (w_r * (dp[0, x] ** 2 + dp[0, x + 1] ** 2)
-                           + w_v * (dv[0, x] ** 2 + dv[0, x + 1] ** 2))
+                num_si += (w_r * (dp[bx] ** 2 + dp[by] ** 2)
+                           + w_v * (dv[bx] ** 2 + dv[by] ** 2))
                 den_si += before_si[i]
+            if gram_now:
+                gram_update(gram, dp, dv, bx, by, nvec, nl, token)
         out_speed[k] = math.sqrt(v2)
         out_contacts[k] = contacts
         out_rattlers[k] = rattlers
@@ -303,18 +574,29 @@ def run_steps_k(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_
         out_pr[k] = participation_ratio(total, total2, n_mobile)
         out_lambda_all[k] = growth_rate(total, den_all, dt)
         out_lambda_si[k] = growth_rate(num_si, den_si, dt)
-        qr_phase += 1
-        if qr_phase == qr_every:
-            qr_orthonormalize(dpos, dvel, dforce, n_mobile, log_r)
+        if qr_now:
+            gram[0] = total  # the same sum (kept separate so that K = 1 needs no Gram pass)
+            q0 = cholesky_inverse(gram, nvec, nl, rmat, tmat, log_r, CHOLESKY_TOL)
+            if q0 < nvec:
+                qr_fallback(dp, dv, df, n_mobile, q0, nvec, nl, tmat, log_r, token)
+            else:
+                pending = True
             for q in range(nvec):
                 out_local[k, q] = log_r[q] * rate
             qr_phase = 0
         else:
+            qr_phase += 1
             for q in range(nvec):
                 out_local[k, q] = math.nan
         if not math.isfinite(v2):
+            if pending:
+                transform_all(dp, dv, df, n_mobile, nvec, tmat, nl, token)
             return (STATUS_NAN, k, first_bad_disk(pos, vel, n_mobile), -1, pairs, npairs,
                     n_rebuilds, qr_phase)
         if worst > prm[P_OVERLAP]:
+            if pending:
+                transform_all(dp, dv, df, n_mobile, nvec, tmat, nl, token)
             return STATUS_OVERLAP, k, wi, wj, pairs, npairs, n_rebuilds, qr_phase
+    if pending:
+        transform_all(dp, dv, df, n_mobile, nvec, tmat, nl, token)
     return STATUS_OK, nsteps, -1, -1, pairs, npairs, n_rebuilds, qr_phase
