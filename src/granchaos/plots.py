@@ -216,33 +216,53 @@ def plot_lambda_and_speed(t, lam, lam_avg, lam_lowpass, fit, fit_window, t_V, V,
     return fig
 
 
-def plot_localisation(t, extra: dict, lam_mean=None, title=None, events=()) -> Figure:
+def plot_localisation(t, extra: dict, lam_mean=None, title=None, events=(), window_q: int = 0,
+                      lam_runs: int | None = None) -> Figure:
     """Companion of Figs. 3 and 4 (issue 11): the ensemble means of the participation ratio PR(t)
     [1] (log scale) and of the growth-rate variants lambda_all and lambda_si [1/s], and of the
     local exponents lambda_1..lambda_k [1/s] when the ensemble had k > 1 vectors, with the
-    paper's lambda (lam_mean), against t (n,) [s].  extra: {name: {"mean": (n,)}} as in
-    granchaos.ensemble_file.Record.extra; missing entries are skipped."""
+    paper's lambda (lam_mean), against t (n,) [s].  extra: {name: {"mean": (n,), "count": (n,)}}
+    as in granchaos.ensemble_file.Record.extra; missing entries are skipped.  window_q > 0 draws
+    the Eq. (2) moving averages over 2q+1 samples instead of the raw means; each label gives the
+    largest number of runs behind its series (lam_runs for lambda), since files merged from
+    chunks of different versions may hold the newer observables for fewer runs."""
     fig = Figure(figsize=(7.5, 5.5), layout="constrained")
     FigureCanvasAgg(fig)
     ax_pr, ax_l = fig.subplots(2, 1, sharex=True)
+
+    def smooth(y):
+        y = np.asarray(y, float)
+        return analysis.moving_average(y, window_q, edges="nan") if window_q > 0 else y
+
+    def runs(q):
+        c = extra[q].get("count")
+        return "" if c is None or np.size(c) == 0 else f", {int(np.max(c))} runs"
+
     if "PR" in extra:
-        ax_pr.semilogy(t, extra["PR"]["mean"], "-", color="tab:green", linewidth=1.0)
+        ax_pr.semilogy(t, smooth(extra["PR"]["mean"]), "-", color="tab:green", linewidth=1.0,
+                       label=f"PR{runs('PR')}")
+        ax_pr.legend(loc="best", fontsize="small")
     ax_pr.set_ylabel("PR [1] (mean over runs)")
     if lam_mean is not None:
-        ax_l.plot(t, lam_mean, "-", color="tab:blue", linewidth=0.8, label=r"$\lambda$ (paper)")
+        n = "" if lam_runs is None else f", {int(lam_runs)} runs"
+        ax_l.plot(t, smooth(lam_mean), "-", color="tab:blue", linewidth=0.9,
+                  label=rf"$\lambda$ (paper{n})")
     styles = {"lambda_all": ("tab:orange", r"$\lambda_{all}$ (no rattler exclusion) = $\lambda_1$"),
               "lambda_si": ("tab:purple", r"$\lambda_{SI}$ (SI metric)")}
     for q, (color, label) in styles.items():
         if q in extra:
-            ax_l.plot(t, extra[q]["mean"], "-", color=color, linewidth=0.8, label=label)
+            ax_l.plot(t, smooth(extra[q]["mean"]), "-", color=color, linewidth=0.9,
+                      label=f"{label}{runs(q)}")
     spectrum = sorted((q for q in extra if q.startswith("lambda_") and q[7:].isdigit()),
                       key=lambda q: int(q[7:]))
     for q in spectrum:  # the local exponents lambda_1..lambda_k of ensembles with k > 1 vectors
-        ax_l.plot(t, extra[q]["mean"], "-", linewidth=0.7, alpha=0.8,
-                  label=rf"$\lambda_{{{q[7:]}}}$ (QR)")
+        ax_l.plot(t, smooth(extra[q]["mean"]), "-", linewidth=0.8, alpha=0.8,
+                  label=rf"$\lambda_{{{q[7:]}}}$ (QR{runs(q)})")
     ax_l.axhline(0.0, color="k", linewidth=0.6)
-    ax_l.set_ylabel(r"mean growth rate [1/s]")
-    ax_l.set_xlabel("t [s]")
+    width = "" if window_q <= 0 or len(t) < 2 else \
+        f", Eq. (2) average over {(2 * window_q + 1) * float(t[1] - t[0]):.3g} s"
+    ax_l.set_ylabel("mean growth rate [1/s]")
+    ax_l.set_xlabel("t [s]" + width)
     ax_l.legend(loc="best", fontsize="small")
     for t_event, label in events:
         for ax in (ax_pr, ax_l):

@@ -743,9 +743,10 @@ def analyze_ensemble(path, out_dir, *, window_s: float = A.DEFAULT_WINDOW_WIDTH_
         extra = ens.records[name].extra
         if extra:  # PR(t), lambda_all, lambda_si of files written since issue 11
             rec = ens.records[name]
-            fig = P.plot_localisation(rec.t, extra, rec.lambda_mean,
+            fig = P.plot_localisation(rec.t, extra, np.where(rec.lambda_count > 0, rec.lambda_mean, np.nan),
                                       f"{title}: localisation and growth-rate variants",
-                                      events=d["events"])
+                                      events=d["events"], window_q=summary[name]["window"]["q"],
+                                      lam_runs=rec.n_runs)
             figures[f"{fig_name}_lyapunov"] = P.save_figure(fig, out_dir / f"{fig_name}_lyapunov")
     empty = np.empty(0)
     on, off = plot_data.get("onset", {}), plot_data.get("decay", {})
