@@ -40,7 +40,7 @@ def files(tmp_path_factory):
 @pytest.fixture(scope="module")
 def compared(files, tmp_path_factory):
     out = tmp_path_factory.mktemp("docs") / "friction"
-    argv = ["study", "compare", f"viscous={files['viscous']}", f"spring={files['spring']}",
+    argv = ["study", "compare", f"viscous={files['viscous']}", f"spring={files['spring']}",  # noqa: E501
             "--out", str(out), *TINY]
     assert cli_main(argv) == 0
     return out, json.loads((out / "compare.json").read_text()), (out.parent / "friction.md").read_text()
@@ -61,6 +61,9 @@ def test_each_model_is_its_own_analysis(files, compared, tmp_path):
         assert m["onset"]["start"]["value"] == a["onset"]["avalanche_onset"]["t_s"]
         assert m["decay"]["start"] == {"value": a["decay"]["decay_start"]["t_s"], "err": 0.0}
         assert m["runs"] == 4 and m["onset"]["spearman"]["runs"] == 4
+        for name, sign in (("onset", 1.0), ("decay", -1.0)):
+            assert m[name]["slope_per_s2"] == a[name]["sign_change"]["slope_per_s2"]
+            assert m[name]["lag_verdict"] == lag_verdict(m[name]["lag"], m[name]["slope_per_s2"], sign)
 
 
 def test_differences_are_independent_errors_in_quadrature(compared):
@@ -121,6 +124,11 @@ def test_lag_verdict():
     assert lag_verdict({"value": 1.9, "err": 1.0}) == "not resolved"
     assert lag_verdict({"value": 1.0, "err": None}) == "not resolved"
     assert lag_verdict({"value": None, "err": None}) == "not resolved"
+    # a line through zero in the other direction is not the paper's sign change
+    assert lag_verdict({"value": 3.0, "err": 1.0}, slope=0.2, expected=-1.0) == \
+        "no sign change in the paper's direction"
+    assert lag_verdict({"value": 3.0, "err": 1.0}, slope=-0.2, expected=-1.0) == "survives"
+    assert lag_verdict({"value": 3.0, "err": 1.0}, slope=0.2, expected=1.0) == "survives"
 
 
 @pytest.mark.parametrize("argv, needle", [
@@ -129,6 +137,7 @@ def test_lag_verdict():
     (["a={viscous}", "{spring}"], "must be LABEL=FILE"),
     (["a={viscous}", "a={spring}"], "each LABEL must be given once"),
     (["a b={viscous}", "c={spring}"], "label 'a b' must be"),
+    ([".x={viscous}", "c={spring}"], "label '.x' must be"),
 ])
 def test_bad_input_is_a_one_line_error(files, argv, needle, tmp_path, capsys):
     out = tmp_path / "cmp"
@@ -137,3 +146,19 @@ def test_bad_input_is_a_one_line_error(files, argv, needle, tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: ") and needle in err and "\n" not in err
     assert not out.exists() and not (tmp_path / "cmp.md").exists()
+
+
+def test_config_change_reads_fields_a_file_predates_as_their_defaults():
+    """A baseline written before a config field existed (the shipped reference's first chunks
+    lack [lyapunov], model.friction, protocol.start, ...) differs from a newer file only in what
+    the newer one changes."""
+    from granchaos import Config
+    from granchaos.study import _config_change
+
+    old = Config().to_dict()
+    del old["lyapunov"]
+    for key in ("friction", "k_t", "rotation"):
+        del old["model"][key]
+    new = Config.from_dict({"model": {"friction": "spring"}}).to_dict()
+    assert _config_change(old, Config().to_dict()) == "same config"
+    assert _config_change(old, new) == "model.friction = 'spring'"

@@ -8,7 +8,8 @@ results are set beside the first file's (the baseline):
   its lag behind the avalanche onset [s], the decay sign change t*_decay [s] and its lag behind
   the drum stop [s], Spearman's rho(V-bar, lambda-bar) on each branch with a bootstrap error;
 * each sign change and lag as a difference from the baseline with its error and z;
-* whether the sign-change lag "survives" in each model: lag / err >= LAG_SIGMAS;
+* whether the sign-change lag "survives" in each model: lag / err >= LAG_SIGMAS, for a fitted
+  line that crosses zero in the paper's direction (rising at onset, falling at decay);
 * one figure of lambda-bar(t) [1/s] and V-bar(t) [m/s] (Eq. (2) moving averages of the
   run-averaged series) through onset and decay, one curve per model.
 
@@ -47,8 +48,9 @@ def parse_labelled(text: str) -> tuple[str, Path]:
     label, sep, path = text.partition("=")
     if not sep or not label or not path:
         raise CompareError(f"{text!r} must be LABEL=FILE")
-    if not label.replace("_", "").replace("-", "").replace("+", "").isalnum():
-        raise CompareError(f"label {label!r} must be letters, digits, '-', '+' or '_'")
+    if label.startswith(".") or not all(c.isalnum() or c in "_-+." for c in label):
+        raise CompareError(f"label {label!r} must be letters, digits, '-', '+', '.' or '_' "
+                           "(not starting with '.'; it names the label's output folder)")
     if not Path(path).is_file():
         raise CompareError(f"{label}: file {path} does not exist")
     return label, Path(path)
@@ -71,8 +73,16 @@ def _difference(a: dict, b: dict) -> dict:
     return {"value": d, "err": e, "z": d / e if e > 0 else None}
 
 
-def lag_verdict(lag: dict) -> str:
-    """'survives' (lag > 0 resolved), 'reversed' (lag < 0 resolved) or 'not resolved'."""
+EXPECTED_SLOPE = {"onset": 1.0, "decay": -1.0}
+"""Direction of the paper's sign changes: lambda rises through zero at onset, falls at decay."""
+
+
+def lag_verdict(lag: dict, slope: float | None = None, expected: float = 0.0) -> str:
+    """'survives' (lag > 0 resolved), 'reversed' (lag < 0 resolved) or 'not resolved'; with the
+    fitted slope [1/s^2] and the expected direction (EXPECTED_SLOPE), a root of a line that runs
+    the other way is 'no sign change in the paper's direction' (not the paper's event)."""
+    if slope is not None and expected and slope * expected <= 0:
+        return "no sign change in the paper's direction"
     if lag["value"] is None or lag["err"] is None or not lag["err"] > 0:
         return "not resolved"
     z = lag["value"] / lag["err"]
@@ -113,11 +123,12 @@ def _model_result(label: str, path: Path, base_cfg: dict, p: StudyParams, out_di
         rec = ens.records[name]
         start = br["avalanche_onset"] if name == "onset" else br["decay_start"]
         t_from = start["t_s"] if start and start["t_s"] is not None else float(rec.t[0])
-        m[name] = {"sign_change": _value(br["sign_change"]),
+        slope = br["sign_change"].get("slope_per_s2")
+        m[name] = {"sign_change": _value(br["sign_change"]), "slope_per_s2": slope,
                    "start": _value(start),
                    "lag": _value(br["lag"], "value_s", "err_s"),
                    "spearman": block_spearman(rec, t_from, p.n_boot, seeds[i], p.window_s)}
-        m[name]["lag_verdict"] = lag_verdict(m[name]["lag"])
+        m[name]["lag_verdict"] = lag_verdict(m[name]["lag"], slope, EXPECTED_SLOPE[name])
         m["curves"][name] = _curves(rec, p.window_s)
     return m
 
@@ -185,6 +196,10 @@ def _rho(s: dict | None) -> str:
     return fmt(s["rho"], s["err"], 3)
 
 
+def _slope(r: dict | None) -> str:
+    return "—" if r is None or r["slope_per_s2"] is None else f"{r['slope_per_s2']:+.3g}"
+
+
 def _diff_cell(d: dict | None) -> str:
     if d is None or d["value"] is None:
         return "—"
@@ -210,13 +225,15 @@ def compare_markdown(s: dict, md_path: Path) -> str:
              f"Eq. (2) window {s['params']['window_s']:g} s, errors: bootstrap over runs "
              f"({s['params']['n_boot']} replicates). Baseline: **{base}**.", "",
              "| model | runs | change from the baseline | avalanche onset [s] | t*_onset [s] | "
-             "onset lag [s] | t*_decay [s] | decay lag [s] | ρ onset | ρ decay |",
-             "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|"]
+             "slope [1/s²] | onset lag [s] | t*_decay [s] | slope [1/s²] | decay lag [s] | ρ onset | "
+             "ρ decay |",
+             "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for m in s["models"]:
         on, off = m["onset"], m["decay"]
         lines.append(f"| {m['label']} | {m['runs']} | {m['change']} | "
                      f"{_cell(on and on['start'])} | {_cell(on and on['sign_change'])} | "
-                     f"{_cell(on and on['lag'])} | {_cell(off and off['sign_change'])} | "
+                     f"{_slope(on)} | {_cell(on and on['lag'])} | "
+                     f"{_cell(off and off['sign_change'])} | {_slope(off)} | "
                      f"{_cell(off and off['lag'])} | {_rho(on and on['spearman'])} | "
                      f"{_rho(off and off['spearman'])} |")
     lines += ["", f"Differences from {base} (errors in quadrature, independent ensembles):", "",
@@ -229,7 +246,8 @@ def compare_markdown(s: dict, md_path: Path) -> str:
                      f"{_diff_cell(on.get('lag'))} | {_diff_cell(off.get('sign_change'))} | "
                      f"{_diff_cell(off.get('lag'))} |")
     lines += ["", f"Does the sign-change lag survive? (a lag counts as resolved at |lag| ≥ "
-              f"{s['lag_sigmas']:g}σ)", ""]
+              f"{s['lag_sigmas']:g}σ, for a fitted line of λ that crosses zero in the paper's "
+              "direction: rising at onset, falling at decay)", ""]
     for m in s["models"]:
         parts = []
         for name, what in (("onset", "behind the avalanche onset"), ("decay", "behind the drum stop")):

@@ -343,7 +343,20 @@ def parse_variant(text: str) -> tuple[str, Path]:
     return name, Path(path)
 
 
+def _resolved(cfg: dict) -> dict:
+    """A stored config with today's defaults for the fields it predates (as the ensemble files
+    compare them, ensemble_file.canonical_config); unchanged if it is not a valid config."""
+    from .config import Config
+
+    try:
+        return Config.from_dict(cfg).to_dict()
+    except Exception:  # noqa: BLE001 - an invalid stored config is shown as it is
+        return cfg
+
+
 def _config_change(ref_cfg: dict, cfg: dict) -> str:
+    """The fields in which `cfg` differs from `ref_cfg`, both resolved ('same config' if none)."""
+    ref_cfg, cfg = _resolved(ref_cfg), _resolved(cfg)
     changes = []
     for section in sorted(set(ref_cfg) | set(cfg)):
         a, b = ref_cfg.get(section, {}), cfg.get(section, {})
