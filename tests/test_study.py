@@ -201,7 +201,7 @@ def test_an_observable_in_the_file_is_paired_with_lambda(files, tmp_path):
     assert all(w["err"] == pytest.approx(0.0, abs=1e-12) for w in filled if w["err"] is not None)
     assert s["observables"]["lambda_si"]["present"] is False
     md = (tmp_path / "rep.md").read_text()
-    assert "f: no rattler exclusion (observable lambda_all), in the reference file" in md
+    assert "g: no rattler exclusion (observable lambda_all), in the reference file" in md
 
 
 def test_run_ranges():
@@ -223,3 +223,32 @@ def test_readme_results_table_is_the_study_table():
     out = subprocess.run([sys.executable, str(root / "scripts" / "readme_results.py"), "--check"],
                          capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
+
+
+def test_growth_rate_variant_is_paired_and_named(files, tmp_path):
+    """Variant f as an ensemble with lyapunov.growth_rate = 'si_metric' (the record lambda is
+    lambda_si of the same runs): paired with the reference (same trajectories), its window
+    differences are the per-run block differences, and the observable line points at it."""
+    tables = {**SMALL_ENSEMBLE, "lyapunov": {"growth_rate": "si_metric"}}
+    toml = write_toml(tmp_path / "f.toml", tables)
+    f_path = tmp_path / "f.h5"
+    assert cli_main(["ensemble", "pair", "--runs", "4", "--seed", "0", "--bin", str(BIN), "--config",
+                     str(toml), "--out", str(f_path), "--scheduler", "serial", "--quiet"]) == 0
+    out = tmp_path / "rep"
+    assert cli_main(["study", "reproduction", "--reference", str(files["ref"]), "--out", str(out),
+                     "--variant", f"f={f_path}", *TINY]) == 0
+    s = json.loads((out / "study.json").read_text())
+    md = (tmp_path / "rep.md").read_text()
+    (v,) = s["variants"]
+    assert v["change"] == "lyapunov.growth_rate = 'si_metric'" and v["paired"]["runs"] == 4
+    with h5py.File(files["ref"]) as a, h5py.File(f_path) as b:
+        assert np.array_equal(a["onset/blocks/V"][...], b["onset/blocks/V"][...])
+        diff = b["onset/blocks/lambda"][...] - a["onset/blocks/lambda"][...]
+        bt = a["onset/blocks/t"][...]
+    w = v["paired"]["windows"][0]
+    inside = (bt >= w["window_s"][0]) & (bt < w["window_s"][1])
+    if inside.any():
+        assert w["difference"] == pytest.approx(np.nanmean(np.nanmean(diff[:, inside], axis=1)), rel=1e-9)
+    assert ("- f: metric in SI units, m and m/s (observable lambda_si): measured as variant f above "
+            "(lyapunov.growth_rate = 'si_metric').") in md
+    assert "- g: no rattler exclusion (observable lambda_all): not measured" in md

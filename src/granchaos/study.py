@@ -53,9 +53,13 @@ SIZES_FROM = 25
 """The convergence sizes are SIZES_FROM * 2^k (25, 50, 100, 200, 400, ...) up to the runs
 available, plus all runs."""
 
-PAIRED_OBSERVABLES = {"lambda_all": "f: no rattler exclusion (observable lambda_all)",
-                      "lambda_si": "g: metric in SI units, m and m/s (observable lambda_si)"}
-"""Tangent-only variants measured in the same runs as lambda (issue 11's observables)."""
+PAIRED_OBSERVABLES = {"lambda_si": "f: metric in SI units, m and m/s (observable lambda_si)",
+                      "lambda_all": "g: no rattler exclusion (observable lambda_all)"}
+"""Tangent-only variants measured in the same runs as lambda (issue 11's observables), when a
+file stores their per-run blocks; otherwise as ensembles with lyapunov.growth_rate (below)."""
+
+GROWTH_RATE_OF = {"lambda_si": "si_metric", "lambda_all": "all_disks"}
+"""The lyapunov.growth_rate that makes each observable the record lambda of a variant file."""
 
 
 
@@ -837,8 +841,15 @@ def study_markdown(s: dict, md_path: Path) -> str:
         L += [f"| {w['window_s'][0]:g}–{w['window_s'][1]:g} | {fmt(w['difference'], w['err'])} |"
               for w in pr["windows"]]
         L.append("")
-    for o in s["observables"].values():
-        if not o["present"]:
+    for obs, o in s["observables"].items():
+        if o["present"]:
+            continue
+        as_variant = [v["name"] for v in s["variants"] if v["paired"] and
+                      f"lyapunov.growth_rate = '{GROWTH_RATE_OF.get(obs)}'" in v["change"]]
+        if as_variant:
+            L.append(f"- {o['description']}: measured as variant {', '.join(as_variant)} above "
+                     f"(lyapunov.growth_rate = '{GROWTH_RATE_OF[obs]}').")
+        else:
             L.append(f"- {o['description']}: not measured — {o['reason']}.")
     unpaired = [v["name"] for v in s["variants"] if not v["paired"]]
     if unpaired:
