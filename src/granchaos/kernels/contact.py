@@ -25,6 +25,11 @@ from numba import njit
 VISCOUS = 1
 COULOMB = 2
 
+# Unsigned index constants.  Numba types uint64 op int (an int literal is int64) as int64, and
+# indexing with an int64 carries the negative-index wrap-around; uint64 op uint64 stays uint64.
+U1 = np.uint64(1)
+U2 = np.uint64(2)
+
 
 @njit(cache=True, inline="always")
 def pair_force(rx, ry, vx, vy, contact_distance, kn, gamma_n, gamma_t, mu):
@@ -107,20 +112,21 @@ def accumulate_forces(pos, vel, diam, pairs, npairs, kn, gamma_n, gamma_t, mu, f
     wi = -1
     wj = -1
     contacts = 0
-    for k in range(npairs):
-        i = np.uint64(pr[2 * k])
-        j = np.uint64(pr[2 * k + 1])
-        xi = 2 * i
-        xj = 2 * j
+    for kk in range(npairs):
+        k = np.uint64(kk)
+        i = np.uint64(pr[U2 * k])
+        j = np.uint64(pr[U2 * k + U1])
+        xi = U2 * i
+        xj = U2 * j
         fx, fy, delta, branch = pair_force(
-            p[xi] - p[xj], p[xi + 1] - p[xj + 1], v[xi] - v[xj], v[xi + 1] - v[xj + 1],
+            p[xi] - p[xj], p[xi + U1] - p[xj + U1], v[xi] - v[xj], v[xi + U1] - v[xj + U1],
             0.5 * (diam[i] + diam[j]), kn, gamma_n, gamma_t, mu)
         if branch == 0:
             continue
         f[xi] += fx
-        f[xi + 1] += fy
+        f[xi + U1] += fy
         f[xj] -= fx
-        f[xj + 1] -= fy
+        f[xj + U1] -= fy
         ncontact[i] += 1
         ncontact[j] += 1
         contacts += 1
@@ -151,14 +157,15 @@ def accumulate_forces_jvp(pos, vel, dpos, dvel, diam, pairs, npairs, kn, gamma_n
     wi = -1
     wj = -1
     contacts = 0
-    for k in range(npairs):
-        i = np.uint64(pr[2 * k])
-        j = np.uint64(pr[2 * k + 1])
-        xi = 2 * i
-        xj = 2 * j
+    for kk in range(npairs):
+        k = np.uint64(kk)
+        i = np.uint64(pr[U2 * k])
+        j = np.uint64(pr[U2 * k + U1])
+        xi = U2 * i
+        xj = U2 * j
         fx, fy, dfx, dfy, delta, branch = pair_force_jvp(
-            p[xi] - p[xj], p[xi + 1] - p[xj + 1], v[xi] - v[xj], v[xi + 1] - v[xj + 1],
-            dp[xi] - dp[xj], dp[xi + 1] - dp[xj + 1], dv[xi] - dv[xj], dv[xi + 1] - dv[xj + 1],
+            p[xi] - p[xj], p[xi + U1] - p[xj + U1], v[xi] - v[xj], v[xi + U1] - v[xj + U1],
+            dp[xi] - dp[xj], dp[xi + U1] - dp[xj + U1], dv[xi] - dv[xj], dv[xi + U1] - dv[xj + U1],
             0.5 * (diam[i] + diam[j]), kn, gamma_n, gamma_t, mu)
         if branch == 0:
             n_open += 1
@@ -168,13 +175,13 @@ def accumulate_forces_jvp(pos, vel, dpos, dvel, diam, pairs, npairs, kn, gamma_n
         else:
             n_coulomb += 1
         f[xi] += fx
-        f[xi + 1] += fy
+        f[xi + U1] += fy
         f[xj] -= fx
-        f[xj + 1] -= fy
+        f[xj + U1] -= fy
         df[xi] += dfx
-        df[xi + 1] += dfy
+        df[xi + U1] += dfy
         df[xj] -= dfx
-        df[xj + 1] -= dfy
+        df[xj + U1] -= dfy
         ncontact[i] += 1
         ncontact[j] += 1
         contacts += 1
@@ -195,6 +202,9 @@ def _flat(a):
 
     The pair loops index flat views with unsigned indices: Numba then emits neither the
     negative-index wrap-around nor the stride arithmetic of 2-D indexing (about 10 % of the
-    loop).  The arithmetic is unchanged, so results are bitwise those of 2-D indexing.
+    loop).  The arithmetic is unchanged, so results are bitwise those of 2-D indexing.  The
+    index arithmetic must stay uint64 throughout (:data:`U1`, :data:`U2`): ``2 * i`` or
+    ``i + 1`` with i uint64 is int64 in Numba, and a pair index loaded from memory is not known
+    to be non-negative, so the wrap-around would come back (about 12 % of the pair loop).
     """
     return a.reshape(a.size)

@@ -39,7 +39,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .contact import _flat
+from .contact import U1, U2, _flat
 from .history import grown, remap_history
 from .integrate import (P_DT, P_G, P_GN, P_GT, P_KN, P_MU, P_OVERLAP, P_RENORM, P_SKIN,
                         STATUS_NAN, STATUS_OK, STATUS_OVERLAP, first_bad_disk, growth_rate,
@@ -219,48 +219,48 @@ def _accumulate(pos, vel, omg, dpos, dvel, domg, diam, pairs, npairs, hist, dhis
     contacts = 0
     for kk in range(npairs):
         k = np.uint64(kk)
-        i = np.uint64(pr[2 * k])
-        j = np.uint64(pr[2 * k + 1])
-        xi = 2 * i
-        xj = 2 * j
-        xk = 2 * k
+        i = np.uint64(pr[U2 * k])
+        j = np.uint64(pr[U2 * k + U1])
+        xi = U2 * i
+        xj = U2 * j
+        xk = U2 * k
         radi = 0.5 * diam[i]
         radj = 0.5 * diam[j]
         if tangent_on:
             drx = dp[xi] - dp[xj]
-            dry = dp[xi + 1] - dp[xj + 1]
+            dry = dp[xi + U1] - dp[xj + U1]
             dvx = dv[xi] - dv[xj]
-            dvy = dv[xi + 1] - dv[xj + 1]
+            dvy = dv[xi + U1] - dv[xj + U1]
             dws = radi * domg[i] + radj * domg[j]
             dhx = dh[xk]
-            dhy = dh[xk + 1]
+            dhy = dh[xk + U1]
         else:
             drx = dry = dvx = dvy = dws = dhx = dhy = 0.0
         (branch, fx, fy, tqi, tqj, hx, hy, dfx, dfy, dtqi, dtqj, dhx, dhy,
          delta) = pair_contact(
-            p[xi] - p[xj], p[xi + 1] - p[xj + 1], v[xi] - v[xj], v[xi + 1] - v[xj + 1],
-            radi * omg[i] + radj * omg[j], radi, radj, h[xk], h[xk + 1],
+            p[xi] - p[xj], p[xi + U1] - p[xj + U1], v[xi] - v[xj], v[xi + U1] - v[xj + U1],
+            radi * omg[i] + radj * omg[j], radi, radj, h[xk], h[xk + U1],
             drx, dry, dvx, dvy, dws, dhx, dhy, kn, gn, gt, mu, kt, dt, spring, update,
             tangent_on)
         h[xk] = hx
-        h[xk + 1] = hy
-        branch_count[branch] += 1
+        h[xk + U1] = hy
+        branch_count[np.uint64(branch)] += 1
         if tangent_on:
             dh[xk] = dhx
-            dh[xk + 1] = dhy
+            dh[xk + U1] = dhy
         if branch == 0:
             continue
         f[xi] += fx
-        f[xi + 1] += fy
+        f[xi + U1] += fy
         f[xj] -= fx
-        f[xj + 1] -= fy
+        f[xj + U1] -= fy
         torque[i] += tqi
         torque[j] += tqj
         if tangent_on:
             df[xi] += dfx
-            df[xi + 1] += dfy
+            df[xi + U1] += dfy
             df[xj] -= dfx
-            df[xj + 1] -= dfy
+            df[xj + U1] -= dfy
             dtorque[i] += dtqi
             dtorque[j] += dtqj
         ncontact[i] += 1
@@ -429,16 +429,21 @@ def run_steps_frictional(pos, vel, force, omg, torque, hist,
 
 @njit(cache=True, error_model="numpy")
 def scale_all(dpos, dvel, dforce, domg, dtorque, dhist, npairs, n_mobile, scale):
-    """Multiply the whole tangent vector (mobile rows, all pairs' dxi) by scale."""
-    for i in range(n_mobile):
-        dpos[i, 0] *= scale
-        dpos[i, 1] *= scale
-        dvel[i, 0] *= scale
-        dvel[i, 1] *= scale
-        dforce[i, 0] *= scale
-        dforce[i, 1] *= scale
+    """Multiply the whole tangent vector (mobile rows, all pairs' dxi) by scale (flat views,
+    unsigned indices)."""
+    dp, dv, df, dh = _flat(dpos), _flat(dvel), _flat(dforce), _flat(dhist)
+    for ii in range(n_mobile):
+        i = np.uint64(ii)
+        x = U2 * i
+        dp[x] *= scale
+        dp[x + U1] *= scale
+        dv[x] *= scale
+        dv[x + U1] *= scale
+        df[x] *= scale
+        df[x + U1] *= scale
         domg[i] *= scale
         dtorque[i] *= scale
-    for k in range(npairs):
-        dhist[k, 0] *= scale
-        dhist[k, 1] *= scale
+    for kk in range(npairs):
+        x = U2 * np.uint64(kk)
+        dh[x] *= scale
+        dh[x + U1] *= scale
