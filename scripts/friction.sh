@@ -4,7 +4,8 @@
 #   bash scripts/friction.sh compute MODEL FIRST LAST [SIZE]   # MODEL: spring | spring-rotation;
 #                                                              # chunks of SIZE runs (default 20),
 #                                                              # one worker, nice; resumes a chunk
-#   bash scripts/friction.sh merge MODEL                       # chunks -> data/friction/MODEL.h5
+#   bash scripts/friction.sh merge MODEL                       # chunks (unfinished ones too) ->
+#                                                              # data/friction/pair-MODEL-seed0.h5
 #
 # The configs are studies/friction/MODEL.toml; the Eq. (1) baseline is the shipped reference ensemble
 # (same seed, so run i starts from the same random fill before settling).
@@ -41,9 +42,12 @@ compute)
     done
     ;;
 merge)
+    # unfinished chunks are merged too (their runs_done; the file then says "ensemble
+    # incomplete: n of m runs done"), so the comparison can use every run computed so far
     files=()
     for f in "$CHUNKS"/pair-"$model"-seed0-runs*.h5; do
-        if chunk_complete "$f"; then files+=("$f"); else echo "skipping unfinished $f"; fi
+        chunk_complete "$f" || echo "including unfinished $f"
+        files+=("$f")
     done
     mkdir -p data/friction
     out=data/friction/pair-$model-seed0.h5
