@@ -63,7 +63,13 @@ def test_each_model_is_its_own_analysis(files, compared, tmp_path):
         assert m["runs"] == 4 and m["onset"]["spearman"]["runs"] == 4
         for name, sign in (("onset", 1.0), ("decay", -1.0)):
             assert m[name]["slope_per_s2"] == a[name]["sign_change"]["slope_per_s2"]
-            assert m[name]["lag_verdict"] == lag_verdict(m[name]["lag"], m[name]["slope_per_s2"], sign)
+            root, (w0, w1) = m[name]["sign_change"]["value"], m[name]["fit_window_s"]
+            err = m[name]["sign_change"]["err"] or 0.0
+            inside = root is not None and w0 - 2 * err <= root <= w1 + 2 * err
+            assert m[name]["root_in_fit_window"] == inside
+            assert m[name]["lag_verdict"] == (lag_verdict(m[name]["lag"], m[name]["slope_per_s2"], sign)
+                                              if inside or root is None else
+                                              "no sign change in the fit window")
 
 
 def test_differences_are_independent_errors_in_quadrature(compared):
@@ -72,6 +78,9 @@ def test_differences_are_independent_errors_in_quadrature(compared):
     for name in ("onset", "decay"):
         for k in ("sign_change", "lag"):
             a, b, d = other[name][k], base[name][k], other["difference"][name][k]
+            if not (other[name]["root_in_fit_window"] and base[name]["root_in_fit_window"]):
+                assert d == {"value": None, "err": None, "z": None}  # extrapolated roots: not compared
+                continue
             if a["value"] is None or b["value"] is None:
                 assert d["value"] is None
                 continue
@@ -116,6 +125,15 @@ def test_markdown_states_the_json(compared):
     with open(s["figure"][0], "rb") as f:
         assert f.read(8) == b"\x89PNG\r\n\x1a\n"
     assert (out / "viscous" / "summary.json").is_file() and (out / "spring" / "fig3.png").is_file()
+
+
+def test_root_in_window():
+    from granchaos.compare import root_in_window
+
+    assert root_in_window(20.79, 2.4, (10, 20))          # 0.3 of its error beyond the end
+    assert not root_in_window(-111.3, 42.0, (10, 20))    # 2.9 of its errors before the start
+    assert root_in_window(15.0, None, (10, 20)) and not root_in_window(20.1, None, (10, 20))
+    assert not root_in_window(None, None, (10, 20))
 
 
 def test_lag_verdict():

@@ -350,7 +350,7 @@ def cmd_study_compare(args) -> int:
                 err = "" if r["lag"]["err"] is None else f" +- {r['lag']['err']:.2g}"
                 cells.append(f"{name} lag {r['lag']['value']:.4g}{err} s ({r['lag_verdict']})")
         print(f"{m['label']:20s} {m['runs']:5d} runs  " + "; ".join(cells))
-    print(f"wrote {s['markdown']} and {args.out}/models.png")
+    print(f"wrote {s['markdown']} and {s['figure'][0]}")
     return 0
 
 

@@ -7,7 +7,9 @@ results are set beside the first file's (the baseline):
 * a table per model: avalanche onset (V minimum) [s], the sign change t*_onset of lambda [s] and
   its lag behind the avalanche onset [s], the decay sign change t*_decay [s] and its lag behind
   the drum stop [s], Spearman's rho(V-bar, lambda-bar) on each branch with a bootstrap error;
-* each sign change and lag as a difference from the baseline with its error and z;
+* each sign change and lag as a difference from the baseline with its error and z (only where
+  both fitted lines cross zero in the fit window, within LAG_SIGMAS of the root's error; a root
+  extrapolated farther out is shown with a mark and not compared);
 * whether the sign-change lag "survives" in each model: lag / err >= LAG_SIGMAS, for a fitted
   line that crosses zero in the paper's direction (rising at onset, falling at decay);
 * one figure of lambda-bar(t) [1/s] and V-bar(t) [m/s] (Eq. (2) moving averages of the
@@ -93,6 +95,15 @@ def lag_verdict(lag: dict, slope: float | None = None, expected: float = 0.0) ->
     return "not resolved"
 
 
+def root_in_window(root: float | None, err: float | None, window) -> bool:
+    """Whether a fitted root [s] lies in the fit window (t0, t1) [s] within LAG_SIGMAS of its
+    error: a root farther out is an extrapolation of a line that does not cross zero there."""
+    if root is None:
+        return False
+    margin = LAG_SIGMAS * err if err is not None and math.isfinite(err) else 0.0
+    return window[0] - margin <= root <= window[1] + margin
+
+
 def _curves(rec, window_s: float) -> dict:
     """Eq. (2) moving averages of the run-averaged lambda [1/s] and V [m/s] of a record, kept every
     CURVE_STRIDE_S [s]."""
@@ -124,11 +135,17 @@ def _model_result(label: str, path: Path, base_cfg: dict, p: StudyParams, out_di
         start = br["avalanche_onset"] if name == "onset" else br["decay_start"]
         t_from = start["t_s"] if start and start["t_s"] is not None else float(rec.t[0])
         slope = br["sign_change"].get("slope_per_s2")
+        window = p.onset_fit if name == "onset" else p.decay_fit
+        root, err = br["sign_change"]["t_s"], br["sign_change"]["err_s"]
         m[name] = {"sign_change": _value(br["sign_change"]), "slope_per_s2": slope,
+                   "fit_window_s": list(window),
+                   "root_in_fit_window": root_in_window(root, err, window),
                    "start": _value(start),
                    "lag": _value(br["lag"], "value_s", "err_s"),
                    "spearman": block_spearman(rec, t_from, p.n_boot, seeds[i], p.window_s)}
-        m[name]["lag_verdict"] = lag_verdict(m[name]["lag"], slope, EXPECTED_SLOPE[name])
+        m[name]["lag_verdict"] = (lag_verdict(m[name]["lag"], slope, EXPECTED_SLOPE[name])
+                                  if m[name]["root_in_fit_window"] or root is None else
+                                  "no sign change in the fit window")
         m["curves"][name] = _curves(rec, p.window_s)
     return m
 
@@ -168,8 +185,10 @@ def compare_ensembles(files: dict, out_dir, *, markdown=None, params: StudyParam
         for name in ("onset", "decay"):
             if m[name] is None or b[name] is None:
                 continue
-            m["difference"][name] = {k: _difference(m[name][k], b[name][k])
-                                     for k in ("sign_change", "start", "lag")}
+            both = m[name]["root_in_fit_window"] and b[name]["root_in_fit_window"]
+            none = {"value": None, "err": None, "z": None}
+            m["difference"][name] = {k: (_difference(m[name][k], b[name][k]) if both or k == "start"
+                                         else none) for k in ("sign_change", "start", "lag")}
     fig = P.plot_model_comparison([(m["label"], m["runs"], m["curves"]) for m in models],
                                   {name: (b[name]["start"]["value"] if b[name] else None)
                                    for name in ("onset", "decay")})
@@ -194,6 +213,14 @@ def _rho(s: dict | None) -> str:
     if s is None or s["rho"] is None:
         return "—"
     return fmt(s["rho"], s["err"], 3)
+
+
+def _root(r: dict | None) -> str:
+    """The sign change, marked † when the fitted line's root lies outside its fit window."""
+    if r is None:
+        return "—"
+    cell = _cell(r["sign_change"])
+    return cell if r["root_in_fit_window"] or r["sign_change"]["value"] is None else cell + " †"
 
 
 def _slope(r: dict | None) -> str:
@@ -231,12 +258,15 @@ def compare_markdown(s: dict, md_path: Path) -> str:
     for m in s["models"]:
         on, off = m["onset"], m["decay"]
         lines.append(f"| {m['label']} | {m['runs']} | {m['change']} | "
-                     f"{_cell(on and on['start'])} | {_cell(on and on['sign_change'])} | "
+                     f"{_cell(on and on['start'])} | {_root(on)} | "
                      f"{_slope(on)} | {_cell(on and on['lag'])} | "
-                     f"{_cell(off and off['sign_change'])} | {_slope(off)} | "
+                     f"{_root(off)} | {_slope(off)} | "
                      f"{_cell(off and off['lag'])} | {_rho(on and on['spearman'])} | "
                      f"{_rho(off and off['spearman'])} |")
-    lines += ["", f"Differences from {base} (errors in quadrature, independent ensembles):", "",
+    lines += ["", f"† the fitted line's root lies outside its fit window by more than "
+              f"{s['lag_sigmas']:g} of its errors (an extrapolation, not a sign change of λ̄ in the "
+              "window): not compared.", "",
+              f"Differences from {base} (errors in quadrature, independent ensembles):", "",
               "| model | Δ avalanche onset [s] | Δ t*_onset [s] | Δ onset lag [s] | Δ t*_decay [s] | "
               "Δ decay lag [s] |", "|---|---:|---:|---:|---:|---:|"]
     for m in s["models"][1:]:
