@@ -1,4 +1,4 @@
-"""k tangent vectors with QR (issue 11): the pair Jacobian, an analytic two-disk spectrum, the
+"""k tangent vectors with QR (issue 11): an analytic two-disk spectrum, the
 volume law of a small pile against the one-vector engine, and independence of lambda_1 from k.
 
 Reduced units throughout.
@@ -10,42 +10,9 @@ import math
 import numpy as np
 import pytest
 
-from conftest import D_S, free_model, table1_model
+from conftest import D_S, free_model
 from granchaos.integrate import TangentSet, advance, advance_k, new_state, zero_tangent
-from granchaos.kernels.contact import COULOMB, VISCOUS, pair_force_jvp
-from granchaos.kernels.spectrum import apply_linearization, pair_linearization
 from granchaos.lyapunov import basis_tangent_set, random_tangent_set, tangent_step
-
-
-def _pair_samples(rng, n=400):
-    """Random overlapping pairs in both tangential branches: (r, v, dr, dv, contact distance)."""
-    out = []
-    for _ in range(n):
-        cd = rng.choice([1.0, 13.0 / 12.0, 1.1923])
-        angle = rng.uniform(0, 2 * np.pi)
-        dist = cd * rng.uniform(0.9, 1.0)
-        r = dist * np.array([math.cos(angle), math.sin(angle)])
-        v = rng.normal(scale=rng.choice([0.01, 1.0, 10.0]), size=2)
-        out.append((r, v, rng.normal(size=2), rng.normal(size=2), cd))
-    return out
-
-
-def test_pair_linearization_equals_jvp_in_both_branches():
-    """The eight Jacobian coefficients applied to (dr, dv) give pair_force_jvp's tangent force
-    (same formulae regrouped: agreement to a few ulps of the largest term)."""
-    kn, gn, gt, mu = table1_model().contact_params
-    rng = np.random.default_rng(3)
-    coef = np.zeros(10)
-    seen = set()
-    for r, v, dr, dv, cd in _pair_samples(rng):
-        fx, fy, dfx, dfy, delta, branch = pair_force_jvp(*r, *v, *dr, *dv, cd, kn, gn, gt, mu)
-        gx, gy, delta2, branch2 = pair_linearization(*r, *v, cd, kn, gn, gt, mu, coef)
-        assert (branch2, delta2, gx, gy) == (branch, delta, fx, fy)
-        ex, ey = apply_linearization(coef, *dr, *dv)
-        scale = kn * np.abs(dr).max() + (gn + gt) * np.abs(dv).max() + abs(fx) + abs(fy) * 10
-        assert abs(ex - dfx) <= 1e-14 * scale and abs(ey - dfy) <= 1e-14 * scale
-        seen.add(branch)
-    assert seen == {VISCOUS, COULOMB}
 
 
 def _two_disks_at_contact():

@@ -17,10 +17,9 @@ Tangent forces.  Each vector's tangent force is that of the one-vector engine,
 :func:`granchaos.kernels.contact.pair_force_jvp`'s arithmetic, with the per-pair quantities
 (n, v_n, v_t, f_n, f_t, the branch) computed once and the perturbation-dependent part applied to
 the vectors of a pair in SIMD blocks (kernels/simd.py), lane by lane the same IEEE operations.
-:func:`pair_linearization` / :func:`apply_linearization` give the same Jacobian as eight
-coefficients per pair (the closed form below; used by the tests, not by the run loop): with
-n = r_ij/|r_ij|, t = (-n_y, n_x) and the projections A = n.dr, B = t.dr, C = n.dv, D = t.dv of
-a pair's relative perturbation,
+In closed form, that Jacobian is eight coefficients per pair: with n = r_ij/|r_ij|,
+t = (-n_y, n_x) and the projections A = n.dr, B = t.dr, C = n.dv, D = t.dv of a pair's relative
+perturbation,
 
     d f_ij = (aA A + aB B + aC C) n + (bA A + bB B + bC C + bD D) t
 
@@ -53,68 +52,11 @@ import math
 import numpy as np
 from numba import njit
 
-from .contact import VISCOUS, COULOMB
 from .integrate import (P_DT, P_G, P_GN, P_GT, P_KN, P_MU, P_OVERLAP, P_SKIN, STATUS_NAN,
                         STATUS_OK, STATUS_OVERLAP, first_bad_disk, growth_rate,
                         participation_ratio, place_walls_rotated, walls_moved)
 from .neighbors import build_pairs
 from .simd import lanes_token, vload, vstore
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def pair_linearization(rx, ry, vx, vy, contact_distance, kn, gamma_n, gamma_t, mu, coef):
-    """Eq. (1) force on i from j and the coefficients of its Jacobian (see module docstring).
-
-    coef (10,) receives (n_x, n_y, aA, aB, aC, bA, bB, bC, bD, unused).  Returns
-    (fx, fy, delta, branch) as :func:`granchaos.kernels.contact.pair_force`.
-    """
-    dist = math.sqrt(rx * rx + ry * ry)
-    delta = dist - contact_distance
-    if delta > 0.0:
-        return 0.0, 0.0, delta, 0
-    nx = rx / dist
-    ny = ry / dist
-    vn = vx * nx + vy * ny
-    vt = -vx * ny + vy * nx
-    fn = -kn * delta - gamma_n * vn
-    cap = mu * abs(fn)
-    coef[0] = nx
-    coef[1] = ny
-    coef[2] = -kn
-    coef[4] = -gamma_n
-    if gamma_t * abs(vt) <= cap:
-        ft = -gamma_t * vt
-        branch = VISCOUS
-        coef[5] = 0.0
-        coef[6] = (gamma_t * vn + fn) / dist
-        coef[7] = 0.0
-        coef[8] = -gamma_t
-    else:
-        sign_vt = 1.0 if vt > 0.0 else -1.0
-        sign_fn = 1.0 if fn > 0.0 else -1.0
-        ft = -cap * sign_vt
-        branch = COULOMB
-        c = -mu * sign_fn * sign_vt
-        coef[5] = -c * kn
-        coef[6] = (fn - c * gamma_n * vt) / dist
-        coef[7] = -c * gamma_n
-        coef[8] = 0.0
-    coef[3] = (-gamma_n * vt - ft) / dist
-    return fn * nx - ft * ny, fn * ny + ft * nx, delta, branch
-
-
-@njit(cache=True, inline="always")
-def apply_linearization(coef, drx, dry, dvx, dvy):
-    """The tangent force (dfx, dfy) of one pair along its relative perturbation (dr, dv)."""
-    nx = coef[0]
-    ny = coef[1]
-    a_ = drx * nx + dry * ny
-    b_ = -drx * ny + dry * nx
-    c_ = dvx * nx + dvy * ny
-    d_ = -dvx * ny + dvy * nx
-    d_normal = coef[2] * a_ + coef[3] * b_ + coef[4] * c_
-    d_tangent = coef[5] * a_ + coef[6] * b_ + coef[7] * c_ + coef[8] * d_
-    return d_normal * nx - d_tangent * ny, d_normal * ny + d_tangent * nx
 
 
 @njit(cache=True, error_model="numpy")
