@@ -21,14 +21,7 @@ mkdir -p "$CHUNKS"
 
 chunk_name() { printf '%s/pair-%s-seed0-runs%05d-%05d.h5' "$CHUNKS" "$model" "$1" "$(($1 + $2 - 1))"; }
 
-chunk_complete() {
-    python - "$1" <<'PY'
-import sys, json, h5py
-with h5py.File(sys.argv[1], "r") as f:
-    done = len(f.attrs["runs_done"]) + len(json.loads(f.attrs["runs_failed"]))
-    sys.exit(0 if done == int(f.attrs["n_runs_requested"]) else 1)
-PY
-}
+chunk_complete() { granchaos ensemble info --check-complete --quiet "$1"; }
 
 case "${1:-}" in
 compute)

@@ -24,14 +24,7 @@ mkdir -p "$CHUNKS"
 
 chunk_name() { printf '%s/pair-seed0-runs%05d-%05d.h5' "$CHUNKS" "$1" "$(($1 + $2 - 1))"; }
 
-chunk_complete() {
-    python - "$1" <<'EOF'
-import sys, h5py
-with h5py.File(sys.argv[1], "r") as f:
-    done = len(f.attrs["runs_done"]) + len(__import__("json").loads(f.attrs["runs_failed"]))
-    sys.exit(0 if done == int(f.attrs["n_runs_requested"]) else 1)
-EOF
-}
+chunk_complete() { granchaos ensemble info --check-complete --quiet "$1"; }
 
 case "${1:-}" in
 compute)

@@ -668,3 +668,39 @@ def test_ensemble_of_k_vectors_keeps_the_spectrum(tmp_path, capsys):
     assert {"lambda_1", "lambda_2", "PR"} <= set(ens.records["onset"].extra)
     summary = analyze_ensemble(whole, tmp_path / "fig", **LOCALISATION_ANALYSIS)
     assert summary["figures"]["fig3_lyapunov"] and (tmp_path / "fig" / "fig3_lyapunov.png").exists()
+
+
+def test_info_describes_runs_config_code_and_completeness(chunks, tmp_path, capsys):
+    """`ensemble info`: the runs done as ranges, the config's differences from Table 1, the code
+    and cost; `--check-complete` exits 1 exactly for a file with runs still to compute."""
+    from granchaos.ensemble_file import _ranges
+
+    assert _ranges([8, 0, 1, 2, 5, 7]) == "0-2, 5, 7-8" and _ranges([]) == "none"
+    d, whole, a, b = chunks
+    assert cli_main(["ensemble", "info", str(whole), str(b)]) == 0
+    text = capsys.readouterr().out
+    assert "4 of 4 done: 0-3" in text and "2 of 2 done: 2-3" in text
+    assert "model.n_mobile = 60" in text and "model.period = 36.0" in text
+    assert cli_main(["ensemble", "info", "--json", str(b)]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["complete"] and info["runs_done"] == 2 and info["kind"] == "pair"
+    assert info["bin_width_s"] == pytest.approx(BIN, rel=1e-12) and info["cost"]["runs"] == 2
+    assert info["command"].startswith("granchaos ensemble pair") and "--first 2" in info["command"]
+    assert cli_main(["ensemble", "info", "--check-complete", "--quiet", str(whole), str(b)]) == 0
+    unfinished = tmp_path / "unfinished.h5"
+    unfinished.write_bytes(b.read_bytes())
+    with h5py.File(unfinished, "r+") as f:  # as a chunk of 5 runs stopped after 2 (one failed)
+        f.attrs["n_runs_requested"] = 5
+        f.attrs["runs_failed"] = json.dumps({"4": "blow-up"})
+    assert cli_main(["ensemble", "info", "--check-complete", str(unfinished)]) == 1
+    captured = capsys.readouterr()
+    assert "2 of 5 done: 2-3; 2 to compute" in captured.out and "4 (blow-up)" in captured.out
+    assert "incomplete" in captured.err
+    assert cli_main(["ensemble", "info", "--check-complete", "--quiet", str(unfinished)]) == 1
+    assert capsys.readouterr().out == ""
+    not_ensemble = tmp_path / "x.h5"
+    with h5py.File(not_ensemble, "w") as f:
+        f.attrs["format"] = "something else"
+    assert cli_main(["ensemble", "info", str(not_ensemble)]) != 0
+    err = capsys.readouterr().err
+    assert "not a granchaos ensemble file" in err and len(err.strip().splitlines()) == 1

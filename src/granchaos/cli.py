@@ -449,6 +449,48 @@ def cmd_ensemble_verify(args) -> int:
     return 0
 
 
+def _info_lines(d: dict) -> list[str]:
+    sampling = (f"binned, {d['bin_width_s']:g} s ({d['steps_per_bin']} steps) per bin"
+                if d["sampling"] == "bin" else "every step")
+    runs = f"{d['runs_done']} of {d['runs_requested']} done: {d['runs_done_ranges']}"
+    if not d["complete"]:
+        left = d["runs_requested"] - d["runs_done"] - len(d["runs_failed"])
+        runs += f"; {left} to compute (continue with the same command and --resume)"
+    failed = ", ".join(f"{k} ({v})" for k, v in d["runs_failed"].items()) or "none"
+    cost = d["cost"]
+    spent = ("not recorded" if not cost["runs"] else
+             f"{cost['compute_s'] / 3600:.2f} core-hours for {cost['runs']} runs in "
+             f"{cost['sessions']} session(s), {cost['core_s_per_run']:.0f} s of one core per run")
+    return [d["file"],
+            f"  kind      {d['kind']} ({', '.join(d['records'])}), ensemble seed {d['seed']}, {sampling}",
+            f"  runs      {runs}",
+            f"  failed    {failed}",
+            f"  config    {', '.join(d['config_changes']) or 'Table 1 and the default protocol'}",
+            f"  made by   granchaos {d['package_version']} (git {d['git_commit'][:12]}), "
+            f"last written {d['last_written']}",
+            f"  compute   {spent}",
+            f"  command   {d['command'] or 'not recorded'}"]
+
+
+def cmd_ensemble_info(args) -> int:
+    """0 if every file is readable (and, with --check-complete, complete), else 1."""
+    import json
+
+    from .ensemble_file import describe_file
+
+    infos = [describe_file(f) for f in args.files]
+    if args.json:
+        print(json.dumps(infos if len(infos) > 1 else infos[0], indent=2))
+    elif not args.check_complete or not args.quiet:
+        print("\n".join("\n".join(_info_lines(d)) for d in infos))
+    incomplete = [d["file"] for d in infos if not d["complete"]]
+    if args.check_complete and incomplete:
+        if not args.quiet:
+            print(f"incomplete: {', '.join(incomplete)}", file=sys.stderr)
+        return 1
+    return 0
+
+
 def _add_ensemble_run_options(e: argparse.ArgumentParser) -> None:
     from .ensemble import BATCHES_PER_THREAD, MAX_BATCH
 
@@ -484,7 +526,7 @@ def _add_ensemble_run_options(e: argparse.ArgumentParser) -> None:
 
 
 def add_ensemble_commands(subparsers) -> argparse.ArgumentParser:
-    """``ensemble onset|decay|pair|merge|bin|verify`` on an argparse subparsers object."""
+    """``ensemble onset|decay|pair|merge|bin|verify|info`` on an argparse subparsers object."""
     from .slurm import add_slurm_arguments
 
     e = subparsers.add_parser(
@@ -493,8 +535,8 @@ def add_ensemble_commands(subparsers) -> argparse.ArgumentParser:
                     "SeedSequence(S)) and store their statistics per step or per bin, per-run "
                     "block averages and the Fig. 2 snapshots (docs/ensemble-format.md); "
                     "checkpointed atomically, Ctrl-C stops cleanly and --resume continues.  "
-                    "merge, bin, verify: work on such files.")
-    sub = e.add_subparsers(dest="kind", required=True, metavar="onset|decay|pair|merge|bin|verify")
+                    "merge, bin, verify, info: work on such files.")
+    sub = e.add_subparsers(dest="kind", required=True, metavar="onset|decay|pair|merge|bin|verify|info")
     for kind in ENSEMBLE_KINDS:
         k = sub.add_parser(kind, help=f"an ensemble of {kind} runs",
                            description=f"Run an ensemble of {kind} runs (Section II.2).")
@@ -530,6 +572,19 @@ def add_ensemble_commands(subparsers) -> argparse.ArgumentParser:
                        help="check these run indices")
     v.add_argument("--quiet", action="store_true", help="no progress bar")
     v.set_defaults(func=cmd_ensemble_verify)
+    i = sub.add_parser("info", help="what an ensemble file holds: runs, config, code, cost",
+                       description="Describe ensemble files from their attributes (fast for any "
+                                   "size): kind, seed, sampling, the runs done, requested and "
+                                   "failed, the config's differences from Table 1 (SI units), "
+                                   "the code version and command that wrote them and the compute "
+                                   "cost in core-hours.")
+    i.add_argument("files", nargs="+", help="ensemble files")
+    i.add_argument("--json", action="store_true", help="print the description as JSON")
+    i.add_argument("--check-complete", action="store_true",
+                   help="exit status 1 if any file's ensemble is incomplete (runs still to compute)")
+    i.add_argument("--quiet", action="store_true",
+                   help="with --check-complete: print nothing, only set the exit status")
+    i.set_defaults(func=cmd_ensemble_info)
     return e
 
 

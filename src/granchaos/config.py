@@ -146,6 +146,28 @@ class Config:
         return dataclasses.replace(self, **sections)
 
 
+def resolved_dict(data: dict) -> dict:
+    """A stored configuration (nested dicts, SI) with today's defaults for the fields it predates,
+    as the ensemble files compare configs; returned unchanged if it is not a valid config."""
+    try:
+        return Config.from_dict(data).to_dict()
+    except Exception:  # noqa: BLE001 - an invalid stored config is shown as it is
+        return data
+
+
+def config_changes(base: dict, data: dict) -> list[str]:
+    """The fields in which the stored config `data` differs from `base` (both nested dicts in SI,
+    resolved with :func:`resolved_dict`), as ``"section.key = value"`` strings, sorted."""
+    base, data = resolved_dict(base), resolved_dict(data)
+    changes = []
+    for section in sorted(set(base) | set(data)):
+        a, b = base.get(section, {}), data.get(section, {})
+        for k in sorted(set(a) | set(b)):
+            if a.get(k) != b.get(k):
+                changes.append(f"{section}.{k} = {b.get(k)!r}")
+    return changes
+
+
 FIELD_UNITS = {
     "model": {"n_mobile": "1", "n_wall": "1", "d_small": "m", "d_large": "m", "d_wall": "m",
               "height": "m", "density": "kg/m^3", "k_n": "N/m", "gamma_n": "kg/s",

@@ -881,6 +881,88 @@ def read_ensemble(path) -> EnsembleFile:
 
 
 
+def session_cost(path) -> dict:
+    """Compute cost from the file's `sessions` attribute: seconds of one core per run and
+    core-hours per 100 runs, summed over the sessions that computed runs (merges compute none)."""
+    with h5py.File(path, "r") as f:
+        raw = f.attrs.get("sessions")
+    out = {"sessions": 0, "runs": 0, "compute_s": 0.0, "core_s_per_run": None,
+           "core_hours_per_100_runs": None, "engines": [], "source": "sessions attribute"}
+    if raw is None:
+        out["source"] = "no sessions attribute in the file"
+        return out
+    try:
+        sessions = json.loads(raw.decode() if isinstance(raw, bytes) else str(raw))
+    except ValueError:
+        out["source"] = "sessions attribute is not JSON"
+        return out
+    for s in sessions:
+        runs, sec = int(s.get("runs") or 0), float(s.get("compute_s") or 0.0)
+        if runs > 0 and sec > 0:
+            out["sessions"] += 1
+            out["runs"] += runs
+            out["compute_s"] += sec
+            if s.get("engine") and s["engine"] not in out["engines"]:
+                out["engines"].append(s["engine"])
+    if out["runs"]:
+        out["core_s_per_run"] = out["compute_s"] / out["runs"]
+        out["core_hours_per_100_runs"] = 100 * out["core_s_per_run"] / 3600.0
+    return out
+
+
+def _ranges(indices) -> str:
+    """Sorted run indices as compact ranges, e.g. [0, 1, 2, 5, 7, 8] -> "0-2, 5, 7-8"."""
+    idx = sorted(int(i) for i in indices)
+    parts, start = [], None
+    for k, i in enumerate(idx):
+        if start is None:
+            start = i
+        if k + 1 == len(idx) or idx[k + 1] != i + 1:
+            parts.append(f"{start}" if start == i else f"{start}-{i}")
+            start = None
+    return ", ".join(parts) if parts else "none"
+
+
+def describe_file(path) -> dict:
+    """What an ensemble file holds, from its root attributes only (cheap for any size): kind,
+    seed, sampling (bin width in s), runs done / requested / failed (and whether the ensemble is
+    complete), the config's differences from Table 1 (SI), the code and command that wrote it and
+    the compute cost (:func:`session_cost`).  Raises EnsembleFileError for a file that is not a
+    granchaos ensemble file."""
+    from .config import Config, config_changes
+
+    path = Path(path)
+    if not path.is_file():
+        raise EnsembleFileError(f"{path}: no such file")
+    if not h5py.is_hdf5(path):
+        raise EnsembleFileError(f"{path}: not an HDF5 file (expected a {FORMAT} ensemble file)")
+    with h5py.File(path, "r") as h5:
+        r = _Reader(path, h5)
+        fmt = as_str(h5.attrs.get("format"))
+        if fmt != FORMAT:
+            r.fail(f"not a granchaos ensemble file (root attribute format = {fmt!r}, expected {FORMAT!r})")
+        config = json.loads(as_str(r.attr(h5, "config")))
+        done = np.atleast_1d(np.asarray(r.attr(h5, "runs_done"))).astype(np.int64)
+        failed = json.loads(as_str(h5.attrs.get("runs_failed")) or "{}")
+        requested = r.integer(h5, "n_runs_requested")
+        sampling, steps = file_sampling(h5)
+        out = {"file": str(path), "kind": as_str(r.attr(h5, "kind")), "seed": r.integer(h5, "seed"),
+               "sampling": sampling,
+               "bin_width_s": float(h5.attrs["bin_width"]) if sampling == "bin" else None,
+               "steps_per_bin": steps,
+               "records": [name for name in RECORD_NAMES if name in h5],
+               "runs_requested": requested, "runs_done": int(done.size),
+               "runs_done_ranges": _ranges(done), "runs_failed": failed,
+               "complete": int(done.size) + len(failed) == requested,
+               "config_changes": config_changes(Config().to_dict(), config),
+               "package_version": as_str(h5.attrs.get("package_version")) or "unknown",
+               "git_commit": as_str(h5.attrs.get("git_commit")) or "unknown",
+               "last_written": as_str(h5.attrs.get("created")) or "unknown",
+               "command": as_str(h5.attrs.get("command")) or ""}
+    out["cost"] = session_cost(path)
+    return out
+
+
 # ------------------------------------------------------------------------------- reading back
 
 def file_sampling(f: h5py.File) -> tuple[str, int | None]:

@@ -39,6 +39,7 @@ import numpy as np
 from . import analysis as A
 from .analysis import MIN_BOOTSTRAP_RUNS, AnalysisError
 from .errors import GranchaosError
+from .ensemble_file import session_cost
 
 STUDY_FORMAT = "granchaos-study-reproduction/1"
 
@@ -295,35 +296,6 @@ def paired_difference(block_t, base, other, windows, fit_window, n_boot: int, se
 
 # ------------------------------------------------------------------------------ cost
 
-def session_cost(path) -> dict:
-    """Compute cost from the file's `sessions` attribute: seconds of one core per run and
-    core-hours per 100 runs, summed over the sessions that computed runs (merges compute none)."""
-    with h5py.File(path, "r") as f:
-        raw = f.attrs.get("sessions")
-    out = {"sessions": 0, "runs": 0, "compute_s": 0.0, "core_s_per_run": None,
-           "core_hours_per_100_runs": None, "engines": [], "source": "sessions attribute"}
-    if raw is None:
-        out["source"] = "no sessions attribute in the file"
-        return out
-    try:
-        sessions = json.loads(raw.decode() if isinstance(raw, bytes) else str(raw))
-    except ValueError:
-        out["source"] = "sessions attribute is not JSON"
-        return out
-    for s in sessions:
-        runs, sec = int(s.get("runs") or 0), float(s.get("compute_s") or 0.0)
-        if runs > 0 and sec > 0:
-            out["sessions"] += 1
-            out["runs"] += runs
-            out["compute_s"] += sec
-            if s.get("engine") and s["engine"] not in out["engines"]:
-                out["engines"].append(s["engine"])
-    if out["runs"]:
-        out["core_s_per_run"] = out["compute_s"] / out["runs"]
-        out["core_hours_per_100_runs"] = 100 * out["core_s_per_run"] / 3600.0
-    return out
-
-
 # ------------------------------------------------------------------------------ the study
 
 def default_sizes(runs: int) -> list[int]:
@@ -347,27 +319,11 @@ def parse_variant(text: str) -> tuple[str, Path]:
     return name, Path(path)
 
 
-def _resolved(cfg: dict) -> dict:
-    """A stored config with today's defaults for the fields it predates (as the ensemble files
-    compare them, ensemble_file.canonical_config); unchanged if it is not a valid config."""
-    from .config import Config
-
-    try:
-        return Config.from_dict(cfg).to_dict()
-    except Exception:  # noqa: BLE001 - an invalid stored config is shown as it is
-        return cfg
-
-
 def _config_change(ref_cfg: dict, cfg: dict) -> str:
     """The fields in which `cfg` differs from `ref_cfg`, both resolved ('same config' if none)."""
-    ref_cfg, cfg = _resolved(ref_cfg), _resolved(cfg)
-    changes = []
-    for section in sorted(set(ref_cfg) | set(cfg)):
-        a, b = ref_cfg.get(section, {}), cfg.get(section, {})
-        for k in sorted(set(a) | set(b)):
-            if a.get(k) != b.get(k):
-                changes.append(f"{section}.{k} = {b.get(k)!r}")
-    return ", ".join(changes) if changes else "same config"
+    from .config import config_changes
+
+    return ", ".join(config_changes(ref_cfg, cfg)) or "same config"
 
 
 def _paper_rows(summ: dict, blocks: dict, runs: int) -> list[dict]:
