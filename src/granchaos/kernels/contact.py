@@ -32,12 +32,76 @@ U2 = np.uint64(2)
 
 
 @njit(cache=True, inline="always")
+def pair_indices(pairs_flat, kk):
+    """Disks (i, j) of Verlet pair kk and their x offsets (2 i, 2 j) into flat (2M,) arrays, all
+    uint64 (see :func:`_flat` for why the index arithmetic must stay unsigned)."""
+    k = np.uint64(kk)
+    i = np.uint64(pairs_flat[U2 * k])
+    j = np.uint64(pairs_flat[U2 * k + U1])
+    return i, j, U2 * i, U2 * j
+
+
+@njit(cache=True, inline="always")
+def pair_frame(rx, ry, vx, vy, contact_distance, kn, gamma_n, gamma_t, mu):
+    """The per-pair quantities of Eq. (1) that its force and its tangent map share.
+
+    rx, ry = r_i - r_j; vx, vy = v_i - v_j; contact_distance = (d_i + d_j)/2.  Returns
+    (dist, delta, nx, ny, vn, vt, fn, ft, c_ft, branch): |r_ij|, the overlap delta, the unit
+    normal, the normal and tangential relative speeds, the normal and tangential forces of the
+    module docstring, the slope c_ft of d f_t (d f_t = c_ft d v_t in the viscous branch, c_ft d f_n
+    in the Coulomb branch) and the branch, 0 (no contact: only dist and delta are meaningful),
+    VISCOUS or COULOMB.
+    """
+    dist = math.sqrt(rx * rx + ry * ry)
+    delta = dist - contact_distance
+    if delta > 0.0:
+        return dist, delta, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0
+    nx = rx / dist
+    ny = ry / dist
+    vn = vx * nx + vy * ny
+    vt = -vx * ny + vy * nx
+    fn = -kn * delta - gamma_n * vn
+    cap = mu * abs(fn)
+    if gamma_t * abs(vt) <= cap:
+        return dist, delta, nx, ny, vn, vt, fn, -gamma_t * vt, -gamma_t, VISCOUS
+    sign_vt = 1.0 if vt > 0.0 else -1.0
+    sign_fn = 1.0 if fn > 0.0 else -1.0
+    ft = -cap if vt > 0.0 else cap  # = -cap sign(v_t), bitwise
+    return dist, delta, nx, ny, vn, vt, fn, ft, -mu * sign_fn * sign_vt, COULOMB
+
+
+@njit(cache=True, inline="always")
+def frame_force(nx, ny, fn, ft):
+    """The pair force f_n n + f_t t on disk i, as (fx, fy)."""
+    return fn * nx - ft * ny, fn * ny + ft * nx
+
+
+@njit(cache=True, inline="always")
+def tangent_force(drx, dry, dvx, dvy, dist, nx, ny, vn, vt, fn, ft, c_ft, viscous, kn, gamma_n):
+    """Directional derivative (dfx, dfy) of the pair force along (dr_ij, dv_ij) (module
+    docstring), from the quantities of :func:`pair_frame` (viscous: its branch is VISCOUS).
+    Written with + - * / and unary minus only, so dr, dv may be SIMD lanes of several tangent
+    vectors (kernels/simd.py), each lane computed by exactly the scalar IEEE operations."""
+    a = (-drx * ny + dry * nx) / dist
+    d_delta = drx * nx + dry * ny
+    d_vn = dvx * nx + dvy * ny + a * vt
+    d_vt = -dvx * ny + dvy * nx - a * vn
+    d_fn = -kn * d_delta - gamma_n * d_vn
+    d_ft = c_ft * d_vt if viscous else c_ft * d_fn
+    d_normal = d_fn - a * ft
+    d_tangent = d_ft + a * fn
+    return d_normal * nx - d_tangent * ny, d_normal * ny + d_tangent * nx
+
+
+@njit(cache=True, inline="always")
 def pair_force(rx, ry, vx, vy, contact_distance, kn, gamma_n, gamma_t, mu):
     """Force (fx, fy) of Eq. (1) on disk i from disk j, the overlap delta and the branch.
 
     rx, ry = r_i - r_j; vx, vy = v_i - v_j; contact_distance = (d_i + d_j)/2.  Returns
     (fx, fy, delta, branch) with branch 0 (no contact), VISCOUS or COULOMB.
     """
+    # written out rather than from pair_frame: measured 5-7 % faster in the state-only pair loop
+    # (same values bitwise; LLVM keeps the branches instead of selects)
     dist = math.sqrt(rx * rx + ry * ry)
     delta = dist - contact_distance
     if delta > 0.0:
@@ -63,37 +127,13 @@ def pair_force_jvp(rx, ry, vx, vy, drx, dry, dvx, dvy, contact_distance, kn, gam
 
     Returns (fx, fy, dfx, dfy, delta, branch); see the module docstring for the formulae.
     """
-    dist = math.sqrt(rx * rx + ry * ry)
-    delta = dist - contact_distance
-    if delta > 0.0:
+    dist, delta, nx, ny, vn, vt, fn, ft, c_ft, branch = pair_frame(
+        rx, ry, vx, vy, contact_distance, kn, gamma_n, gamma_t, mu)
+    if branch == 0:
         return 0.0, 0.0, 0.0, 0.0, delta, 0
-    nx = rx / dist
-    ny = ry / dist
-    vn = vx * nx + vy * ny
-    vt = -vx * ny + vy * nx
-    a = (-drx * ny + dry * nx) / dist
-    d_delta = drx * nx + dry * ny
-    d_vn = dvx * nx + dvy * ny + a * vt
-    d_vt = -dvx * ny + dvy * nx - a * vn
-    fn = -kn * delta - gamma_n * vn
-    d_fn = -kn * d_delta - gamma_n * d_vn
-    cap = mu * abs(fn)
-    if gamma_t * abs(vt) <= cap:
-        ft = -gamma_t * vt
-        d_ft = -gamma_t * d_vt
-        branch = VISCOUS
-    else:
-        sign_vt = 1.0 if vt > 0.0 else -1.0
-        sign_fn = 1.0 if fn > 0.0 else -1.0
-        ft = -cap * sign_vt
-        d_ft = -mu * sign_fn * sign_vt * d_fn
-        branch = COULOMB
-    d_normal = d_fn - a * ft
-    d_tangent = d_ft + a * fn
-    fx = fn * nx - ft * ny
-    fy = fn * ny + ft * nx
-    dfx = d_normal * nx - d_tangent * ny
-    dfy = d_normal * ny + d_tangent * nx
+    fx, fy = frame_force(nx, ny, fn, ft)
+    dfx, dfy = tangent_force(drx, dry, dvx, dvy, dist, nx, ny, vn, vt, fn, ft, c_ft,
+                             branch == VISCOUS, kn, gamma_n)
     return fx, fy, dfx, dfy, delta, branch
 
 
@@ -113,11 +153,7 @@ def accumulate_forces(pos, vel, diam, pairs, npairs, kn, gamma_n, gamma_t, mu, f
     wj = -1
     contacts = 0
     for kk in range(npairs):
-        k = np.uint64(kk)
-        i = np.uint64(pr[U2 * k])
-        j = np.uint64(pr[U2 * k + U1])
-        xi = U2 * i
-        xj = U2 * j
+        i, j, xi, xj = pair_indices(pr, kk)
         fx, fy, delta, branch = pair_force(
             p[xi] - p[xj], p[xi + U1] - p[xj + U1], v[xi] - v[xj], v[xi + U1] - v[xj + U1],
             0.5 * (diam[i] + diam[j]), kn, gamma_n, gamma_t, mu)
@@ -158,11 +194,7 @@ def accumulate_forces_jvp(pos, vel, dpos, dvel, diam, pairs, npairs, kn, gamma_n
     wj = -1
     contacts = 0
     for kk in range(npairs):
-        k = np.uint64(kk)
-        i = np.uint64(pr[U2 * k])
-        j = np.uint64(pr[U2 * k + U1])
-        xi = U2 * i
-        xj = U2 * j
+        i, j, xi, xj = pair_indices(pr, kk)
         fx, fy, dfx, dfy, delta, branch = pair_force_jvp(
             p[xi] - p[xj], p[xi + U1] - p[xj + U1], v[xi] - v[xj], v[xi + U1] - v[xj + U1],
             dp[xi] - dp[xj], dp[xi + U1] - dp[xj + U1], dv[xi] - dv[xj], dv[xi + U1] - dv[xj + U1],

@@ -39,7 +39,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .contact import U1, U2, _flat
+from .contact import U1, U2, _flat, pair_indices
 from .history import grown, remap_history
 from .integrate import (P_DT, P_G, P_GN, P_GT, P_KN, P_MU, P_OVERLAP, P_RENORM, P_SKIN,
                         STATUS_NAN, STATUS_OK, STATUS_OVERLAP, first_bad_disk, growth_rate,
@@ -218,12 +218,8 @@ def _accumulate(pos, vel, omg, dpos, dvel, domg, diam, pairs, npairs, hist, dhis
     wj = -1
     contacts = 0
     for kk in range(npairs):
-        k = np.uint64(kk)
-        i = np.uint64(pr[U2 * k])
-        j = np.uint64(pr[U2 * k + U1])
-        xi = U2 * i
-        xj = U2 * j
-        xk = U2 * k
+        i, j, xi, xj = pair_indices(pr, kk)
+        xk = U2 * np.uint64(kk)
         radi = 0.5 * diam[i]
         radj = 0.5 * diam[j]
         if tangent_on:

@@ -52,6 +52,8 @@ import math
 import numpy as np
 from numba import njit
 
+from .contact import (U1, U2, VISCOUS, frame_force, pair_frame, pair_indices,
+                      tangent_force)
 from .integrate import (P_DT, P_G, P_GN, P_GT, P_KN, P_MU, P_OVERLAP, P_SKIN, STATUS_NAN,
                         STATUS_OK, STATUS_OVERLAP, first_bad_disk, growth_rate,
                         participation_ratio, place_walls_rotated, walls_moved)
@@ -105,10 +107,8 @@ def qr_orthonormalize(dpos, dvel, dforce, n_mobile, log_r):
 # ---------------------------------------------------------------------------------------------
 
 # Index arithmetic is unsigned throughout (Numba types uint64 +- an int literal as int64, whose
-# indexing carries the negative-index wrap-around).
+# indexing carries the negative-index wrap-around; U1, U2 come from kernels/contact.py).
 U0 = np.uint64(0)
-U1 = np.uint64(1)
-U2 = np.uint64(2)
 
 CHOLESKY_TOL = 0.5
 """A QR step uses the Cholesky factor of the Gram matrix while every pivot keeps more than this
@@ -144,9 +144,9 @@ def accumulate_forces_lanes(pos, vel, dp, dv, df, token, diam, pairs, npairs, kn
     """Contact forces (M, 2) and the tangent forces df of the vectors (dp, dv), flat (2 M L,)
     views of the (M, 2, L) layout, in blocks of W lanes (:func:`lane_layout`).
 
-    The arithmetic is that of :func:`granchaos.kernels.contact.accumulate_forces_jvp` (the
-    pair_force_jvp formulae, the per-pair part once, the tangent part lane by lane), so every
-    vector's tangent force is bitwise the one-vector engine's for that vector.  Returns as
+    The arithmetic is that of :func:`granchaos.kernels.contact.accumulate_forces_jvp`, from the
+    same functions (contact.pair_frame once per pair, contact.tangent_force lane by lane), so
+    every vector's tangent force is bitwise the one-vector engine's for that vector.  Returns as
     :func:`granchaos.kernels.contact.accumulate_forces`.
     """
     width, nl = lane_layout(token, dp.size // pos.size)
@@ -162,35 +162,14 @@ def accumulate_forces_lanes(pos, vel, dp, dv, df, token, diam, pairs, npairs, kn
     wj = -1
     contacts = 0
     for k in range(npairs):
-        i = np.uint64(pr[U2 * np.uint64(k)])
-        j = np.uint64(pr[U2 * np.uint64(k) + U1])
-        xi = U2 * i
-        xj = U2 * j
-        rx = p[xi] - p[xj]
-        ry = p[xi + U1] - p[xj + U1]
-        vx = v[xi] - v[xj]
-        vy = v[xi + U1] - v[xj + U1]
-        dist = math.sqrt(rx * rx + ry * ry)
-        delta = dist - 0.5 * (diam[i] + diam[j])
-        if delta > 0.0:
+        i, j, xi, xj = pair_indices(pr, k)
+        dist, delta, nx, ny, vn, vt, fn, ft, c_ft, branch = pair_frame(
+            p[xi] - p[xj], p[xi + U1] - p[xj + U1], v[xi] - v[xj], v[xi + U1] - v[xj + U1],
+            0.5 * (diam[i] + diam[j]), kn, gamma_n, gamma_t, mu)
+        if branch == 0:
             continue
-        nx = rx / dist
-        ny = ry / dist
-        vn = vx * nx + vy * ny
-        vt = -vx * ny + vy * nx
-        fn = -kn * delta - gamma_n * vn
-        cap = mu * abs(fn)
-        viscous = gamma_t * abs(vt) <= cap
-        if viscous:
-            ft = -gamma_t * vt
-            c_ft = -gamma_t
-        else:
-            sign_vt = 1.0 if vt > 0.0 else -1.0
-            sign_fn = 1.0 if fn > 0.0 else -1.0
-            ft = -cap * sign_vt
-            c_ft = -mu * sign_fn * sign_vt
-        fx = fn * nx - ft * ny
-        fy = fn * ny + ft * nx
+        viscous = branch == VISCOUS
+        fx, fy = frame_force(nx, ny, fn, ft)
         f[xi] += fx
         f[xi + U1] += fy
         f[xj] -= fx
@@ -202,20 +181,12 @@ def accumulate_forces_lanes(pos, vel, dp, dv, df, token, diam, pairs, npairs, kn
             xj_ = bj + o
             yi_ = xi_ + nl
             yj_ = xj_ + nl
-            drx = vload(dp, xi_, token) - vload(dp, xj_, token)
-            dry = vload(dp, yi_, token) - vload(dp, yj_, token)
-            dvx = vload(dv, xi_, token) - vload(dv, xj_, token)
-            dvy = vload(dv, yi_, token) - vload(dv, yj_, token)
-            a = (-drx * ny + dry * nx) / dist
-            d_delta = drx * nx + dry * ny
-            d_vn = dvx * nx + dvy * ny + a * vt
-            d_vt = -dvx * ny + dvy * nx - a * vn
-            d_fn = -kn * d_delta - gamma_n * d_vn
-            d_ft = c_ft * d_vt if viscous else c_ft * d_fn
-            d_normal = d_fn - a * ft
-            d_tangent = d_ft + a * fn
-            dfx = d_normal * nx - d_tangent * ny
-            dfy = d_normal * ny + d_tangent * nx
+            dfx, dfy = tangent_force(
+                vload(dp, xi_, token) - vload(dp, xj_, token),
+                vload(dp, yi_, token) - vload(dp, yj_, token),
+                vload(dv, xi_, token) - vload(dv, xj_, token),
+                vload(dv, yi_, token) - vload(dv, yj_, token),
+                dist, nx, ny, vn, vt, fn, ft, c_ft, viscous, kn, gamma_n)
             vstore(df, xi_, vload(df, xi_, token) + dfx)
             vstore(df, yi_, vload(df, yi_, token) + dfy)
             vstore(df, xj_, vload(df, xj_, token) - dfx)
