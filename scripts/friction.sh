@@ -6,6 +6,11 @@
 #                                                              # one worker, nice; resumes a chunk
 #   bash scripts/friction.sh merge MODEL                       # chunks (unfinished ones too) ->
 #                                                              # data/friction/pair-MODEL-seed0.h5
+#   bash scripts/friction.sh report                            # merge both models, then
+#                                                              # docs/friction-ensembles.md + figure
+#
+# The merged files are derived (an exact merge of the committed chunks), so they are not committed:
+# `report` rebuilds them.
 #
 # The configs are studies/friction/MODEL.toml; the Eq. (1) baseline is the shipped reference ensemble
 # (same seed, so run i starts from the same random fill before settling).
@@ -13,10 +18,19 @@ set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
 source scripts/setup.sh
+CHUNKS=data/chunks/friction
+if [ "${1:-}" = report ]; then
+    bash "$ROOT/scripts/friction.sh" merge spring
+    bash "$ROOT/scripts/friction.sh" merge spring-rotation
+    exec granchaos study compare \
+        "Eq.1=src/granchaos/data/reference/pair-seed0.h5" \
+        "spring=data/friction/pair-spring-seed0.h5" \
+        "spring+rotation=data/friction/pair-spring-rotation-seed0.h5" \
+        --out docs/friction-ensembles/ --title "Static friction and rotation against Eq. (1)"
+fi
 model=${2:?MODEL (spring | spring-rotation)}
 config=studies/friction/$model.toml
 [ -f "$config" ] || { echo "friction.sh: no config $config" >&2; exit 2; }
-CHUNKS=data/chunks/friction
 mkdir -p "$CHUNKS"
 
 chunk_name() { printf '%s/pair-%s-seed0-runs%05d-%05d.h5' "$CHUNKS" "$model" "$1" "$(($1 + $2 - 1))"; }
@@ -50,7 +64,7 @@ merge)
     mv "$out.new" "$out"
     ;;
 *)
-    echo "usage: bash scripts/friction.sh compute MODEL FIRST LAST [SIZE] | merge MODEL" >&2
+    echo "usage: bash scripts/friction.sh compute MODEL FIRST LAST [SIZE] | merge MODEL | report" >&2
     exit 2
     ;;
 esac
