@@ -22,6 +22,9 @@ import math
 import numpy as np
 from numba import njit
 
+from .simd import mcount, mlane, vgt, vinsert, vlane, vle, vload, vpair, vselect, vsplat, vstore
+from .simd import vabs, vsqrt, where
+
 VISCOUS = 1
 COULOMB = 2
 
@@ -71,6 +74,30 @@ def pair_frame(rx, ry, vx, vy, contact_distance, kn, gamma_n, gamma_t, mu):
 
 
 @njit(cache=True, inline="always")
+def pair_frame_lanes(rx, ry, vx, vy, contact_distance, kn, gamma_n, gamma_t, mu):
+    """:func:`pair_frame` for W pairs at once, one pair per SIMD lane (kernels/simd.py).
+
+    Both branches are computed in every lane and selected, each lane by exactly the IEEE
+    operations of :func:`pair_frame`.  Returns (dist, delta, nx, ny, vn, vt, fn, ft, cap,
+    contact, viscous): contact and viscous are masks (contact = not delta > 0, as the scalar
+    test; viscous = the branch test, meaningful in contact lanes).  Lanes out of contact hold
+    whatever the arithmetic gives (inf or NaN from a zero distance, silently: error_model numpy).
+    """
+    dist = vsqrt(rx * rx + ry * ry)
+    delta = dist - contact_distance
+    contact = ~vgt(delta, 0.0)
+    nx = rx / dist
+    ny = ry / dist
+    vn = vx * nx + vy * ny
+    vt = -vx * ny + vy * nx
+    fn = -kn * delta - gamma_n * vn
+    cap = mu * vabs(fn)
+    viscous = vle(gamma_t * vabs(vt), cap)
+    ft = vselect(viscous, -gamma_t * vt, vselect(vgt(vt, 0.0), -cap, cap))
+    return dist, delta, nx, ny, vn, vt, fn, ft, cap, contact, viscous
+
+
+@njit(cache=True, inline="always")
 def frame_force(nx, ny, fn, ft):
     """The pair force f_n n + f_t t on disk i, as (fx, fy)."""
     return fn * nx - ft * ny, fn * ny + ft * nx
@@ -80,14 +107,15 @@ def frame_force(nx, ny, fn, ft):
 def tangent_force(drx, dry, dvx, dvy, dist, nx, ny, vn, vt, fn, ft, c_ft, viscous, kn, gamma_n):
     """Directional derivative (dfx, dfy) of the pair force along (dr_ij, dv_ij) (module
     docstring), from the quantities of :func:`pair_frame` (viscous: its branch is VISCOUS).
-    Written with + - * / and unary minus only, so dr, dv may be SIMD lanes of several tangent
-    vectors (kernels/simd.py), each lane computed by exactly the scalar IEEE operations."""
+    Written with + - * /, unary minus and simd.where only, so dr, dv may be SIMD lanes of several
+    tangent vectors (kernels/simd.py), or all arguments lanes of several pairs (viscous then a
+    mask, :func:`pair_frame_lanes`), each lane computed by exactly the scalar IEEE operations."""
     a = (-drx * ny + dry * nx) / dist
     d_delta = drx * nx + dry * ny
     d_vn = dvx * nx + dvy * ny + a * vt
     d_vt = -dvx * ny + dvy * nx - a * vn
     d_fn = -kn * d_delta - gamma_n * d_vn
-    d_ft = c_ft * d_vt if viscous else c_ft * d_fn
+    d_ft = c_ft * where(viscous, d_vt, d_fn)
     d_normal = d_fn - a * ft
     d_tangent = d_ft + a * fn
     return d_normal * nx - d_tangent * ny, d_normal * ny + d_tangent * nx
@@ -137,13 +165,34 @@ def pair_force_jvp(rx, ry, vx, vy, drx, dry, dvx, dvy, contact_distance, kn, gam
     return fx, fy, dfx, dfy, delta, branch
 
 
+# Pairs per SIMD block of the two pair loops (kernels/simd.py; 2, 4 or 8), as a token whose
+# length is W at compile time.
+PAIR_LANES = 4
+PAIR_TOKEN = (0.0,) * PAIR_LANES
+_XY = (0.0, 0.0)  # token of a 2-lane (x, y) load
+
+
 @njit(cache=True, error_model="numpy")
 def accumulate_forces(pos, vel, diam, pairs, npairs, kn, gamma_n, gamma_t, mu, force, ncontact):
     """Sum Eq. (1) over the pair list into force (M, 2) and per-disk contact counts ncontact (M,).
 
     Each pair is computed once and applied to both disks (Newton's third law).  Arrays are
     overwritten.  Returns (largest overlap -delta/min(d_i, d_j), its disk i, its disk j, number of
-    contacts).  See :func:`_flat` for the indexing.
+    contacts).  See :func:`_flat` for the indexing and :func:`accumulate_forces_w` for the SIMD.
+    """
+    return accumulate_forces_w(pos, vel, diam, pairs, npairs, kn, gamma_n, gamma_t, mu, force,
+                               ncontact, PAIR_TOKEN)
+
+
+@njit(cache=True, error_model="numpy")
+def accumulate_forces_w(pos, vel, diam, pairs, npairs, kn, gamma_n, gamma_t, mu, force, ncontact,
+                        token):
+    """:func:`accumulate_forces` with W = len(token) pairs at a time in SIMD lanes.
+
+    The inputs of W pairs are gathered straight into lanes, Eq. (1) is evaluated for all of them
+    (:func:`pair_frame_lanes`), and the forces are then added pair by pair in pair order, as the
+    scalar loop does (so every sum is bitwise the scalar one); the npairs % W last pairs run
+    through the scalar :func:`pair_force`.
     """
     p, v, f, pr = _flat(pos), _flat(vel), _flat(force), _flat(pairs)
     f[:] = 0.0
@@ -152,7 +201,47 @@ def accumulate_forces(pos, vel, diam, pairs, npairs, kn, gamma_n, gamma_t, mu, f
     wi = -1
     wj = -1
     contacts = 0
-    for kk in range(npairs):
+    w = len(token)
+    nblock = npairs // w
+    for b in range(nblock):
+        k0 = b * w
+        rx = vsplat(0.0, token)
+        ry = rx
+        vx = rx
+        vy = rx
+        di = rx
+        dj = rx
+        for lane in range(w):
+            i, j, xi, xj = pair_indices(pr, k0 + lane)
+            r = vload(p, xi, _XY) - vload(p, xj, _XY)
+            u = vload(v, xi, _XY) - vload(v, xj, _XY)
+            rx = vinsert(rx, lane, vlane(r, 0))
+            ry = vinsert(ry, lane, vlane(r, 1))
+            vx = vinsert(vx, lane, vlane(u, 0))
+            vy = vinsert(vy, lane, vlane(u, 1))
+            di = vinsert(di, lane, diam[i])
+            dj = vinsert(dj, lane, diam[j])
+        dist, delta, nx, ny, vn, vt, fn, ft, cap, contact, viscous = pair_frame_lanes(
+            rx, ry, vx, vy, 0.5 * (di + dj), kn, gamma_n, gamma_t, mu)
+        fx, fy = frame_force(nx, ny, fn, ft)
+        overlap = -delta / min(di, dj)
+        better = contact & vgt(overlap, worst)  # worst only grows within the block
+        for lane in range(w):
+            if mlane(contact, lane):
+                i, j, xi, xj = pair_indices(pr, k0 + lane)
+                fxy = vpair(vlane(fx, lane), vlane(fy, lane))
+                vstore(f, xi, vload(f, xi, _XY) + fxy)
+                vstore(f, xj, vload(f, xj, _XY) - fxy)
+                ncontact[i] += 1
+                ncontact[j] += 1
+                if mlane(better, lane):
+                    o = vlane(overlap, lane)
+                    if o > worst:
+                        worst = o
+                        wi = np.int64(i)
+                        wj = np.int64(j)
+        contacts += mcount(contact)
+    for kk in range(nblock * w, npairs):
         i, j, xi, xj = pair_indices(pr, kk)
         fx, fy, delta, branch = pair_force(
             p[xi] - p[xj], p[xi + U1] - p[xj + U1], v[xi] - v[xj], v[xi + U1] - v[xj + U1],
@@ -181,6 +270,15 @@ def accumulate_forces_jvp(pos, vel, dpos, dvel, diam, pairs, npairs, kn, gamma_n
 
     branch_count (3,) receives the number of pairs out of contact, viscous and Coulomb.
     """
+    return accumulate_forces_jvp_w(pos, vel, dpos, dvel, diam, pairs, npairs, kn, gamma_n,
+                                   gamma_t, mu, force, dforce, ncontact, branch_count, PAIR_TOKEN)
+
+
+@njit(cache=True, error_model="numpy")
+def accumulate_forces_jvp_w(pos, vel, dpos, dvel, diam, pairs, npairs, kn, gamma_n, gamma_t, mu,
+                            force, dforce, ncontact, branch_count, token):
+    """:func:`accumulate_forces_jvp` with W = len(token) pairs at a time in SIMD lanes (as
+    :func:`accumulate_forces_w`; the tail runs through the scalar :func:`pair_force_jvp`)."""
     p, v, dp, dv, pr = _flat(pos), _flat(vel), _flat(dpos), _flat(dvel), _flat(pairs)
     f, df = _flat(force), _flat(dforce)
     f[:] = 0.0
@@ -193,7 +291,71 @@ def accumulate_forces_jvp(pos, vel, dpos, dvel, diam, pairs, npairs, kn, gamma_n
     wi = -1
     wj = -1
     contacts = 0
-    for kk in range(npairs):
+    w = len(token)
+    nblock = npairs // w
+    for b in range(nblock):
+        k0 = b * w
+        rx = vsplat(0.0, token)
+        ry = rx
+        vx = rx
+        vy = rx
+        drx = rx
+        dry = rx
+        dvx = rx
+        dvy = rx
+        di = rx
+        dj = rx
+        for lane in range(w):
+            i, j, xi, xj = pair_indices(pr, k0 + lane)
+            r = vload(p, xi, _XY) - vload(p, xj, _XY)
+            u = vload(v, xi, _XY) - vload(v, xj, _XY)
+            dr = vload(dp, xi, _XY) - vload(dp, xj, _XY)
+            du = vload(dv, xi, _XY) - vload(dv, xj, _XY)
+            rx = vinsert(rx, lane, vlane(r, 0))
+            ry = vinsert(ry, lane, vlane(r, 1))
+            vx = vinsert(vx, lane, vlane(u, 0))
+            vy = vinsert(vy, lane, vlane(u, 1))
+            drx = vinsert(drx, lane, vlane(dr, 0))
+            dry = vinsert(dry, lane, vlane(dr, 1))
+            dvx = vinsert(dvx, lane, vlane(du, 0))
+            dvy = vinsert(dvy, lane, vlane(du, 1))
+            di = vinsert(di, lane, diam[i])
+            dj = vinsert(dj, lane, diam[j])
+        dist, delta, nx, ny, vn, vt, fn, ft, cap, contact, viscous = pair_frame_lanes(
+            rx, ry, vx, vy, 0.5 * (di + dj), kn, gamma_n, gamma_t, mu)
+        one = vsplat(1.0, token)
+        sign_vt = vselect(vgt(vt, 0.0), one, -one)
+        sign_fn = vselect(vgt(fn, 0.0), one, -one)
+        c_ft = vselect(viscous, vsplat(-gamma_t, token), -mu * sign_fn * sign_vt)
+        fx, fy = frame_force(nx, ny, fn, ft)
+        dfx, dfy = tangent_force(drx, dry, dvx, dvy, dist, nx, ny, vn, vt, fn, ft, c_ft,
+                                 viscous, kn, gamma_n)
+        overlap = -delta / min(di, dj)
+        better = contact & vgt(overlap, worst)  # worst only grows within the block
+        for lane in range(w):
+            if mlane(contact, lane):
+                i, j, xi, xj = pair_indices(pr, k0 + lane)
+                fxy = vpair(vlane(fx, lane), vlane(fy, lane))
+                dfxy = vpair(vlane(dfx, lane), vlane(dfy, lane))
+                vstore(f, xi, vload(f, xi, _XY) + fxy)
+                vstore(f, xj, vload(f, xj, _XY) - fxy)
+                vstore(df, xi, vload(df, xi, _XY) + dfxy)
+                vstore(df, xj, vload(df, xj, _XY) - dfxy)
+                ncontact[i] += 1
+                ncontact[j] += 1
+                if mlane(better, lane):
+                    o = vlane(overlap, lane)
+                    if o > worst:
+                        worst = o
+                        wi = np.int64(i)
+                        wj = np.int64(j)
+        nc = mcount(contact)
+        nv = mcount(contact & viscous)
+        contacts += nc
+        n_open += w - nc
+        n_viscous += nv
+        n_coulomb += nc - nv
+    for kk in range(nblock * w, npairs):
         i, j, xi, xj = pair_indices(pr, kk)
         fx, fy, dfx, dfy, delta, branch = pair_force_jvp(
             p[xi] - p[xj], p[xi + U1] - p[xj + U1], v[xi] - v[xj], v[xi + U1] - v[xj + U1],
