@@ -13,7 +13,7 @@ from numba import njit
 from granchaos.kernels.contact import (COULOMB, PAIR_LANES, VISCOUS, accumulate_forces,
                                        accumulate_forces_jvp, accumulate_forces_jvp_w,
                                        accumulate_forces_w, pair_force, pair_force_jvp)
-from granchaos.kernels.simd import (mcount, mlane, vabs, vgt, vinsert, vlane, vle, vlt, vpair,
+from granchaos.kernels.simd import (many, mcount, mlane, vabs, vgt, vinsert, vlane, vle, vlt, vpair,
                                     vselect, vsplat, vsqrt, where)
 
 KN, GN, GT, MU = 565.97, 8.73, 6.9, 0.44
@@ -75,7 +75,7 @@ def _lanes_binary(x, y, token):
         vals[0, k] = vlane(sel, k)
         vals[1, k] = vlane(mn, k)
         vals[2, k] = vlane(wh, k)
-    counts = np.array([mcount(gt), mcount(le), mcount(~gt)])
+    counts = np.array([mcount(gt), mcount(le), mcount(~gt), many(gt), many(le), len(gt), len(u)])
     return masks, vals, counts
 
 
@@ -122,7 +122,8 @@ def test_lane_comparisons_select_min_match_numpy(width):
         # min(Vec, Vec) is Numba's scalar min(a, b) of floats lane by lane (NaN, -0.0 included)
         assert_bitwise(vals[1], [_min_scalar(a, b) for a, b in zip(x, y)])
         assert_bitwise(vals[2], np.where(le, x, y))
-        np.testing.assert_array_equal(counts, [gt.sum(), le.sum(), (~gt).sum()])
+        np.testing.assert_array_equal(counts, [gt.sum(), le.sum(), (~gt).sum(), gt.any(),
+                                               le.any(), width, width])
 
 
 # --- the pair loops against pair_force / pair_force_jvp pair by pair ---------------------------

@@ -22,8 +22,8 @@ import math
 import numpy as np
 from numba import njit
 
-from .simd import mcount, mlane, vgt, vinsert, vlane, vle, vload, vpair, vselect, vsplat, vstore
-from .simd import vabs, vsqrt, where
+from .simd import (many, mcount, mlane, vabs, vgt, vinsert, vlane, vle, vload, vpair, vselect,
+                   vsplat, vsqrt, vstore, where)
 
 VISCOUS = 1
 COULOMB = 2
@@ -165,6 +165,22 @@ def pair_force_jvp(rx, ry, vx, vy, drx, dry, dvx, dvy, contact_distance, kn, gam
     return fx, fy, dfx, dfy, delta, branch
 
 
+@njit(cache=True, inline="always")
+def _largest_overlap(pr, k0, better, overlap, worst, wi, wj):
+    """The running largest overlap over the lanes of a block flagged by ``better`` (contacts
+    whose overlap exceeds the running maximum at the block's start), in pair order: the first
+    maximum wins, as in the scalar loop."""
+    for lane in range(len(better)):
+        if mlane(better, lane):
+            o = vlane(overlap, lane)
+            if o > worst:
+                i, j, _, _ = pair_indices(pr, k0 + lane)
+                worst = o
+                wi = np.int64(i)
+                wj = np.int64(j)
+    return worst, wi, wj
+
+
 # Pairs per SIMD block of the two pair loops (kernels/simd.py; 2, 4 or 8), as a token whose
 # length is W at compile time.
 PAIR_LANES = 4
@@ -234,12 +250,8 @@ def accumulate_forces_w(pos, vel, diam, pairs, npairs, kn, gamma_n, gamma_t, mu,
                 vstore(f, xj, vload(f, xj, _XY) - fxy)
                 ncontact[i] += 1
                 ncontact[j] += 1
-                if mlane(better, lane):
-                    o = vlane(overlap, lane)
-                    if o > worst:
-                        worst = o
-                        wi = np.int64(i)
-                        wj = np.int64(j)
+        if many(better):
+            worst, wi, wj = _largest_overlap(pr, k0, better, overlap, worst, wi, wj)
         contacts += mcount(contact)
     for kk in range(nblock * w, npairs):
         i, j, xi, xj = pair_indices(pr, kk)
@@ -343,12 +355,8 @@ def accumulate_forces_jvp_w(pos, vel, dpos, dvel, diam, pairs, npairs, kn, gamma
                 vstore(df, xj, vload(df, xj, _XY) - dfxy)
                 ncontact[i] += 1
                 ncontact[j] += 1
-                if mlane(better, lane):
-                    o = vlane(overlap, lane)
-                    if o > worst:
-                        worst = o
-                        wi = np.int64(i)
-                        wj = np.int64(j)
+        if many(better):
+            worst, wi, wj = _largest_overlap(pr, k0, better, overlap, worst, wi, wj)
         nc = mcount(contact)
         nv = mcount(contact & viscous)
         contacts += nc

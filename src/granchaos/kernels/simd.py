@@ -246,7 +246,7 @@ def vlane(typingctx, v, lane):
 @intrinsic
 def vpair(typingctx, x, y):
     """The Vec2 (x, y) of two floats, e.g. a force (fx, fy) to add to a flat (2M,) array at 2 i
-    with :func:`vload` / :func:`vstore`: adding the two lanes at once is the two scalar additions."""
+    with :func:`vload` / :func:`vstore` (adding both lanes at once is the two scalar additions)."""
     if not (isinstance(x, types.Float) and isinstance(y, types.Float)):
         raise TypeError("vpair(float, float)")
 
@@ -279,8 +279,8 @@ def _unary_call(name):
 
 
 vsqrt = _unary_call("sqrt")
-vsqrt.__doc__ = """Lane-wise square root (llvm.sqrt, correctly rounded as IEEE 754 requires, like the
-scalar math.sqrt that Numba also lowers to llvm.sqrt)."""
+vsqrt.__doc__ = """Lane-wise square root (llvm.sqrt: correctly rounded, as IEEE 754 requires; so
+is the scalar math.sqrt, a libm call that LLVM compiles to the same sqrtsd instruction)."""
 vabs = _unary_call("fabs")
 vabs.__doc__ = """Lane-wise |x| (llvm.fabs: clears the sign bit, what Numba's scalar abs of a float
 does)."""
@@ -306,8 +306,8 @@ def _cmp(op):
 
 
 vgt = _cmp(">")
-vgt.__doc__ = """Lane-wise a > b (ordered: false where a lane is NaN, as the scalar ``a > b``); either
-operand may be a float, broadcast."""
+vgt.__doc__ = """Lane-wise a > b (ordered: false where a lane is NaN, as the scalar ``a > b``);
+either operand may be a float, broadcast."""
 vle = _cmp("<=")
 vle.__doc__ = """Lane-wise a <= b (ordered: false where a lane is NaN, as the scalar ``a <= b``)."""
 vlt = _cmp("<")
@@ -434,4 +434,13 @@ def _ov_mor(a, b):
 def _ov_mnot(a):
     if isinstance(a, MaskType):
         return lambda a: _mnot(a)
+    return None
+
+
+@overload(len)
+def _ov_len(a):
+    """len of a Vec or Mask: its width, a compile-time constant."""
+    if isinstance(a, (VecType, MaskType)):
+        width = a.width
+        return lambda a: width
     return None
