@@ -78,8 +78,8 @@ def pair_frame_lanes(rx, ry, vx, vy, contact_distance, kn, gamma_n, gamma_t, mu)
     """:func:`pair_frame` for W pairs at once, one pair per SIMD lane (kernels/simd.py).
 
     Both branches are computed in every lane and selected, each lane by exactly the IEEE
-    operations of :func:`pair_frame`.  Returns (dist, delta, nx, ny, vn, vt, fn, ft, cap,
-    contact, viscous): contact and viscous are masks (contact = not delta > 0, as the scalar
+    operations of :func:`pair_frame`.  Returns (dist, delta, nx, ny, vn, vt, fn, ft, contact,
+    viscous): contact and viscous are masks (contact = not delta > 0, as the scalar
     test; viscous = the branch test, meaningful in contact lanes).  Lanes out of contact hold
     whatever the arithmetic gives (inf or NaN from a zero distance, silently: error_model numpy).
     """
@@ -94,7 +94,7 @@ def pair_frame_lanes(rx, ry, vx, vy, contact_distance, kn, gamma_n, gamma_t, mu)
     cap = mu * vabs(fn)
     viscous = vle(gamma_t * vabs(vt), cap)
     ft = vselect(viscous, -gamma_t * vt, vselect(vgt(vt, 0.0), -cap, cap))
-    return dist, delta, nx, ny, vn, vt, fn, ft, cap, contact, viscous
+    return dist, delta, nx, ny, vn, vt, fn, ft, contact, viscous
 
 
 @njit(cache=True, inline="always")
@@ -237,7 +237,7 @@ def accumulate_forces_w(pos, vel, diam, pairs, npairs, kn, gamma_n, gamma_t, mu,
             vy = vinsert(vy, lane, vlane(u, 1))
             di = vinsert(di, lane, diam[i])
             dj = vinsert(dj, lane, diam[j])
-        dist, delta, nx, ny, vn, vt, fn, ft, cap, contact, viscous = pair_frame_lanes(
+        dist, delta, nx, ny, vn, vt, fn, ft, contact, viscous = pair_frame_lanes(
             rx, ry, vx, vy, 0.5 * (di + dj), kn, gamma_n, gamma_t, mu)
         fx, fy = frame_force(nx, ny, fn, ft)
         overlap = -delta / min(di, dj)
@@ -333,7 +333,7 @@ def accumulate_forces_jvp_w(pos, vel, dpos, dvel, diam, pairs, npairs, kn, gamma
             dvy = vinsert(dvy, lane, vlane(du, 1))
             di = vinsert(di, lane, diam[i])
             dj = vinsert(dj, lane, diam[j])
-        dist, delta, nx, ny, vn, vt, fn, ft, cap, contact, viscous = pair_frame_lanes(
+        dist, delta, nx, ny, vn, vt, fn, ft, contact, viscous = pair_frame_lanes(
             rx, ry, vx, vy, 0.5 * (di + dj), kn, gamma_n, gamma_t, mu)
         one = vsplat(1.0, token)
         sign_vt = vselect(vgt(vt, 0.0), one, -one)

@@ -1,12 +1,15 @@
-"""Two or four float64 lanes as one value (an LLVM <W x double>) for the k-vector kernels.
+"""Two, four or eight float64 lanes as one value (an LLVM <W x double>) for the SIMD kernels.
 
 Numba leaves LLVM's SLP vectoriser off, and its loop vectoriser does not take the short loops
 over a handful of tangent vectors, so kernels/spectrum.py spells its SIMD out with this type:
 :func:`vload` / :func:`vstore` move W consecutive float64 of a 1-D C-contiguous array (W = 1,
 2 or 4, chosen at compile time by the type of a :func:`lanes_token`; W = 1 is a plain float64),
 and ``+ - * /`` (and unary ``-``) act lane by lane, a float operand being broadcast to all lanes.
-Each lane is computed by exactly the IEEE operations of the scalar expression (no fused
-multiply-add, no reassociation), so results are bitwise those of the scalar code.
+The pair loops of kernels/contact.py put one Verlet pair in each lane and use the lane-wise
+operations of the second part of this module (sqrt, fabs, comparisons giving a Mask, select,
+lane insert and extract).  Each lane is computed by exactly the IEEE operations of the scalar
+expression (no fused multiply-add, no reassociation), so results are bitwise those of the
+scalar code.
 """
 from __future__ import annotations
 
