@@ -28,6 +28,7 @@ from numba import njit
 
 from .contact import accumulate_forces, accumulate_forces_jvp
 from .neighbors import build_pairs
+from .simd import vlane, vload, vpair, vstore
 
 # Indices into the packed parameter vector `prm`.
 P_KN, P_GN, P_GT, P_MU, P_DT, P_G, P_SKIN, P_OVERLAP, P_RENORM = 0, 1, 2, 3, 4, 5, 6, 7, 8
@@ -147,37 +148,46 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     dv = dvel.reshape(dvel.size)
     df = dforce.reshape(dforce.size)
     n_wall = wall_radius.shape[0]
+    # Per-disk (x, y) pairs as Vec2 lanes: lane 0 x, lane 1 y, each lane the scalar IEEE
+    # operation (w f_x - 0.0 is w f_x bitwise, so the gravity term can ride in lane 1).
+    xy = (0.0, 0.0)
+    half_g = vpair(0.0, half * g)
     # Renormalisation is applied lazily, fused into the next step's first pass.
     scale = 1.0
     for k in range(nsteps):
         moved = False
+        rescale = scale != 1.0
         for ii in range(n_mobile):
             i = np.uint64(ii)
             x = 2 * i
             w = half * inv_mass[i]
-            v[x] += w * f[x]
-            v[x + 1] += w * f[x + 1] - half * g
-            p[x] += dt * v[x]
-            p[x + 1] += dt * v[x + 1]
-            ex = p[x] - pb[x]
-            ey = p[x + 1] - pb[x + 1]
-            if ex * ex + ey * ey > limit:
+            vv = vload(v, x, xy) + (w * vload(f, x, xy) - half_g)
+            vstore(v, x, vv)
+            pp = vload(p, x, xy) + dt * vv
+            vstore(p, x, pp)
+            e = pp - vload(pb, x, xy)
+            e2 = e * e
+            if vlane(e2, 0) + vlane(e2, 1) > limit:
                 moved = True
             if tangent_on:
-                if scale != 1.0:
-                    dp[x] *= scale
-                    dp[x + 1] *= scale
-                    dv[x] *= scale
-                    dv[x + 1] *= scale
-                    df[x] *= scale
-                    df[x + 1] *= scale
-                before[i] = dp[x] ** 2 + dp[x + 1] ** 2 + dv[x] ** 2 + dv[x + 1] ** 2
-                before_si[i] = (w_r * (dp[x] ** 2 + dp[x + 1] ** 2)
-                                + w_v * (dv[x] ** 2 + dv[x + 1] ** 2))
-                dv[x] += w * df[x]
-                dv[x + 1] += w * df[x + 1]
-                dp[x] += dt * dv[x]
-                dp[x + 1] += dt * dv[x + 1]
+                dpv = vload(dp, x, xy)
+                dvv = vload(dv, x, xy)
+                dfv = vload(df, x, xy)
+                if rescale:
+                    dpv = dpv * scale
+                    dvv = dvv * scale
+                    dfv = dfv * scale
+                    vstore(df, x, dfv)
+                a = dpv * dpv
+                b = dvv * dvv
+                b0 = vlane(b, 0)
+                b1 = vlane(b, 1)
+                sr = vlane(a, 0) + vlane(a, 1)
+                before[i] = (sr + b0) + b1
+                before_si[i] = w_r * sr + w_v * (b0 + b1)
+                dvv = dvv + w * dfv
+                vstore(dv, x, dvv)
+                vstore(dp, x, dpv + dt * dvv)
         scale = 1.0
         theta = theta_start + omega * dt * (segment_step + k + 1)
         place_walls_rotated(pos, vel, n_mobile, wall_radius, cos_phase, sin_phase, center, theta,
@@ -203,23 +213,31 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
             i = np.uint64(ii)
             x = 2 * i
             w = half * inv_mass[i]
-            v[x] += w * f[x]
-            v[x + 1] += w * f[x + 1] - half * g
-            v2 += v[x] ** 2 + v[x + 1] ** 2
-            if ncontact[i] <= 1:
+            vv = vload(v, x, xy) + (w * vload(f, x, xy) - half_g)
+            vstore(v, x, vv)
+            q = vv * vv
+            v2 += vlane(q, 0) + vlane(q, 1)
+            nc = ncontact[i]
+            if nc <= 1:
                 rattlers += 1
             if tangent_on:
-                dv[x] += w * df[x]
-                dv[x + 1] += w * df[x + 1]
-                sq = dp[x] ** 2 + dp[x + 1] ** 2 + dv[x] ** 2 + dv[x + 1] ** 2
+                dvv = vload(dv, x, xy) + w * vload(df, x, xy)
+                vstore(dv, x, dvv)
+                dpv = vload(dp, x, xy)
+                a = dpv * dpv
+                b = dvv * dvv
+                b0 = vlane(b, 0)
+                b1 = vlane(b, 1)
+                sr = vlane(a, 0) + vlane(a, 1)
+                sq = (sr + b0) + b1
+                bi = before[i]
                 total += sq
                 total2 += sq * sq
-                den_all += before[i]
-                if ncontact[i] > 1:
+                den_all += bi
+                if nc > 1:
                     num += sq
-                    den += before[i]
-                    num_si += (w_r * (dp[x] ** 2 + dp[x + 1] ** 2)
-                               + w_v * (dv[x] ** 2 + dv[x + 1] ** 2))
+                    den += bi
+                    num_si += w_r * sr + w_v * (b0 + b1)
                     den_si += before_si[i]
         out_speed[k] = math.sqrt(v2)
         out_contacts[k] = contacts
