@@ -28,7 +28,7 @@ from numba import njit
 
 from .contact import accumulate_forces, accumulate_forces_jvp
 from .neighbors import build_pairs
-from .simd import vlane, vload, vpair, vstore
+from .simd import vinsert, vlane, vload, vpair, vsplat, vstore
 
 # Indices into the packed parameter vector `prm`.
 P_KN, P_GN, P_GT, P_MU, P_DT, P_G, P_SKIN, P_OVERLAP, P_RENORM = 0, 1, 2, 3, 4, 5, 6, 7, 8
@@ -63,6 +63,62 @@ def place_walls_rotated(pos, vel, n_mobile, wall_radius, cos_phase, sin_phase, c
         pos[i, 1] = center[1] + wall_radius[k] * s
         vel[i, 0] = -omega * wall_radius[k] * s
         vel[i, 1] = omega * wall_radius[k] * c
+
+
+@njit(cache=True)
+def wall_rotation_lanes(wall_phase):
+    """The wall phases as rotation rows for :func:`place_walls_lanes`, flat (4 n_wall,) arrays:
+    rot_cs[4k:4k+4] = (cos phi_k, sin phi_k, -sin phi_k, cos phi_k), so that
+    (c, s) = rot_cs[4k:4k+2] cos theta + rot_cs[4k+2:4k+4] sin theta, and
+    rot_sc[4k:4k+4] = (sin phi_k, cos phi_k, cos phi_k, -sin phi_k) for (s, c) likewise."""
+    n_wall = wall_phase.shape[0]
+    cos_phase = np.cos(wall_phase)  # as run_steps computed them before (np.cos, np.sin)
+    sin_phase = np.sin(wall_phase)
+    rot_cs = np.empty(4 * n_wall)
+    rot_sc = np.empty(4 * n_wall)
+    for k in range(n_wall):
+        cp = cos_phase[k]
+        sp = sin_phase[k]
+        rot_cs[4 * k] = cp
+        rot_cs[4 * k + 1] = sp
+        rot_cs[4 * k + 2] = -sp
+        rot_cs[4 * k + 3] = cp
+        rot_sc[4 * k] = sp
+        rot_sc[4 * k + 1] = cp
+        rot_sc[4 * k + 2] = cp
+        rot_sc[4 * k + 3] = -sp
+    return rot_cs, rot_sc
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def place_walls_lanes(p, v, pb, n_mobile, wall_radius, rot_cs, rot_sc, center, theta, omega,
+                      limit):
+    """:func:`place_walls_rotated` on Vec2 (x, y) lanes of the flat (2M,) views p, v, fused with
+    the wall part of the Verlet-list test (True when a wall moved more than sqrt(limit) from its
+    position in pb).  Bitwise the scalar form: c = cos phi cos theta + (-sin phi) sin theta is
+    cos phi cos theta - sin phi sin theta (a - b is a + (-b) in IEEE arithmetic), and the x
+    velocity ((-omega) R) s is -omega R s of the scalar code, evaluated left to right."""
+    xy = (0.0, 0.0)
+    ct = math.cos(theta)
+    st = math.sin(theta)
+    origin = vpair(center[0], center[1])
+    spin = vpair(-omega, omega)
+    moved = False
+    for kk in range(wall_radius.shape[0]):
+        k = np.uint64(kk)
+        r = 4 * k
+        radius = wall_radius[k]
+        cs = vload(rot_cs, r, xy) * ct + vload(rot_cs, r + np.uint64(2), xy) * st
+        sc = vload(rot_sc, r, xy) * ct + vload(rot_sc, r + np.uint64(2), xy) * st
+        x = 2 * (np.uint64(n_mobile) + k)
+        pp = origin + radius * cs
+        vstore(p, x, pp)
+        vstore(v, x, (spin * radius) * sc)
+        e = pp - vload(pb, x, xy)
+        e2 = e * e
+        if vlane(e2, 0) + vlane(e2, 1) > limit:
+            moved = True
+    return moved
 
 
 @njit(cache=True)
@@ -138,8 +194,7 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     w_v = metric[1]
     branch_count = np.zeros(3, dtype=np.int64)
     n_rebuilds = 0
-    cos_phase = np.cos(wall_phase)
-    sin_phase = np.sin(wall_phase)
+    rot_cs, rot_sc = wall_rotation_lanes(wall_phase)
     p = pos.reshape(pos.size)
     v = vel.reshape(vel.size)
     f = force.reshape(force.size)
@@ -147,18 +202,66 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     dp = dpos.reshape(dpos.size)
     dv = dvel.reshape(dvel.size)
     df = dforce.reshape(dforce.size)
-    n_wall = wall_radius.shape[0]
     # Per-disk (x, y) pairs as Vec2 lanes: lane 0 x, lane 1 y, each lane the scalar IEEE
     # operation (w f_x - 0.0 is w f_x bitwise, so the gravity term can ride in lane 1).
     xy = (0.0, 0.0)
     half_g = vpair(0.0, half * g)
+    xyxy = (0.0, 0.0, 0.0, 0.0)
+    half_g4 = vinsert(vinsert(vsplat(0.0, xyxy), 1, half * g), 3, half * g)
+    # kick[2 i] = kick[2 i + 1] = half * inv_mass[i]: the half-kick factor in both lanes of disk i.
+    kick = np.empty(2 * n_mobile)
+    for ii in range(n_mobile):
+        kick[2 * ii] = half * inv_mass[ii]
+        kick[2 * ii + 1] = half * inv_mass[ii]
+    n_blocks = n_mobile // 2
+    n_odd = n_mobile % 2 == 1
     # Renormalisation is applied lazily, fused into the next step's first pass.
     scale = 1.0
     for k in range(nsteps):
         moved = False
         rescale = scale != 1.0
-        for ii in range(n_mobile):
-            i = np.uint64(ii)
+        # Two disks a block, lanes (x_i, y_i, x_i+1, y_i+1); an odd last disk on Vec2 lanes.
+        for jj in range(n_blocks):
+            i = np.uint64(2) * np.uint64(jj)
+            i1 = i + np.uint64(1)
+            x = np.uint64(2) * i
+            w = vload(kick, x, xyxy)
+            vv = vload(v, x, xyxy) + (w * vload(f, x, xyxy) - half_g4)
+            vstore(v, x, vv)
+            pp = vload(p, x, xyxy) + dt * vv
+            vstore(p, x, pp)
+            e = pp - vload(pb, x, xyxy)
+            e2 = e * e
+            if vlane(e2, 0) + vlane(e2, 1) > limit:
+                moved = True
+            if vlane(e2, 2) + vlane(e2, 3) > limit:
+                moved = True
+            if tangent_on:
+                dpv = vload(dp, x, xyxy)
+                dvv = vload(dv, x, xyxy)
+                dfv = vload(df, x, xyxy)
+                if rescale:
+                    dpv = dpv * scale
+                    dvv = dvv * scale
+                    dfv = dfv * scale
+                    vstore(df, x, dfv)
+                a = dpv * dpv
+                b = dvv * dvv
+                b0 = vlane(b, 0)
+                b1 = vlane(b, 1)
+                b2 = vlane(b, 2)
+                b3 = vlane(b, 3)
+                sr0 = vlane(a, 0) + vlane(a, 1)
+                sr1 = vlane(a, 2) + vlane(a, 3)
+                before[i] = (sr0 + b0) + b1
+                before[i1] = (sr1 + b2) + b3
+                before_si[i] = w_r * sr0 + w_v * (b0 + b1)
+                before_si[i1] = w_r * sr1 + w_v * (b2 + b3)
+                dvv = dvv + w * dfv
+                vstore(dv, x, dvv)
+                vstore(dp, x, dpv + dt * dvv)
+        if n_odd:
+            i = np.uint64(n_mobile - 1)
             x = 2 * i
             w = half * inv_mass[i]
             vv = vload(v, x, xy) + (w * vload(f, x, xy) - half_g)
@@ -190,10 +293,9 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
                 vstore(dp, x, dpv + dt * dvv)
         scale = 1.0
         theta = theta_start + omega * dt * (segment_step + k + 1)
-        place_walls_rotated(pos, vel, n_mobile, wall_radius, cos_phase, sin_phase, center, theta,
-                            omega)
-        if not moved:
-            moved = walls_moved(p, pb, n_mobile, n_wall, limit)
+        if place_walls_lanes(p, v, pb, n_mobile, wall_radius, rot_cs, rot_sc, center, theta,
+                             omega, limit):
+            moved = True
         if moved:
             pairs, npairs = build_pairs(pos, diam, is_wall, skin, pairs)
             pos_at_build[:, :] = pos
