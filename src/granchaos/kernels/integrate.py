@@ -150,6 +150,149 @@ def compute_forces(pos, vel, dpos, dvel, diam, pairs, npairs, prm, force, dforce
 
 
 @njit(cache=True, error_model="numpy")
+def first_half_step(p, v, f, pb, dp, dv, df, kick, inv_mass, n_mobile, half, g, dt, limit, scale,
+                    before, before_si, w_r, w_v, tangent_on):
+    """The first per-disk pass of :func:`run_steps` on flat (2M,) views: half kick and drift of
+    the mobile disks and their Verlet-list displacement test (returned: True when one moved more
+    than sqrt(limit)); with the tangent, the pending renormalisation by scale, the squared norms
+    before the step (before, before_si) and the tangent's half kick and drift.
+
+    Two disks a block on Vec4 lanes (x_i, y_i, x_i+1, y_i+1), an odd last disk on Vec2 lanes; each
+    lane is the scalar IEEE operation (w f_x - 0.0 is w f_x bitwise, so the gravity term rides in
+    the y lanes) and kick[2 i] = kick[2 i + 1] = half * inv_mass[i]."""
+    xy = (0.0, 0.0)
+    xyxy = (0.0, 0.0, 0.0, 0.0)
+    half_g = vpair(0.0, half * g)
+    half_g4 = vinsert(vinsert(vsplat(0.0, xyxy), 1, half * g), 3, half * g)
+    n_blocks = n_mobile // 2
+    n_odd = n_mobile % 2 == 1
+    moved = False
+    rescale = scale != 1.0
+    # Two disks a block, lanes (x_i, y_i, x_i+1, y_i+1); an odd last disk on Vec2 lanes.
+    for jj in range(n_blocks):
+        i = np.uint64(2) * np.uint64(jj)
+        i1 = i + np.uint64(1)
+        x = np.uint64(2) * i
+        w = vload(kick, x, xyxy)
+        vv = vload(v, x, xyxy) + (w * vload(f, x, xyxy) - half_g4)
+        vstore(v, x, vv)
+        pp = vload(p, x, xyxy) + dt * vv
+        vstore(p, x, pp)
+        e = pp - vload(pb, x, xyxy)
+        e2 = e * e
+        if vlane(e2, 0) + vlane(e2, 1) > limit:
+            moved = True
+        if vlane(e2, 2) + vlane(e2, 3) > limit:
+            moved = True
+        if tangent_on:
+            dpv = vload(dp, x, xyxy)
+            dvv = vload(dv, x, xyxy)
+            dfv = vload(df, x, xyxy)
+            if rescale:
+                dpv = dpv * scale
+                dvv = dvv * scale
+                dfv = dfv * scale
+                vstore(df, x, dfv)
+            a = dpv * dpv
+            b = dvv * dvv
+            b0 = vlane(b, 0)
+            b1 = vlane(b, 1)
+            b2 = vlane(b, 2)
+            b3 = vlane(b, 3)
+            sr0 = vlane(a, 0) + vlane(a, 1)
+            sr1 = vlane(a, 2) + vlane(a, 3)
+            before[i] = (sr0 + b0) + b1
+            before[i1] = (sr1 + b2) + b3
+            before_si[i] = w_r * sr0 + w_v * (b0 + b1)
+            before_si[i1] = w_r * sr1 + w_v * (b2 + b3)
+            dvv = dvv + w * dfv
+            vstore(dv, x, dvv)
+            vstore(dp, x, dpv + dt * dvv)
+    if n_odd:
+        i = np.uint64(n_mobile - 1)
+        x = 2 * i
+        w = half * inv_mass[i]
+        vv = vload(v, x, xy) + (w * vload(f, x, xy) - half_g)
+        vstore(v, x, vv)
+        pp = vload(p, x, xy) + dt * vv
+        vstore(p, x, pp)
+        e = pp - vload(pb, x, xy)
+        e2 = e * e
+        if vlane(e2, 0) + vlane(e2, 1) > limit:
+            moved = True
+        if tangent_on:
+            dpv = vload(dp, x, xy)
+            dvv = vload(dv, x, xy)
+            dfv = vload(df, x, xy)
+            if rescale:
+                dpv = dpv * scale
+                dvv = dvv * scale
+                dfv = dfv * scale
+                vstore(df, x, dfv)
+            a = dpv * dpv
+            b = dvv * dvv
+            b0 = vlane(b, 0)
+            b1 = vlane(b, 1)
+            sr = vlane(a, 0) + vlane(a, 1)
+            before[i] = (sr + b0) + b1
+            before_si[i] = w_r * sr + w_v * (b0 + b1)
+            dvv = dvv + w * dfv
+            vstore(dv, x, dvv)
+            vstore(dp, x, dpv + dt * dvv)
+    return moved
+
+
+@njit(cache=True, error_model="numpy")
+def second_half_step(v, f, dp, dv, df, inv_mass, ncontact, n_mobile, half, g, before, before_si,
+                     w_r, w_v, tangent_on):
+    """The second per-disk pass of :func:`run_steps` (flat (2M,) views), on Vec2 (x, y) lanes:
+    the half kick and the reductions of the step, each summed disk by disk in disk order:
+    returns (V^2, rattlers, num, den, total, total2, den_all, num_si, den_si)."""
+    xy = (0.0, 0.0)
+    half_g = vpair(0.0, half * g)
+    v2 = 0.0
+    rattlers = 0
+    num = 0.0
+    den = 0.0
+    total = 0.0
+    total2 = 0.0
+    den_all = 0.0
+    num_si = 0.0
+    den_si = 0.0
+    for ii in range(n_mobile):
+        i = np.uint64(ii)
+        x = 2 * i
+        w = half * inv_mass[i]
+        vv = vload(v, x, xy) + (w * vload(f, x, xy) - half_g)
+        vstore(v, x, vv)
+        q = vv * vv
+        v2 += vlane(q, 0) + vlane(q, 1)
+        nc = ncontact[i]
+        if nc <= 1:
+            rattlers += 1
+        if tangent_on:
+            dvv = vload(dv, x, xy) + w * vload(df, x, xy)
+            vstore(dv, x, dvv)
+            dpv = vload(dp, x, xy)
+            a = dpv * dpv
+            b = dvv * dvv
+            b0 = vlane(b, 0)
+            b1 = vlane(b, 1)
+            sr = vlane(a, 0) + vlane(a, 1)
+            sq = (sr + b0) + b1
+            bi = before[i]
+            total += sq
+            total2 += sq * sq
+            den_all += bi
+            if nc > 1:
+                num += sq
+                den += bi
+                num_si += w_r * sr + w_v * (b0 + b1)
+                den_si += before_si[i]
+    return v2, rattlers, num, den, total, total2, den_all, num_si, den_si
+
+
+@njit(cache=True, error_model="numpy")
 def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mobile,
               wall_radius, wall_phase, center, theta_start, omega, segment_step, prm,
               pairs, npairs, pos_at_build, nsteps, tangent_on,
@@ -202,95 +345,16 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     dp = dpos.reshape(dpos.size)
     dv = dvel.reshape(dvel.size)
     df = dforce.reshape(dforce.size)
-    # Per-disk (x, y) pairs as Vec2 lanes: lane 0 x, lane 1 y, each lane the scalar IEEE
-    # operation (w f_x - 0.0 is w f_x bitwise, so the gravity term can ride in lane 1).
-    xy = (0.0, 0.0)
-    half_g = vpair(0.0, half * g)
-    xyxy = (0.0, 0.0, 0.0, 0.0)
-    half_g4 = vinsert(vinsert(vsplat(0.0, xyxy), 1, half * g), 3, half * g)
     # kick[2 i] = kick[2 i + 1] = half * inv_mass[i]: the half-kick factor in both lanes of disk i.
     kick = np.empty(2 * n_mobile)
     for ii in range(n_mobile):
         kick[2 * ii] = half * inv_mass[ii]
         kick[2 * ii + 1] = half * inv_mass[ii]
-    n_blocks = n_mobile // 2
-    n_odd = n_mobile % 2 == 1
     # Renormalisation is applied lazily, fused into the next step's first pass.
     scale = 1.0
     for k in range(nsteps):
-        moved = False
-        rescale = scale != 1.0
-        # Two disks a block, lanes (x_i, y_i, x_i+1, y_i+1); an odd last disk on Vec2 lanes.
-        for jj in range(n_blocks):
-            i = np.uint64(2) * np.uint64(jj)
-            i1 = i + np.uint64(1)
-            x = np.uint64(2) * i
-            w = vload(kick, x, xyxy)
-            vv = vload(v, x, xyxy) + (w * vload(f, x, xyxy) - half_g4)
-            vstore(v, x, vv)
-            pp = vload(p, x, xyxy) + dt * vv
-            vstore(p, x, pp)
-            e = pp - vload(pb, x, xyxy)
-            e2 = e * e
-            if vlane(e2, 0) + vlane(e2, 1) > limit:
-                moved = True
-            if vlane(e2, 2) + vlane(e2, 3) > limit:
-                moved = True
-            if tangent_on:
-                dpv = vload(dp, x, xyxy)
-                dvv = vload(dv, x, xyxy)
-                dfv = vload(df, x, xyxy)
-                if rescale:
-                    dpv = dpv * scale
-                    dvv = dvv * scale
-                    dfv = dfv * scale
-                    vstore(df, x, dfv)
-                a = dpv * dpv
-                b = dvv * dvv
-                b0 = vlane(b, 0)
-                b1 = vlane(b, 1)
-                b2 = vlane(b, 2)
-                b3 = vlane(b, 3)
-                sr0 = vlane(a, 0) + vlane(a, 1)
-                sr1 = vlane(a, 2) + vlane(a, 3)
-                before[i] = (sr0 + b0) + b1
-                before[i1] = (sr1 + b2) + b3
-                before_si[i] = w_r * sr0 + w_v * (b0 + b1)
-                before_si[i1] = w_r * sr1 + w_v * (b2 + b3)
-                dvv = dvv + w * dfv
-                vstore(dv, x, dvv)
-                vstore(dp, x, dpv + dt * dvv)
-        if n_odd:
-            i = np.uint64(n_mobile - 1)
-            x = 2 * i
-            w = half * inv_mass[i]
-            vv = vload(v, x, xy) + (w * vload(f, x, xy) - half_g)
-            vstore(v, x, vv)
-            pp = vload(p, x, xy) + dt * vv
-            vstore(p, x, pp)
-            e = pp - vload(pb, x, xy)
-            e2 = e * e
-            if vlane(e2, 0) + vlane(e2, 1) > limit:
-                moved = True
-            if tangent_on:
-                dpv = vload(dp, x, xy)
-                dvv = vload(dv, x, xy)
-                dfv = vload(df, x, xy)
-                if rescale:
-                    dpv = dpv * scale
-                    dvv = dvv * scale
-                    dfv = dfv * scale
-                    vstore(df, x, dfv)
-                a = dpv * dpv
-                b = dvv * dvv
-                b0 = vlane(b, 0)
-                b1 = vlane(b, 1)
-                sr = vlane(a, 0) + vlane(a, 1)
-                before[i] = (sr + b0) + b1
-                before_si[i] = w_r * sr + w_v * (b0 + b1)
-                dvv = dvv + w * dfv
-                vstore(dv, x, dvv)
-                vstore(dp, x, dpv + dt * dvv)
+        moved = first_half_step(p, v, f, pb, dp, dv, df, kick, inv_mass, n_mobile, half, g, dt,
+                                limit, scale, before, before_si, w_r, w_v, tangent_on)
         scale = 1.0
         theta = theta_start + omega * dt * (segment_step + k + 1)
         if place_walls_lanes(p, v, pb, n_mobile, wall_radius, rot_cs, rot_sc, center, theta,
@@ -302,45 +366,9 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
             n_rebuilds += 1
         worst, wi, wj, contacts = compute_forces(pos, vel, dpos, dvel, diam, pairs, npairs, prm,
                                                  force, dforce, ncontact, branch_count, tangent_on)
-        v2 = 0.0
-        rattlers = 0
-        num = 0.0
-        den = 0.0
-        total = 0.0
-        total2 = 0.0
-        den_all = 0.0
-        num_si = 0.0
-        den_si = 0.0
-        for ii in range(n_mobile):
-            i = np.uint64(ii)
-            x = 2 * i
-            w = half * inv_mass[i]
-            vv = vload(v, x, xy) + (w * vload(f, x, xy) - half_g)
-            vstore(v, x, vv)
-            q = vv * vv
-            v2 += vlane(q, 0) + vlane(q, 1)
-            nc = ncontact[i]
-            if nc <= 1:
-                rattlers += 1
-            if tangent_on:
-                dvv = vload(dv, x, xy) + w * vload(df, x, xy)
-                vstore(dv, x, dvv)
-                dpv = vload(dp, x, xy)
-                a = dpv * dpv
-                b = dvv * dvv
-                b0 = vlane(b, 0)
-                b1 = vlane(b, 1)
-                sr = vlane(a, 0) + vlane(a, 1)
-                sq = (sr + b0) + b1
-                bi = before[i]
-                total += sq
-                total2 += sq * sq
-                den_all += bi
-                if nc > 1:
-                    num += sq
-                    den += bi
-                    num_si += w_r * sr + w_v * (b0 + b1)
-                    den_si += before_si[i]
+        (v2, rattlers, num, den, total, total2, den_all, num_si,
+         den_si) = second_half_step(v, f, dp, dv, df, inv_mass, ncontact, n_mobile, half, g,
+                                    before, before_si, w_r, w_v, tangent_on)
         out_speed[k] = math.sqrt(v2)
         out_contacts[k] = contacts
         out_rattlers[k] = rattlers
