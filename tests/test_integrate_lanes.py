@@ -1,0 +1,143 @@
+"""The per-disk passes of the run loop on SIMD lanes (kernels/integrate.py) against the scalar
+arithmetic they replace, bit for bit: NumPy's element-wise operations (one IEEE operation each,
+no fused multiply-add) for the per-disk updates, and Python sums disk by disk for the reductions.
+Odd and even disk counts (the Vec4 blocks and the Vec2 last disk), with and without a pending
+renormalisation, tangent on and off."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from granchaos.kernels.integrate import (first_half_step, place_walls_lanes, place_walls_rotated,
+                                         second_half_step, wall_rotation_lanes, walls_moved)
+
+HALF, DT, G, W_R, W_V = 0.5e-3, 1e-3, 1.0, 2.5, 0.3
+
+
+def bits(a):
+    return np.asarray(a, dtype=np.float64).view(np.int64)
+
+
+def arrays(n, n_wall, seed):
+    rng = np.random.default_rng(seed)
+    m = n + n_wall
+    a = {k: rng.standard_normal((m, 2)) for k in ("p", "v", "f", "dp", "dv", "df")}
+    a["pb"] = a["p"] + 1e-2 * rng.standard_normal((m, 2))
+    a["inv_mass"] = np.concatenate([rng.uniform(0.5, 2.0, n), np.zeros(n_wall)])
+    a["ncontact"] = rng.integers(0, 4, m).astype(np.int64)
+    return a
+
+
+def first_reference(a, n, limit, scale, tangent_on):
+    r = {k: a[k].copy() for k in ("p", "v", "dp", "dv", "df")}
+    w = HALF * a["inv_mass"][:n]
+    v, p, f = r["v"], r["p"], a["f"]
+    v[:n, 0] = v[:n, 0] + w * f[:n, 0]
+    v[:n, 1] = v[:n, 1] + (w * f[:n, 1] - HALF * G)
+    p[:n] = p[:n] + DT * v[:n]
+    e = p[:n] - a["pb"][:n]
+    moved = bool(np.any(e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1] > limit))
+    before = np.zeros(n)
+    before_si = np.zeros(n)
+    if tangent_on:
+        dp, dv, df = r["dp"], r["dv"], r["df"]
+        if scale != 1.0:
+            for x in (dp, dv, df):
+                x[:n] = x[:n] * scale
+        sr = dp[:n, 0] * dp[:n, 0] + dp[:n, 1] * dp[:n, 1]
+        before = ((sr + dv[:n, 0] * dv[:n, 0]) + dv[:n, 1] * dv[:n, 1])
+        before_si = W_R * sr + W_V * (dv[:n, 0] * dv[:n, 0] + dv[:n, 1] * dv[:n, 1])
+        dv[:n] = dv[:n] + w[:, None] * df[:n]
+        dp[:n] = dp[:n] + DT * dv[:n]
+    return r, moved, before, before_si
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 7, 8, 61])
+@pytest.mark.parametrize("scale", [1.0, 0.7])
+@pytest.mark.parametrize("tangent_on", [True, False])
+def test_first_half_step_is_the_scalar_pass(n, scale, tangent_on):
+    a = arrays(n, 5, n)
+    limit = 1e-4
+    ref, moved_ref, before_ref, before_si_ref = first_reference(a, n, limit, scale, tangent_on)
+    got = {k: a[k].copy() for k in ("p", "v", "dp", "dv", "df")}
+    kick = np.repeat(HALF * a["inv_mass"][:n], 2)
+    before = np.zeros(n)
+    before_si = np.zeros(n)
+    moved = first_half_step(*(got[k].reshape(-1) for k in ("p", "v")), a["f"].reshape(-1),
+                            a["pb"].reshape(-1), *(got[k].reshape(-1) for k in ("dp", "dv", "df")),
+                            kick, a["inv_mass"], n, HALF, G, DT, limit, scale, before, before_si,
+                            W_R, W_V, tangent_on)
+    assert moved == moved_ref
+    for k in got:
+        assert np.array_equal(bits(got[k]), bits(ref[k])), k
+    if tangent_on:
+        assert np.array_equal(bits(before), bits(before_ref))
+        assert np.array_equal(bits(before_si), bits(before_si_ref))
+    # a displacement test that no disk passes
+    moved = first_half_step(*(a[k].copy().reshape(-1) for k in ("p", "v", "f", "pb", "dp", "dv",
+                                                               "df")),
+                            kick, a["inv_mass"], n, HALF, G, DT, 1e300, scale, before, before_si,
+                            W_R, W_V, tangent_on)
+    assert not moved
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 8, 61])
+@pytest.mark.parametrize("tangent_on", [True, False])
+def test_second_half_step_sums_disk_by_disk(n, tangent_on):
+    a = arrays(n, 4, 100 + n)
+    rng = np.random.default_rng(n)
+    before = rng.random(n)
+    before_si = rng.random(n)
+    v, dv = a["v"].copy(), a["dv"].copy()
+    dp, f, df, nc = a["dp"], a["f"], a["df"], a["ncontact"]
+    v2 = num = den = total = total2 = den_all = num_si = den_si = 0.0
+    rattlers = 0
+    for i in range(n):
+        w = HALF * a["inv_mass"][i]
+        v[i, 0] = v[i, 0] + w * f[i, 0]
+        v[i, 1] = v[i, 1] + (w * f[i, 1] - HALF * G)
+        v2 += v[i, 0] * v[i, 0] + v[i, 1] * v[i, 1]
+        rattlers += int(nc[i] <= 1)
+        if tangent_on:
+            dv[i] = dv[i] + w * df[i]
+            sr = dp[i, 0] * dp[i, 0] + dp[i, 1] * dp[i, 1]
+            sv = dv[i, 0] * dv[i, 0] + dv[i, 1] * dv[i, 1]
+            sq = (sr + dv[i, 0] * dv[i, 0]) + dv[i, 1] * dv[i, 1]
+            total += sq
+            total2 += sq * sq
+            den_all += before[i]
+            if nc[i] > 1:
+                num += sq
+                den += before[i]
+                num_si += W_R * sr + W_V * sv
+                den_si += before_si[i]
+    gv, gdv = a["v"].copy(), a["dv"].copy()
+    got = second_half_step(gv.reshape(-1), f.reshape(-1), dp.reshape(-1), gdv.reshape(-1),
+                           df.reshape(-1), a["inv_mass"], nc, n, HALF, G, before, before_si, W_R,
+                           W_V, tangent_on)
+    want = (v2, rattlers, num, den, total, total2, den_all, num_si, den_si)
+    assert got[1] == rattlers
+    assert np.array_equal(bits([got[i] for i in (0, 2, 3, 4, 5, 6, 7, 8)]),
+                          bits([want[i] for i in (0, 2, 3, 4, 5, 6, 7, 8)]))
+    assert np.array_equal(bits(gv), bits(v)) and np.array_equal(bits(gdv), bits(dv))
+
+
+@pytest.mark.parametrize("theta", [0.0, 0.3, -2.2, 1e3])
+def test_place_walls_lanes_is_place_walls_rotated(theta):
+    n, n_wall = 7, 9
+    a = arrays(n, n_wall, 5)
+    rng = np.random.default_rng(7)
+    radius = rng.uniform(10, 20, n_wall)
+    phase = rng.uniform(0, 2 * np.pi, n_wall)
+    center = np.array([0.25, -1.5])
+    omega = 0.0371
+    pos, vel = a["p"].copy(), a["v"].copy()
+    place_walls_rotated(pos, vel, n, radius, np.cos(phase), np.sin(phase), center, theta, omega)
+    p, v = a["p"].copy(), a["v"].copy()
+    rot_cs, rot_sc = wall_rotation_lanes(phase)
+    for limit in (1e300, 0.0):
+        pb = pos.copy() if limit else a["pb"]
+        moved = place_walls_lanes(p.reshape(-1), v.reshape(-1), pb.reshape(-1), n, radius, rot_cs,
+                                  rot_sc, center, theta, omega, limit)
+        assert np.array_equal(bits(p), bits(pos)) and np.array_equal(bits(v), bits(vel))
+        assert moved == walls_moved(pos.reshape(-1), pb.reshape(-1), n, n_wall, limit)
