@@ -318,10 +318,12 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     (g d_s)) in m^2 and m^2/s^2: the norm of the perturbation in SI units).  These are additions:
     every other output is bitwise that of the loop without them.
 
-    The per-disk loops index flat (2M,) views with unsigned indices, like the pair loops
-    (kernels/contact.py), and the Verlet-list test of :func:`needs_rebuild` is evaluated inside
-    the drift loop and the wall placement instead of in a pass of its own; the arithmetic is
-    that of the plain (M, 2) form, so results are bitwise the same.
+    The per-disk passes (:func:`first_half_step`, :func:`second_half_step`,
+    :func:`place_walls_lanes`) index flat (2M,) views with unsigned indices and put a disk's
+    (x, y) in SIMD lanes (kernels/simd.py), and the Verlet-list test of :func:`needs_rebuild` is
+    evaluated inside the drift and the wall placement instead of in a pass of its own; each lane
+    is the scalar IEEE operation and every sum adds one disk at a time in disk order, so results
+    are bitwise those of the plain (M, 2) form (tests/test_integrate_lanes.py).
 
     Returns (status, steps_done, bad_disk, other_disk, pairs, npairs, n_rebuilds).
     """
