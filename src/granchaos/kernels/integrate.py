@@ -28,6 +28,7 @@ from numba import njit
 
 from .contact import accumulate_forces, accumulate_forces_jvp
 from .neighbors import build_pairs
+from .simd import vinsert, vlane, vload, vpair, vsplat, vstore
 
 # Indices into the packed parameter vector `prm`.
 P_KN, P_GN, P_GT, P_MU, P_DT, P_G, P_SKIN, P_OVERLAP, P_RENORM = 0, 1, 2, 3, 4, 5, 6, 7, 8
@@ -65,6 +66,62 @@ def place_walls_rotated(pos, vel, n_mobile, wall_radius, cos_phase, sin_phase, c
 
 
 @njit(cache=True)
+def wall_rotation_lanes(wall_phase):
+    """The wall phases as rotation rows for :func:`place_walls_lanes`, flat (4 n_wall,) arrays:
+    rot_cs[4k:4k+4] = (cos phi_k, sin phi_k, -sin phi_k, cos phi_k), so that
+    (c, s) = rot_cs[4k:4k+2] cos theta + rot_cs[4k+2:4k+4] sin theta, and
+    rot_sc[4k:4k+4] = (sin phi_k, cos phi_k, cos phi_k, -sin phi_k) for (s, c) likewise."""
+    n_wall = wall_phase.shape[0]
+    cos_phase = np.cos(wall_phase)  # as run_steps computed them before (np.cos, np.sin)
+    sin_phase = np.sin(wall_phase)
+    rot_cs = np.empty(4 * n_wall)
+    rot_sc = np.empty(4 * n_wall)
+    for k in range(n_wall):
+        cp = cos_phase[k]
+        sp = sin_phase[k]
+        rot_cs[4 * k] = cp
+        rot_cs[4 * k + 1] = sp
+        rot_cs[4 * k + 2] = -sp
+        rot_cs[4 * k + 3] = cp
+        rot_sc[4 * k] = sp
+        rot_sc[4 * k + 1] = cp
+        rot_sc[4 * k + 2] = cp
+        rot_sc[4 * k + 3] = -sp
+    return rot_cs, rot_sc
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def place_walls_lanes(p, v, pb, n_mobile, wall_radius, rot_cs, rot_sc, center, theta, omega,
+                      limit):
+    """:func:`place_walls_rotated` on Vec2 (x, y) lanes of the flat (2M,) views p, v, fused with
+    the wall part of the Verlet-list test (True when a wall moved more than sqrt(limit) from its
+    position in pb).  Bitwise the scalar form: c = cos phi cos theta + (-sin phi) sin theta is
+    cos phi cos theta - sin phi sin theta (a - b is a + (-b) in IEEE arithmetic), and the x
+    velocity ((-omega) R) s is -omega R s of the scalar code, evaluated left to right."""
+    xy = (0.0, 0.0)
+    ct = math.cos(theta)
+    st = math.sin(theta)
+    origin = vpair(center[0], center[1])
+    spin = vpair(-omega, omega)
+    moved = False
+    for kk in range(wall_radius.shape[0]):
+        k = np.uint64(kk)
+        r = 4 * k
+        radius = wall_radius[k]
+        cs = vload(rot_cs, r, xy) * ct + vload(rot_cs, r + np.uint64(2), xy) * st
+        sc = vload(rot_sc, r, xy) * ct + vload(rot_sc, r + np.uint64(2), xy) * st
+        x = 2 * (np.uint64(n_mobile) + k)
+        pp = origin + radius * cs
+        vstore(p, x, pp)
+        vstore(v, x, (spin * radius) * sc)
+        e = pp - vload(pb, x, xy)
+        e2 = e * e
+        if vlane(e2, 0) + vlane(e2, 1) > limit:
+            moved = True
+    return moved
+
+
+@njit(cache=True)
 def first_bad_disk(pos, vel, n_mobile):
     """The mobile disk where a blow-up started (-1 if none).
 
@@ -93,6 +150,149 @@ def compute_forces(pos, vel, dpos, dvel, diam, pairs, npairs, prm, force, dforce
 
 
 @njit(cache=True, error_model="numpy")
+def first_half_step(p, v, f, pb, dp, dv, df, kick, inv_mass, n_mobile, half, g, dt, limit, scale,
+                    before, before_si, w_r, w_v, tangent_on):
+    """The first per-disk pass of :func:`run_steps` on flat (2M,) views: half kick and drift of
+    the mobile disks and their Verlet-list displacement test (returned: True when one moved more
+    than sqrt(limit)); with the tangent, the pending renormalisation by scale, the squared norms
+    before the step (before, before_si) and the tangent's half kick and drift.
+
+    Two disks a block on Vec4 lanes (x_i, y_i, x_i+1, y_i+1), an odd last disk on Vec2 lanes; each
+    lane is the scalar IEEE operation (w f_x - 0.0 is w f_x bitwise, so the gravity term rides in
+    the y lanes) and kick[2 i] = kick[2 i + 1] = half * inv_mass[i]."""
+    xy = (0.0, 0.0)
+    xyxy = (0.0, 0.0, 0.0, 0.0)
+    half_g = vpair(0.0, half * g)
+    half_g4 = vinsert(vinsert(vsplat(0.0, xyxy), 1, half * g), 3, half * g)
+    n_blocks = n_mobile // 2
+    n_odd = n_mobile % 2 == 1
+    moved = False
+    rescale = scale != 1.0
+    # Two disks a block, lanes (x_i, y_i, x_i+1, y_i+1); an odd last disk on Vec2 lanes.
+    for jj in range(n_blocks):
+        i = np.uint64(2) * np.uint64(jj)
+        i1 = i + np.uint64(1)
+        x = np.uint64(2) * i
+        w = vload(kick, x, xyxy)
+        vv = vload(v, x, xyxy) + (w * vload(f, x, xyxy) - half_g4)
+        vstore(v, x, vv)
+        pp = vload(p, x, xyxy) + dt * vv
+        vstore(p, x, pp)
+        e = pp - vload(pb, x, xyxy)
+        e2 = e * e
+        if vlane(e2, 0) + vlane(e2, 1) > limit:
+            moved = True
+        if vlane(e2, 2) + vlane(e2, 3) > limit:
+            moved = True
+        if tangent_on:
+            dpv = vload(dp, x, xyxy)
+            dvv = vload(dv, x, xyxy)
+            dfv = vload(df, x, xyxy)
+            if rescale:
+                dpv = dpv * scale
+                dvv = dvv * scale
+                dfv = dfv * scale
+                vstore(df, x, dfv)
+            a = dpv * dpv
+            b = dvv * dvv
+            b0 = vlane(b, 0)
+            b1 = vlane(b, 1)
+            b2 = vlane(b, 2)
+            b3 = vlane(b, 3)
+            sr0 = vlane(a, 0) + vlane(a, 1)
+            sr1 = vlane(a, 2) + vlane(a, 3)
+            before[i] = (sr0 + b0) + b1
+            before[i1] = (sr1 + b2) + b3
+            before_si[i] = w_r * sr0 + w_v * (b0 + b1)
+            before_si[i1] = w_r * sr1 + w_v * (b2 + b3)
+            dvv = dvv + w * dfv
+            vstore(dv, x, dvv)
+            vstore(dp, x, dpv + dt * dvv)
+    if n_odd:
+        i = np.uint64(n_mobile - 1)
+        x = 2 * i
+        w = half * inv_mass[i]
+        vv = vload(v, x, xy) + (w * vload(f, x, xy) - half_g)
+        vstore(v, x, vv)
+        pp = vload(p, x, xy) + dt * vv
+        vstore(p, x, pp)
+        e = pp - vload(pb, x, xy)
+        e2 = e * e
+        if vlane(e2, 0) + vlane(e2, 1) > limit:
+            moved = True
+        if tangent_on:
+            dpv = vload(dp, x, xy)
+            dvv = vload(dv, x, xy)
+            dfv = vload(df, x, xy)
+            if rescale:
+                dpv = dpv * scale
+                dvv = dvv * scale
+                dfv = dfv * scale
+                vstore(df, x, dfv)
+            a = dpv * dpv
+            b = dvv * dvv
+            b0 = vlane(b, 0)
+            b1 = vlane(b, 1)
+            sr = vlane(a, 0) + vlane(a, 1)
+            before[i] = (sr + b0) + b1
+            before_si[i] = w_r * sr + w_v * (b0 + b1)
+            dvv = dvv + w * dfv
+            vstore(dv, x, dvv)
+            vstore(dp, x, dpv + dt * dvv)
+    return moved
+
+
+@njit(cache=True, error_model="numpy")
+def second_half_step(v, f, dp, dv, df, inv_mass, ncontact, n_mobile, half, g, before, before_si,
+                     w_r, w_v, tangent_on):
+    """The second per-disk pass of :func:`run_steps` (flat (2M,) views), on Vec2 (x, y) lanes:
+    the half kick and the reductions of the step, each summed disk by disk in disk order:
+    returns (V^2, rattlers, num, den, total, total2, den_all, num_si, den_si)."""
+    xy = (0.0, 0.0)
+    half_g = vpair(0.0, half * g)
+    v2 = 0.0
+    rattlers = 0
+    num = 0.0
+    den = 0.0
+    total = 0.0
+    total2 = 0.0
+    den_all = 0.0
+    num_si = 0.0
+    den_si = 0.0
+    for ii in range(n_mobile):
+        i = np.uint64(ii)
+        x = 2 * i
+        w = half * inv_mass[i]
+        vv = vload(v, x, xy) + (w * vload(f, x, xy) - half_g)
+        vstore(v, x, vv)
+        q = vv * vv
+        v2 += vlane(q, 0) + vlane(q, 1)
+        nc = ncontact[i]
+        if nc <= 1:
+            rattlers += 1
+        if tangent_on:
+            dvv = vload(dv, x, xy) + w * vload(df, x, xy)
+            vstore(dv, x, dvv)
+            dpv = vload(dp, x, xy)
+            a = dpv * dpv
+            b = dvv * dvv
+            b0 = vlane(b, 0)
+            b1 = vlane(b, 1)
+            sr = vlane(a, 0) + vlane(a, 1)
+            sq = (sr + b0) + b1
+            bi = before[i]
+            total += sq
+            total2 += sq * sq
+            den_all += bi
+            if nc > 1:
+                num += sq
+                den += bi
+                num_si += w_r * sr + w_v * (b0 + b1)
+                den_si += before_si[i]
+    return v2, rattlers, num, den, total, total2, den_all, num_si, den_si
+
+
+@njit(cache=True, error_model="numpy")
 def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mobile,
               wall_radius, wall_phase, center, theta_start, omega, segment_step, prm,
               pairs, npairs, pos_at_build, nsteps, tangent_on,
@@ -118,10 +318,12 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     (g d_s)) in m^2 and m^2/s^2: the norm of the perturbation in SI units).  These are additions:
     every other output is bitwise that of the loop without them.
 
-    The per-disk loops index flat (2M,) views with unsigned indices, like the pair loops
-    (kernels/contact.py), and the Verlet-list test of :func:`needs_rebuild` is evaluated inside
-    the drift loop and the wall placement instead of in a pass of its own; the arithmetic is
-    that of the plain (M, 2) form, so results are bitwise the same.
+    The per-disk passes (:func:`first_half_step`, :func:`second_half_step`,
+    :func:`place_walls_lanes`) index flat (2M,) views with unsigned indices and put a disk's
+    (x, y) in SIMD lanes (kernels/simd.py), and the Verlet-list test of :func:`needs_rebuild` is
+    evaluated inside the drift and the wall placement instead of in a pass of its own; each lane
+    is the scalar IEEE operation and every sum adds one disk at a time in disk order, so results
+    are bitwise those of the plain (M, 2) form (tests/test_integrate_lanes.py).
 
     Returns (status, steps_done, bad_disk, other_disk, pairs, npairs, n_rebuilds).
     """
@@ -137,8 +339,7 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     w_v = metric[1]
     branch_count = np.zeros(3, dtype=np.int64)
     n_rebuilds = 0
-    cos_phase = np.cos(wall_phase)
-    sin_phase = np.sin(wall_phase)
+    rot_cs, rot_sc = wall_rotation_lanes(wall_phase)
     p = pos.reshape(pos.size)
     v = vel.reshape(vel.size)
     f = force.reshape(force.size)
@@ -146,81 +347,30 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     dp = dpos.reshape(dpos.size)
     dv = dvel.reshape(dvel.size)
     df = dforce.reshape(dforce.size)
-    n_wall = wall_radius.shape[0]
+    # kick[2 i] = kick[2 i + 1] = half * inv_mass[i]: the half-kick factor in both lanes of disk i.
+    kick = np.empty(2 * n_mobile)
+    for ii in range(n_mobile):
+        kick[2 * ii] = half * inv_mass[ii]
+        kick[2 * ii + 1] = half * inv_mass[ii]
     # Renormalisation is applied lazily, fused into the next step's first pass.
     scale = 1.0
     for k in range(nsteps):
-        moved = False
-        for ii in range(n_mobile):
-            i = np.uint64(ii)
-            x = 2 * i
-            w = half * inv_mass[i]
-            v[x] += w * f[x]
-            v[x + 1] += w * f[x + 1] - half * g
-            p[x] += dt * v[x]
-            p[x + 1] += dt * v[x + 1]
-            ex = p[x] - pb[x]
-            ey = p[x + 1] - pb[x + 1]
-            if ex * ex + ey * ey > limit:
-                moved = True
-            if tangent_on:
-                if scale != 1.0:
-                    dp[x] *= scale
-                    dp[x + 1] *= scale
-                    dv[x] *= scale
-                    dv[x + 1] *= scale
-                    df[x] *= scale
-                    df[x + 1] *= scale
-                before[i] = dp[x] ** 2 + dp[x + 1] ** 2 + dv[x] ** 2 + dv[x + 1] ** 2
-                before_si[i] = (w_r * (dp[x] ** 2 + dp[x + 1] ** 2)
-                                + w_v * (dv[x] ** 2 + dv[x + 1] ** 2))
-                dv[x] += w * df[x]
-                dv[x + 1] += w * df[x + 1]
-                dp[x] += dt * dv[x]
-                dp[x + 1] += dt * dv[x + 1]
+        moved = first_half_step(p, v, f, pb, dp, dv, df, kick, inv_mass, n_mobile, half, g, dt,
+                                limit, scale, before, before_si, w_r, w_v, tangent_on)
         scale = 1.0
         theta = theta_start + omega * dt * (segment_step + k + 1)
-        place_walls_rotated(pos, vel, n_mobile, wall_radius, cos_phase, sin_phase, center, theta,
-                            omega)
-        if not moved:
-            moved = walls_moved(p, pb, n_mobile, n_wall, limit)
+        if place_walls_lanes(p, v, pb, n_mobile, wall_radius, rot_cs, rot_sc, center, theta,
+                             omega, limit):
+            moved = True
         if moved:
             pairs, npairs = build_pairs(pos, diam, is_wall, skin, pairs)
             pos_at_build[:, :] = pos
             n_rebuilds += 1
         worst, wi, wj, contacts = compute_forces(pos, vel, dpos, dvel, diam, pairs, npairs, prm,
                                                  force, dforce, ncontact, branch_count, tangent_on)
-        v2 = 0.0
-        rattlers = 0
-        num = 0.0
-        den = 0.0
-        total = 0.0
-        total2 = 0.0
-        den_all = 0.0
-        num_si = 0.0
-        den_si = 0.0
-        for ii in range(n_mobile):
-            i = np.uint64(ii)
-            x = 2 * i
-            w = half * inv_mass[i]
-            v[x] += w * f[x]
-            v[x + 1] += w * f[x + 1] - half * g
-            v2 += v[x] ** 2 + v[x + 1] ** 2
-            if ncontact[i] <= 1:
-                rattlers += 1
-            if tangent_on:
-                dv[x] += w * df[x]
-                dv[x + 1] += w * df[x + 1]
-                sq = dp[x] ** 2 + dp[x + 1] ** 2 + dv[x] ** 2 + dv[x + 1] ** 2
-                total += sq
-                total2 += sq * sq
-                den_all += before[i]
-                if ncontact[i] > 1:
-                    num += sq
-                    den += before[i]
-                    num_si += (w_r * (dp[x] ** 2 + dp[x + 1] ** 2)
-                               + w_v * (dv[x] ** 2 + dv[x + 1] ** 2))
-                    den_si += before_si[i]
+        (v2, rattlers, num, den, total, total2, den_all, num_si,
+         den_si) = second_half_step(v, f, dp, dv, df, inv_mass, ncontact, n_mobile, half, g,
+                                    before, before_si, w_r, w_v, tangent_on)
         out_speed[k] = math.sqrt(v2)
         out_contacts[k] = contacts
         out_rattlers[k] = rattlers
