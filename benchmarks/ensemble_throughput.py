@@ -31,9 +31,10 @@ from pathlib import Path
 import numpy as np
 
 from granchaos.config import Config
-from granchaos.ensemble import (BLOCK_QUANTITIES, CHECKPOINT_OVERHEAD, QUANTITIES, RecordPart,
-                                _Accumulated, _checkpoint, _Meta, run_ensemble, run_single,
+from granchaos.ensemble import (CHECKPOINT_OVERHEAD, QUANTITIES, run_ensemble, run_single,
                                 warm_numba_cache)
+from granchaos.ensemble_file import BLOCK_QUANTITIES, Accumulated, Meta, RecordPart, checkpoint
+from granchaos.io import provenance
 from granchaos.stats import RunningStats
 
 BENCH = {
@@ -81,7 +82,7 @@ def checkpoint_at_scale(tmp: Path, runs: int = 70_000, batch: int = 16) -> dict:
     rng = np.random.default_rng(0)
 
     def acc_with(nruns, first):
-        acc = _Accumulated()
+        acc = Accumulated()
         for name, k in lengths.items():
             t = dt + dt * np.arange(k)
             stats = {q: RunningStats(np.full(k, first + nruns, np.int64), rng.random(k), rng.random(k))
@@ -90,22 +91,23 @@ def checkpoint_at_scale(tmp: Path, runs: int = 70_000, batch: int = 16) -> dict:
                 t=t, dt=dt, stop_time=p.decay_rotating if name == "decay" else None, stats=stats,
                 block_t=np.arange(nblocks[name]) * p.block + p.block / 2, block_steps=2500,
                 block_run_index=list(range(first, first + nruns)),
-                blocks={q: [rng.random(nblocks[name]) for _ in range(nruns)] for q in BLOCK_QUANTITIES})
+                blocks={q: [rng.random(nblocks[name]) for _ in range(nruns)] for q in BLOCK_QUANTITIES},
+                model_dt=dt)
         acc.runs_done = list(range(first + nruns))
         acc.unwritten = nruns
         return acc
 
     out = tmp / "scale.h5"
-    meta = _Meta("pair", cfg, 0, runs + batch)
+    meta = Meta("pair", cfg, 0, runs + batch)
     # Build the big file in one go (its blocks as one stacked write), then time one update.
     big = acc_with(runs, 0)
     t0 = time.perf_counter()
-    _checkpoint(out, meta, big, False, [])
+    checkpoint(out, meta, big, False, [], provenance())
     first = time.perf_counter() - t0
     del big
     nxt = acc_with(batch, runs)
     t0 = time.perf_counter()
-    _checkpoint(out, meta, nxt, True, [])
+    checkpoint(out, meta, nxt, True, [], provenance())
     update = time.perf_counter() - t0
     size = out.stat().st_size
     out.unlink()
