@@ -358,10 +358,14 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
         moved = first_half_step(p, v, f, pb, dp, dv, df, kick, inv_mass, n_mobile, half, g, dt,
                                 limit, scale, before, before_si, w_r, w_v, tangent_on)
         scale = 1.0
-        theta = theta_start + omega * dt * (segment_step + k + 1)
-        if place_walls_lanes(p, v, pb, n_mobile, wall_radius, rot_cs, rot_sc, center, theta,
-                             omega, limit):
-            moved = True
+        # With the drum at rest the walls are placed once a call: every later step would write
+        # the same positions and velocities (theta is the same number each step), and their
+        # displacement test is then false (a wall that tripped it was followed by a rebuild).
+        if k == 0 or omega != 0.0:
+            theta = theta_start + omega * dt * (segment_step + k + 1)
+            if place_walls_lanes(p, v, pb, n_mobile, wall_radius, rot_cs, rot_sc, center, theta,
+                                 omega, limit):
+                moved = True
         if moved:
             pairs, npairs = build_pairs(pos, diam, is_wall, skin, pairs)
             pos_at_build[:, :] = pos

@@ -52,8 +52,10 @@ def build_pairs(pos, diam, is_wall, skin, pairs):
                 if gx < 0 or gx >= nx:
                     continue
                 j = head[gy * nx + gx]
-                while j >= 0:
-                    if j > i and not (is_wall[i] and is_wall[j]):
+                # A cell's chain runs in descending index order (disks are pushed onto its head
+                # in ascending order), so its pairs j > i are a prefix: stop at the first j <= i.
+                while j > i:
+                    if not (is_wall[i] and is_wall[j]):
                         dx = pos[i, 0] - pos[j, 0]
                         dy = pos[i, 1] - pos[j, 1]
                         cut = 0.5 * (diam[i] + diam[j]) + skin
