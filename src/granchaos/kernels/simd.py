@@ -113,11 +113,13 @@ def _vsplat(typingctx, x, like):
     return like(x, like), codegen
 
 
-def _binary(op):
+def _binary(op, kind):
+    """The intrinsic applying the LLVM instruction ``op`` lane by lane to two values of one
+    width of type ``kind`` (VecType for fadd/fsub/fmul/fdiv, MaskType for and_/or_)."""
     @intrinsic
     def impl(typingctx, a, b):
-        if not (isinstance(a, VecType) and a == b):
-            raise TypeError(f"{op}(Vec, Vec) of one width")
+        if not (isinstance(a, kind) and a == b):
+            raise TypeError(f"{op}({kind.__name__}, {kind.__name__}) of one width")
 
         def codegen(context, builder, sig, args):
             return getattr(builder, op)(args[0], args[1])
@@ -127,10 +129,10 @@ def _binary(op):
     return impl
 
 
-_vadd = _binary("fadd")
-_vsub = _binary("fsub")
-_vmul = _binary("fmul")
-_vdiv = _binary("fdiv")
+_vadd = _binary("fadd", VecType)
+_vsub = _binary("fsub", VecType)
+_vmul = _binary("fmul", VecType)
+_vdiv = _binary("fdiv", VecType)
 
 
 @intrinsic
@@ -396,19 +398,8 @@ def many(typingctx, m):
     return types.boolean(m), codegen
 
 
-def _mask_binary(op):
-    @intrinsic
-    def impl(typingctx, a, b):
-        def codegen(context, builder, sig, args):
-            return getattr(builder, op)(args[0], args[1])
-
-        return a(a, b), codegen
-
-    return impl
-
-
-_mand = _mask_binary("and_")
-_mor = _mask_binary("or_")
+_mand = _binary("and_", MaskType)
+_mor = _binary("or_", MaskType)
 
 
 @intrinsic
