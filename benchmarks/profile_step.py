@@ -3,7 +3,9 @@
     python3 benchmarks/profile_step.py [--seed 0] [--calls 2000] [--repeats 5]
 
 Settles a Table 1 drum, rotates it 3 s, then times the whole state step and state + tangent step
-(:func:`granchaos.integrate.advance`), the pair loops alone (with and without the JVP), the
+(:func:`granchaos.integrate.advance`), the pair loops alone (with and without the JVP; the JVP
+loop on the packed records run_steps keeps, prepared once outside the timing, where the kernels
+have them), the
 Verlet-list displacement test, one list rebuild, and counts rebuilds while rotating.  Prints a
 table in microseconds per step with each part's share; see benchmarks/README.md.
 """
@@ -19,6 +21,12 @@ from granchaos import Config, Simulation
 from granchaos.integrate import advance
 from granchaos.kernels.contact import accumulate_forces, accumulate_forces_jvp
 from granchaos.kernels.neighbors import build_pairs, needs_rebuild
+
+try:  # the packed per-disk records of run_steps (issue 10); older trees time the (M, 2) loop
+    from granchaos.kernels.contact import (PAIR_TOKEN, accumulate_forces_jvp_packed,
+                                           contact_distance_arrays, pack_disks)
+except ImportError:
+    accumulate_forces_jvp_packed = None
 
 
 def median_seconds(fn, calls: int, repeats: int) -> float:
@@ -57,9 +65,18 @@ def main() -> None:
     bc = np.zeros(3, np.int64)
     pair = median_seconds(lambda: accumulate_forces(s.pos, s.vel, s.diam, s.pairs, s.npairs, kn,
                                                     gn, gt, mu, f, nc), args.calls, args.repeats)
-    pair_jvp = median_seconds(lambda: accumulate_forces_jvp(
-        s.pos, s.vel, tg.dpos, tg.dvel, s.diam, s.pairs, s.npairs, kn, gn, gt, mu, f, df, nc, bc),
-        args.calls, args.repeats)
+    if accumulate_forces_jvp_packed is None:
+        pair_jvp = median_seconds(lambda: accumulate_forces_jvp(
+            s.pos, s.vel, tg.dpos, tg.dvel, s.diam, s.pairs, s.npairs, kn, gn, gt, mu, f, df, nc,
+            bc), args.calls, args.repeats)
+    else:  # the loop as run_steps calls it, on records packed once
+        q = np.empty((s.n_disks, 8))
+        pack_disks(s.pos, s.vel, tg.dpos, tg.dvel, q)
+        cd, md = contact_distance_arrays(s.diam, s.pairs, s.npairs)
+        g = np.zeros((s.n_disks, 4))
+        pair_jvp = median_seconds(lambda: accumulate_forces_jvp_packed(
+            q, cd, md, s.pairs, s.npairs, kn, gn, gt, mu, g, nc, bc, PAIR_TOKEN),
+            args.calls, args.repeats)
     check = median_seconds(lambda: needs_rebuild(s.pos, s.pos_at_build, m.skin), args.calls,
                            args.repeats)
     rebuild = median_seconds(lambda: build_pairs(s.pos, s.diam, s.is_wall, m.skin, s.pairs),

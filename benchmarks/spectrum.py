@@ -123,6 +123,18 @@ def pair_loops(sim, repeats: int, calls: int = 300) -> dict[str, float]:
            "one vector (JVP)": lambda: accumulate_forces_jvp(st.pos, st.vel, dp, dv, st.diam,
                                                              st.pairs, st.npairs, kn, gn, gt, mu,
                                                              f, df, nc, branches)}
+    try:  # run_steps' JVP loop on its packed records (issue 10), prepared once outside the timing
+        from granchaos.kernels.contact import (PAIR_TOKEN, accumulate_forces_jvp_packed,
+                                               contact_distance_arrays, pack_disks)
+    except ImportError:
+        pass
+    else:
+        q = np.empty((st.n_disks, 8))
+        pack_disks(st.pos, st.vel, dp, dv, q)
+        cd, md = contact_distance_arrays(st.diam, st.pairs, st.npairs)
+        g = np.zeros((st.n_disks, 4))
+        fns["one vector (JVP)"] = lambda: accumulate_forces_jvp_packed(
+            q, cd, md, st.pairs, st.npairs, kn, gn, gt, mu, g, nc, branches, PAIR_TOKEN)
     for k in KS if accumulate_forces_lanes else ():
         a = [rng.standard_normal(dp.size * lanes_per_row(k)) for _ in range(3)]
         fns[f"k = {k}"] = lambda a=a, t=token_for(k): accumulate_forces_lanes(

@@ -59,25 +59,40 @@ def test_first_half_step_is_the_scalar_pass(n, scale, tangent_on):
     a = arrays(n, 5, n)
     limit = 1e-4
     ref, moved_ref, before_ref, before_si_ref = first_reference(a, n, limit, scale, tangent_on)
-    got = {k: a[k].copy() for k in ("p", "v", "dp", "dv", "df")}
+    got = {k: a[k].copy() for k in ("p", "v", "dp", "dv")}
     kick = np.repeat(HALF * a["inv_mass"][:n], 2)
     before = np.zeros(n)
     before_si = np.zeros(n)
+    m = len(a["p"])
+    q0 = np.random.default_rng(n + 1).standard_normal((m, 8))
+    q = q0.copy()
+    fdf = np.hstack([a["f"], a["df"]])
+    fdf0 = fdf.copy()
     moved = first_half_step(*(got[k].reshape(-1) for k in ("p", "v")), a["f"].reshape(-1),
-                            a["pb"].reshape(-1), *(got[k].reshape(-1) for k in ("dp", "dv", "df")),
-                            kick, a["inv_mass"], n, HALF, G, DT, limit, scale, before, before_si,
-                            W_R, W_V, tangent_on)
+                            a["pb"].reshape(-1), *(got[k].reshape(-1) for k in ("dp", "dv")),
+                            q.reshape(-1),
+                            fdf.reshape(-1), kick, a["inv_mass"], n, HALF, G, DT, limit, scale,
+                            before, before_si, W_R, W_V, tangent_on)
     assert moved == moved_ref
     for k in got:
         assert np.array_equal(bits(got[k]), bits(ref[k])), k
+    # with the tangent, the disk records of the mobile disks carry the new (r, v, dr, dv) (the
+    # forces were read from fdf); the walls' are kept, and without the tangent all of them
+    want_q = q0.copy()
+    if tangent_on:
+        want_q[:n, 0:2] = ref["p"][:n]
+        want_q[:n, 2:4] = ref["v"][:n]
+        want_q[:n, 4:6] = ref["dp"][:n]
+        want_q[:n, 6:8] = ref["dv"][:n]
+    assert np.array_equal(bits(q), bits(want_q))
+    assert np.array_equal(bits(fdf), bits(fdf0))  # read only
     if tangent_on:
         assert np.array_equal(bits(before), bits(before_ref))
         assert np.array_equal(bits(before_si), bits(before_si_ref))
     # a displacement test that no disk passes
-    moved = first_half_step(*(a[k].copy().reshape(-1) for k in ("p", "v", "f", "pb", "dp", "dv",
-                                                               "df")),
-                            kick, a["inv_mass"], n, HALF, G, DT, 1e300, scale, before, before_si,
-                            W_R, W_V, tangent_on)
+    moved = first_half_step(*(a[k].copy().reshape(-1) for k in ("p", "v", "f", "pb", "dp", "dv")),
+                            q.reshape(-1), fdf.reshape(-1), kick, a["inv_mass"], n, HALF, G, DT,
+                            1e300, scale, before, before_si, W_R, W_V, tangent_on)
     assert not moved
 
 
@@ -112,9 +127,11 @@ def test_second_half_step_sums_disk_by_disk(n, tangent_on):
                 num_si += W_R * sr + W_V * sv
                 den_si += before_si[i]
     gv, gdv = a["v"].copy(), a["dv"].copy()
-    got = second_half_step(gv.reshape(-1), f.reshape(-1), dp.reshape(-1), gdv.reshape(-1),
-                           df.reshape(-1), a["inv_mass"], nc, n, HALF, G, before, before_si, W_R,
-                           W_V, tangent_on)
+    fdf = np.hstack([f, df])
+    got = second_half_step(gv.reshape(-1), f.reshape(-1), fdf.reshape(-1), dp.reshape(-1),
+                           gdv.reshape(-1),
+                           a["inv_mass"], nc, n, HALF, G, before, before_si, W_R, W_V,
+                           tangent_on)
     want = (v2, rattlers, num, den, total, total2, den_all, num_si, den_si)
     assert got[1] == rattlers
     assert np.array_equal(bits([got[i] for i in (0, 2, 3, 4, 5, 6, 7, 8)]),
@@ -135,9 +152,16 @@ def test_place_walls_lanes_is_place_walls_rotated(theta):
     place_walls_rotated(pos, vel, n, radius, np.cos(phase), np.sin(phase), center, theta, omega)
     p, v = a["p"].copy(), a["v"].copy()
     rot_cs, rot_sc = wall_rotation_lanes(phase)
+    q0 = rng.standard_normal((n + n_wall, 8))
+    want_q = q0.copy()
+    want_q[n:, 0:2] = pos[n:]
+    want_q[n:, 2:4] = vel[n:]
     for limit in (1e300, 0.0):
         pb = pos.copy() if limit else a["pb"]
-        moved = place_walls_lanes(p.reshape(-1), v.reshape(-1), pb.reshape(-1), n, radius, rot_cs,
-                                  rot_sc, center, theta, omega, limit)
+        q = q0.copy()
+        moved = place_walls_lanes(p.reshape(-1), v.reshape(-1), pb.reshape(-1), q.reshape(-1), n,
+                                  radius, rot_cs, rot_sc, center, theta, omega, limit)
         assert np.array_equal(bits(p), bits(pos)) and np.array_equal(bits(v), bits(vel))
+        # the walls' disk records get their (r, v); their (dr, dv) and the mobile disks' stay
+        assert np.array_equal(bits(q), bits(want_q))
         assert moved == walls_moved(pos.reshape(-1), pb.reshape(-1), n, n_wall, limit)

@@ -11,10 +11,13 @@ import pytest
 from numba import njit
 
 from granchaos.kernels.contact import (COULOMB, PAIR_LANES, VISCOUS, accumulate_forces,
-                                       accumulate_forces_jvp, accumulate_forces_jvp_w,
-                                       accumulate_forces_w, pair_force, pair_force_jvp)
-from granchaos.kernels.simd import (many, mcount, mlane, vabs, vgt, vinsert, vlane, vle, vlt, vpair,
-                                    vselect, vsplat, vsqrt, where)
+                                       accumulate_forces_jvp, accumulate_forces_jvp_packed,
+                                       accumulate_forces_jvp_w, accumulate_forces_w,
+                                       contact_distance_arrays, pack_disks,
+                                       pack_forces, pair_contact_distances, pair_force,
+                                       pair_force_jvp, unpack_forces)
+from granchaos.kernels.simd import (many, mcount, mlane, vabs, vgt, vinsert, vlane, vle,
+                                    vload_lanes, vlt, vpair, vquad, vselect, vsplat, vsqrt, where)
 
 KN, GN, GT, MU = 565.97, 8.73, 6.9, 0.44
 WIDTHS = (2, 4, 8)
@@ -277,6 +280,101 @@ def test_public_pair_loops_bitwise_scalar():
                                   f, df, nc, bc)
     assert_bitwise(f, f_ref)
     assert_bitwise(df, df_ref)
+    np.testing.assert_array_equal(nc, nc_ref)
+    np.testing.assert_array_equal(bc, br_ref)
+    assert stats[1:] == stats_ref[1:]
+    assert_bitwise(stats[0], stats_ref[0])
+
+
+# --- the packed records of the pair loops (issue 10) -------------------------------------------
+
+@njit
+def _load_lanes(x, k, token):
+    v = vload_lanes(x, np.uint64(k), token)
+    return np.array([vlane(v, lane) for lane in range(len(token))])
+
+
+@pytest.mark.parametrize("width", WIDTHS)
+def test_vload_lanes_loads_exactly_width_lanes(width):
+    x = np.random.default_rng(width).standard_normal(20)
+    x[3] = np.nan
+    x[4] = -0.0
+    for k in (0, 1, 3, 20 - width):
+        assert_bitwise(_load_lanes(x, k, (0.0,) * width), x[k:k + width])
+
+
+@njit
+def _quad(a, b, c, d):
+    v = vquad(a, b, c, d)
+    return np.array([vlane(v, 0), vlane(v, 1), vlane(v, 2), vlane(v, 3)])
+
+
+def test_vquad_keeps_the_bits():
+    x = np.array([np.nan, -0.0, 5e-324, -np.inf])
+    assert_bitwise(_quad(*x), x)
+
+
+def test_pack_unpack_round_trip_exact():
+    """pack_disks / pack_forces / unpack_forces copy every bit (NaN, inf, -0.0, subnormals)."""
+    rng = np.random.default_rng(3)
+    m = 13
+    pos, vel, dpos, dvel, force, dforce = (rng.standard_normal((m, 2)) for _ in range(6))
+    pos[2, 1] = np.nan
+    vel[4, 0] = -0.0
+    dpos[5, 1] = np.inf
+    dvel[6, 0] = 5e-324
+    force[7, 1] = -np.inf
+    dforce[8, 0] = np.nan
+    q = np.full((m, 8), 9.0)
+    pack_disks(pos, vel, dpos, dvel, q)
+    for k, a in enumerate((pos, vel, dpos, dvel)):
+        assert_bitwise(q[:, 2 * k:2 * k + 2], a)
+    g = np.full((m, 4), 9.0)
+    pack_forces(force, dforce, g)
+    assert_bitwise(g[:, :2], force)
+    assert_bitwise(g[:, 2:], dforce)
+    f2 = np.full((m, 2), 7.0)
+    df2 = np.full((m, 2), 7.0)
+    unpack_forces(g, f2, df2)
+    assert_bitwise(f2, force)
+    assert_bitwise(df2, dforce)
+
+
+def test_pair_contact_distances():
+    pos, vel, dpos, dvel, diam, pairs = random_pairs(11, 37)
+    cd = np.full(len(pairs), -1.0)
+    md = np.full(len(pairs), -1.0)
+    pair_contact_distances(diam, pairs, 37, cd, md)
+    i, j = pairs[:37, 0], pairs[:37, 1]
+    assert_bitwise(cd[:37], 0.5 * (diam[i] + diam[j]))
+    assert_bitwise(md[:37], np.minimum(diam[i], diam[j]))
+    assert np.all(cd[37:] == -1.0) and np.all(md[37:] == -1.0)  # only npairs are written
+    cd2, md2 = contact_distance_arrays(diam, pairs, 37)
+    assert cd2.shape == (len(pairs),)
+    assert_bitwise(cd2[:37], cd[:37])
+    assert_bitwise(md2[:37], md[:37])
+
+
+@pytest.mark.parametrize("width", WIDTHS)
+@pytest.mark.parametrize("npairs", NPAIRS)
+def test_packed_jvp_loop_bitwise_scalar(width, npairs):
+    """The packed JVP loop on records built by pack_disks / pair_contact_distances against the
+    scalar pair law pair by pair (the stale output records are overwritten)."""
+    token = (0.0,) * width
+    pos, vel, dpos, dvel, diam, pairs = random_pairs(5000 + npairs, npairs)
+    f_ref, df_ref, nc_ref, br_ref, stats_ref = scalar_reference(
+        pos, vel, dpos, dvel, diam, pairs, npairs, jvp=True)
+    m = len(pos)
+    q = np.empty((m, 8))
+    pack_disks(pos, vel, dpos, dvel, q)
+    cd, md = contact_distance_arrays(diam, pairs, npairs)
+    g = np.full((m, 4), 7.0)
+    nc = np.full(m, 3, np.int64)
+    bc = np.zeros(3, np.int64)
+    stats = accumulate_forces_jvp_packed(q, cd, md, pairs, npairs, KN, GN, GT, MU, g, nc, bc,
+                                         token)
+    assert_bitwise(g[:, :2], f_ref)
+    assert_bitwise(g[:, 2:], df_ref)
     np.testing.assert_array_equal(nc, nc_ref)
     np.testing.assert_array_equal(bc, br_ref)
     assert stats[1:] == stats_ref[1:]

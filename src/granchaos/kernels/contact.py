@@ -22,8 +22,8 @@ import math
 import numpy as np
 from numba import njit
 
-from .simd import (many, mcount, mlane, vabs, vgt, vinsert, vlane, vle, vload, vpair, vselect,
-                   vsplat, vsqrt, vstore, where)
+from .simd import (many, mcount, mlane, vabs, vgt, vinsert, vlane, vle, vload, vload_lanes,
+                   vpair, vquad, vselect, vsplat, vsqrt, vstore, where)
 
 VISCOUS = 1
 COULOMB = 2
@@ -186,6 +186,75 @@ def _largest_overlap(pr, k0, better, overlap, worst, wi, wj):
 PAIR_LANES = 4
 PAIR_TOKEN = (0.0,) * PAIR_LANES
 _XY = (0.0, 0.0)  # token of a 2-lane (x, y) load
+_Q4 = (0.0, 0.0, 0.0, 0.0)  # token of a 4-lane load (half a disk record, a force record)
+
+# Packed per-disk records of the JVP pair loop (issue 10): one disk's inputs and outputs are
+# contiguous, so a pair gathers its inputs with four <4 x double> loads and scatters its outputs
+# with two <4 x double> read-modify-writes (instead of eight and four <2 x double> ones from the
+# (M, 2) arrays).  The state-only loop keeps the (M, 2) arrays: packed it measured no faster, and
+# the whole state step slower (benchmarks/README.md).
+DISK_RECORD = 8   # q[i] = (x, y, vx, vy, dx, dy, dvx, dvy): r_i, v_i and the tangent dr_i, dv_i
+FORCE_RECORD = 4  # g[i] = (fx, fy, dfx, dfy): the Eq. (1) force on disk i and its tangent
+U4 = np.uint64(4)
+U8 = np.uint64(8)
+
+
+@njit(cache=True)
+def pack_disks(pos, vel, dpos, dvel, q):
+    """q (M, 8) = [pos, vel, dpos, dvel] row by row, from four (M, 2) arrays (reduced units);
+    exact copies."""
+    for i in range(pos.shape[0]):
+        q[i, 0] = pos[i, 0]
+        q[i, 1] = pos[i, 1]
+        q[i, 2] = vel[i, 0]
+        q[i, 3] = vel[i, 1]
+        q[i, 4] = dpos[i, 0]
+        q[i, 5] = dpos[i, 1]
+        q[i, 6] = dvel[i, 0]
+        q[i, 7] = dvel[i, 1]
+
+
+@njit(cache=True)
+def pack_forces(force, dforce, g):
+    """g (M, 4) = [force, dforce] row by row, from two (M, 2) arrays; exact copies."""
+    for i in range(force.shape[0]):
+        g[i, 0] = force[i, 0]
+        g[i, 1] = force[i, 1]
+        g[i, 2] = dforce[i, 0]
+        g[i, 3] = dforce[i, 1]
+
+
+@njit(cache=True)
+def unpack_forces(g, force, dforce):
+    """force (M, 2) = g[:, :2] and dforce (M, 2) = g[:, 2:]; exact copies, the inverse of
+    :func:`pack_forces`."""
+    for i in range(force.shape[0]):
+        force[i, 0] = g[i, 0]
+        force[i, 1] = g[i, 1]
+        dforce[i, 0] = g[i, 2]
+        dforce[i, 1] = g[i, 3]
+
+
+@njit(cache=True)
+def pair_contact_distances(diam, pairs, npairs, cd, md):
+    """Per Verlet pair k < npairs of the list pairs (P, 2): cd[k] = (d_i + d_j)/2, the contact
+    distance of Eq. (1), and md[k] = min(d_i, d_j), the scale of the overlap statistic (reduced
+    units; cd, md (>= npairs,) float64).  The same IEEE operations as the pair loops evaluated
+    per pair before, so the loops give bitwise the same results; recompute after every rebuild."""
+    for k in range(npairs):
+        i = pairs[k, 0]
+        j = pairs[k, 1]
+        cd[k] = 0.5 * (diam[i] + diam[j])
+        md[k] = min(diam[i], diam[j])
+
+
+@njit(cache=True)
+def contact_distance_arrays(diam, pairs, npairs):
+    """Fresh (len(pairs),) arrays cd, md filled by :func:`pair_contact_distances`."""
+    cd = np.zeros(pairs.shape[0])
+    md = np.zeros(pairs.shape[0])
+    pair_contact_distances(diam, pairs, npairs, cd, md)
+    return cd, md
 
 
 @njit(cache=True, error_model="numpy")
@@ -278,7 +347,8 @@ def accumulate_forces_w(pos, vel, diam, pairs, npairs, kn, gamma_n, gamma_t, mu,
 @njit(cache=True, error_model="numpy")
 def accumulate_forces_jvp(pos, vel, dpos, dvel, diam, pairs, npairs, kn, gamma_n, gamma_t, mu,
                           force, dforce, ncontact, branch_count):
-    """As :func:`accumulate_forces`, plus the tangent force dforce (M, 2) along (dpos, dvel).
+    """As :func:`accumulate_forces`, plus the tangent force dforce (M, 2) along (dpos, dvel)
+    ((M, 2) each): the JVP of Eq. (1) of the paper (reduced units).
 
     branch_count (3,) receives the number of pairs out of contact, viscous and Coulomb.
     """
@@ -289,12 +359,40 @@ def accumulate_forces_jvp(pos, vel, dpos, dvel, diam, pairs, npairs, kn, gamma_n
 @njit(cache=True, error_model="numpy")
 def accumulate_forces_jvp_w(pos, vel, dpos, dvel, diam, pairs, npairs, kn, gamma_n, gamma_t, mu,
                             force, dforce, ncontact, branch_count, token):
-    """:func:`accumulate_forces_jvp` with W = len(token) pairs at a time in SIMD lanes (as
-    :func:`accumulate_forces_w`; the tail runs through the scalar :func:`pair_force_jvp`)."""
-    p, v, dp, dv, pr = _flat(pos), _flat(vel), _flat(dpos), _flat(dvel), _flat(pairs)
-    f, df = _flat(force), _flat(dforce)
-    f[:] = 0.0
-    df[:] = 0.0
+    """:func:`accumulate_forces_jvp` with W = len(token) pairs at a time in SIMD lanes: packs
+    the inputs into temporary records, runs :func:`accumulate_forces_jvp_packed` and copies its
+    force record back into force and dforce."""
+    m = pos.shape[0]
+    q = np.empty((m, DISK_RECORD))
+    pack_disks(pos, vel, dpos, dvel, q)
+    cd, md = contact_distance_arrays(diam, pairs, npairs)
+    g = np.empty((m, FORCE_RECORD))
+    stats = accumulate_forces_jvp_packed(q, cd, md, pairs, npairs, kn, gamma_n, gamma_t, mu, g,
+                                         ncontact, branch_count, token)
+    unpack_forces(g, force, dforce)
+    return stats
+
+
+@njit(cache=True, error_model="numpy")
+def accumulate_forces_jvp_packed(q, cd, md, pairs, npairs, kn, gamma_n, gamma_t, mu, g, ncontact,
+                                 branch_count, token):
+    """Eq. (1) of the paper and its JVP summed over the first npairs Verlet pairs, on packed
+    records (reduced units): q (M, 8) disk records (x, y, vx, vy, dx, dy, dvx, dvy)
+    (:func:`pack_disks`), cd, md (>= npairs,) the pair contact distances (d_i + d_j)/2 and
+    smaller diameters (:func:`pair_contact_distances`), pairs (P, 2) int64; overwrites g (M, 4)
+    = (fx, fy, dfx, dfy) per disk (the force and its directional derivative along (dr, dv)),
+    ncontact (M,) int64 and branch_count (3,) (pairs out of contact, viscous, Coulomb).  Returns
+    (largest overlap -delta/min(d_i, d_j), its disk i, its disk j, number of contacts).
+
+    W = len(token) pairs at a time in SIMD lanes, as :func:`accumulate_forces_w`: a pair's
+    inputs are two <4 x double> differences of its disks' records, inserted into the W-lane
+    inputs of :func:`pair_frame_lanes` / :func:`tangent_force`; its outputs, one <4 x double>
+    (fx, fy, dfx, dfy), are added to g[i] and subtracted from g[j] pair by pair in pair order
+    (each lane the scalar addition), so every sum is bitwise the scalar one; the npairs % W last
+    pairs run through the scalar :func:`pair_force_jvp`.
+    """
+    qf, gf, pr = _flat(q), _flat(g), _flat(pairs)
+    gf[:] = 0.0
     ncontact[:] = 0
     n_open = 0
     n_viscous = 0
@@ -315,26 +413,21 @@ def accumulate_forces_jvp_w(pos, vel, dpos, dvel, diam, pairs, npairs, kn, gamma
         dry = rx
         dvx = rx
         dvy = rx
-        di = rx
-        dj = rx
         for lane in range(w):
-            i, j, xi, xj = pair_indices(pr, k0 + lane)
-            r = vload(p, xi, _XY) - vload(p, xj, _XY)
-            u = vload(v, xi, _XY) - vload(v, xj, _XY)
-            dr = vload(dp, xi, _XY) - vload(dp, xj, _XY)
-            du = vload(dv, xi, _XY) - vload(dv, xj, _XY)
-            rx = vinsert(rx, lane, vlane(r, 0))
-            ry = vinsert(ry, lane, vlane(r, 1))
-            vx = vinsert(vx, lane, vlane(u, 0))
-            vy = vinsert(vy, lane, vlane(u, 1))
-            drx = vinsert(drx, lane, vlane(dr, 0))
-            dry = vinsert(dry, lane, vlane(dr, 1))
-            dvx = vinsert(dvx, lane, vlane(du, 0))
-            dvy = vinsert(dvy, lane, vlane(du, 1))
-            di = vinsert(di, lane, diam[i])
-            dj = vinsert(dj, lane, diam[j])
+            i, j, _, _ = pair_indices(pr, k0 + lane)
+            a = vload(qf, U8 * i, _Q4) - vload(qf, U8 * j, _Q4)
+            c = vload(qf, U8 * i + U4, _Q4) - vload(qf, U8 * j + U4, _Q4)
+            rx = vinsert(rx, lane, vlane(a, 0))
+            ry = vinsert(ry, lane, vlane(a, 1))
+            vx = vinsert(vx, lane, vlane(a, 2))
+            vy = vinsert(vy, lane, vlane(a, 3))
+            drx = vinsert(drx, lane, vlane(c, 0))
+            dry = vinsert(dry, lane, vlane(c, 1))
+            dvx = vinsert(dvx, lane, vlane(c, 2))
+            dvy = vinsert(dvy, lane, vlane(c, 3))
+        kb = np.uint64(k0)
         dist, delta, nx, ny, vn, vt, fn, ft, contact, viscous = pair_frame_lanes(
-            rx, ry, vx, vy, 0.5 * (di + dj), kn, gamma_n, gamma_t, mu)
+            rx, ry, vx, vy, vload_lanes(cd, kb, token), kn, gamma_n, gamma_t, mu)
         one = vsplat(1.0, token)
         sign_vt = vselect(vgt(vt, 0.0), one, -one)
         sign_fn = vselect(vgt(fn, 0.0), one, -one)
@@ -342,17 +435,14 @@ def accumulate_forces_jvp_w(pos, vel, dpos, dvel, diam, pairs, npairs, kn, gamma
         fx, fy = frame_force(nx, ny, fn, ft)
         dfx, dfy = tangent_force(drx, dry, dvx, dvy, dist, nx, ny, vn, vt, fn, ft, c_ft,
                                  viscous, kn, gamma_n)
-        overlap = -delta / min(di, dj)
+        overlap = -delta / vload_lanes(md, kb, token)
         better = contact & vgt(overlap, worst)  # worst only grows within the block
         for lane in range(w):
             if mlane(contact, lane):
-                i, j, xi, xj = pair_indices(pr, k0 + lane)
-                fxy = vpair(vlane(fx, lane), vlane(fy, lane))
-                dfxy = vpair(vlane(dfx, lane), vlane(dfy, lane))
-                vstore(f, xi, vload(f, xi, _XY) + fxy)
-                vstore(f, xj, vload(f, xj, _XY) - fxy)
-                vstore(df, xi, vload(df, xi, _XY) + dfxy)
-                vstore(df, xj, vload(df, xj, _XY) - dfxy)
+                i, j, _, _ = pair_indices(pr, k0 + lane)
+                val = vquad(vlane(fx, lane), vlane(fy, lane), vlane(dfx, lane), vlane(dfy, lane))
+                vstore(gf, U4 * i, vload(gf, U4 * i, _Q4) + val)
+                vstore(gf, U4 * j, vload(gf, U4 * j, _Q4) - val)
                 ncontact[i] += 1
                 ncontact[j] += 1
         if many(better):
@@ -364,11 +454,13 @@ def accumulate_forces_jvp_w(pos, vel, dpos, dvel, diam, pairs, npairs, kn, gamma
         n_viscous += nv
         n_coulomb += nc - nv
     for kk in range(nblock * w, npairs):
-        i, j, xi, xj = pair_indices(pr, kk)
+        i, j, _, _ = pair_indices(pr, kk)
+        a = vload(qf, U8 * i, _Q4) - vload(qf, U8 * j, _Q4)
+        c = vload(qf, U8 * i + U4, _Q4) - vload(qf, U8 * j + U4, _Q4)
         fx, fy, dfx, dfy, delta, branch = pair_force_jvp(
-            p[xi] - p[xj], p[xi + U1] - p[xj + U1], v[xi] - v[xj], v[xi + U1] - v[xj + U1],
-            dp[xi] - dp[xj], dp[xi + U1] - dp[xj + U1], dv[xi] - dv[xj], dv[xi + U1] - dv[xj + U1],
-            0.5 * (diam[i] + diam[j]), kn, gamma_n, gamma_t, mu)
+            vlane(a, 0), vlane(a, 1), vlane(a, 2), vlane(a, 3),
+            vlane(c, 0), vlane(c, 1), vlane(c, 2), vlane(c, 3),
+            cd[kk], kn, gamma_n, gamma_t, mu)
         if branch == 0:
             n_open += 1
             continue
@@ -376,18 +468,13 @@ def accumulate_forces_jvp_w(pos, vel, dpos, dvel, diam, pairs, npairs, kn, gamma
             n_viscous += 1
         else:
             n_coulomb += 1
-        f[xi] += fx
-        f[xi + U1] += fy
-        f[xj] -= fx
-        f[xj + U1] -= fy
-        df[xi] += dfx
-        df[xi + U1] += dfy
-        df[xj] -= dfx
-        df[xj + U1] -= dfy
+        val = vquad(fx, fy, dfx, dfy)
+        vstore(gf, U4 * i, vload(gf, U4 * i, _Q4) + val)
+        vstore(gf, U4 * j, vload(gf, U4 * j, _Q4) - val)
         ncontact[i] += 1
         ncontact[j] += 1
         contacts += 1
-        overlap = -delta / min(diam[i], diam[j])
+        overlap = -delta / md[kk]
         if overlap > worst:
             worst = overlap
             wi = np.int64(i)

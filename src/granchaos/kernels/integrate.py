@@ -26,9 +26,11 @@ import math
 import numpy as np
 from numba import njit
 
-from .contact import accumulate_forces, accumulate_forces_jvp
+from .contact import (DISK_RECORD, FORCE_RECORD, PAIR_TOKEN, accumulate_forces,
+                      accumulate_forces_jvp_packed, pack_disks, pack_forces,
+                      pair_contact_distances, unpack_forces)
 from .neighbors import build_pairs
-from .simd import vinsert, vlane, vload, vpair, vsplat, vstore
+from .simd import vinsert, vlane, vload, vpair, vquad, vsplat, vstore
 
 # Indices into the packed parameter vector `prm`.
 P_KN, P_GN, P_GT, P_MU, P_DT, P_G, P_SKIN, P_OVERLAP, P_RENORM = 0, 1, 2, 3, 4, 5, 6, 7, 8
@@ -91,11 +93,13 @@ def wall_rotation_lanes(wall_phase):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def place_walls_lanes(p, v, pb, n_mobile, wall_radius, rot_cs, rot_sc, center, theta, omega,
+def place_walls_lanes(p, v, pb, q, n_mobile, wall_radius, rot_cs, rot_sc, center, theta, omega,
                       limit):
     """:func:`place_walls_rotated` on Vec2 (x, y) lanes of the flat (2M,) views p, v, fused with
     the wall part of the Verlet-list test (True when a wall moved more than sqrt(limit) from its
-    position in pb).  Bitwise the scalar form: c = cos phi cos theta + (-sin phi) sin theta is
+    position in pb); each wall's (x, y, vx, vy) is also stored into its packed disk record, the
+    flat (8M,) view q (kernels/contact.py :func:`pack_disks`; a wall's dr, dv there stay as they
+    were packed).  Bitwise the scalar form: c = cos phi cos theta + (-sin phi) sin theta is
     cos phi cos theta - sin phi sin theta (a - b is a + (-b) in IEEE arithmetic), and the x
     velocity ((-omega) R) s is -omega R s of the scalar code, evaluated left to right."""
     xy = (0.0, 0.0)
@@ -112,8 +116,10 @@ def place_walls_lanes(p, v, pb, n_mobile, wall_radius, rot_cs, rot_sc, center, t
         sc = vload(rot_sc, r, xy) * ct + vload(rot_sc, r + np.uint64(2), xy) * st
         x = 2 * (np.uint64(n_mobile) + k)
         pp = origin + radius * cs
+        vel = (spin * radius) * sc
         vstore(p, x, pp)
-        vstore(v, x, (spin * radius) * sc)
+        vstore(v, x, vel)
+        vstore(q, 4 * x, vquad(vlane(pp, 0), vlane(pp, 1), vlane(vel, 0), vlane(vel, 1)))
         e = pp - vload(pb, x, xy)
         e2 = e * e
         if vlane(e2, 0) + vlane(e2, 1) > limit:
@@ -138,24 +144,33 @@ def first_bad_disk(pos, vel, n_mobile):
 
 
 @njit(cache=True)
-def compute_forces(pos, vel, dpos, dvel, diam, pairs, npairs, prm, force, dforce, ncontact,
+def compute_forces(pos, vel, diam, force, q, cd, md, pairs, npairs, prm, fdf, ncontact,
                    branch_count, tangent_on):
-    """Contact forces (and tangent forces when tangent_on) from the pair list."""
+    """Contact forces of Eq. (1) from the pair list: with tangent_on, forces and tangent forces
+    on the packed records of kernels/contact.py (disk records q (M, 8), pair distances cd, md,
+    force records fdf (M, 4), written); without, forces from pos, vel, diam into force (M, 2)."""
     if tangent_on:
-        return accumulate_forces_jvp(pos, vel, dpos, dvel, diam, pairs, npairs, prm[P_KN],
-                                     prm[P_GN], prm[P_GT], prm[P_MU], force, dforce, ncontact,
-                                     branch_count)
+        return accumulate_forces_jvp_packed(q, cd, md, pairs, npairs, prm[P_KN], prm[P_GN],
+                                            prm[P_GT], prm[P_MU], fdf, ncontact, branch_count,
+                                            PAIR_TOKEN)
     return accumulate_forces(pos, vel, diam, pairs, npairs, prm[P_KN], prm[P_GN], prm[P_GT],
                              prm[P_MU], force, ncontact)
 
 
 @njit(cache=True, error_model="numpy")
-def first_half_step(p, v, f, pb, dp, dv, df, kick, inv_mass, n_mobile, half, g, dt, limit, scale,
-                    before, before_si, w_r, w_v, tangent_on):
-    """The first per-disk pass of :func:`run_steps` on flat (2M,) views: half kick and drift of
-    the mobile disks and their Verlet-list displacement test (returned: True when one moved more
+def first_half_step(p, v, f, pb, dp, dv, q, fdf, kick, inv_mass, n_mobile, half, g, dt, limit,
+                    scale, before, before_si, w_r, w_v, tangent_on):
+    """The first per-disk pass of :func:`run_steps` on flat views: half kick and drift of the
+    mobile disks and their Verlet-list displacement test (returned: True when one moved more
     than sqrt(limit)); with the tangent, the pending renormalisation by scale, the squared norms
     before the step (before, before_si) and the tangent's half kick and drift.
+
+    p, v, f, pb, dp, dv are flat (2M,) views of (M, 2) arrays (updated: p, v, dp, dv).  With the
+    tangent the forces come from the packed records of kernels/contact.py instead of f: fdf, the
+    flat (4M,) view of the force records (M, 4) = (fx, fy, dfx, dfy) of the last pair loop (read
+    only: the renormalised dF is not stored back, the pair loop overwrites it), and each mobile
+    disk's new (x, y, vx, vy, dx, dy, dvx, dvy) is stored into q, the flat (8M,) view of the disk
+    records (M, 8), for the pair loop.
 
     Two disks a block on Vec4 lanes (x_i, y_i, x_i+1, y_i+1), an odd last disk on Vec2 lanes; each
     lane is the scalar IEEE operation (w f_x - 0.0 is w f_x bitwise, so the gravity term rides in
@@ -168,13 +183,25 @@ def first_half_step(p, v, f, pb, dp, dv, df, kick, inv_mass, n_mobile, half, g, 
     n_odd = n_mobile % 2 == 1
     moved = False
     rescale = scale != 1.0
+    u2 = np.uint64(2)
+    u4 = np.uint64(4)
+    u8 = np.uint64(8)
     # Two disks a block, lanes (x_i, y_i, x_i+1, y_i+1); an odd last disk on Vec2 lanes.
     for jj in range(n_blocks):
-        i = np.uint64(2) * np.uint64(jj)
+        i = u2 * np.uint64(jj)
         i1 = i + np.uint64(1)
-        x = np.uint64(2) * i
+        x = u2 * i
+        y = u8 * i  # disk record of i; i + 1's at y + 8
+        z = u4 * i  # force record of i; i + 1's at z + 4
         w = vload(kick, x, xyxy)
-        vv = vload(v, x, xyxy) + (w * vload(f, x, xyxy) - half_g4)
+        if tangent_on:
+            g0 = vload(fdf, z, xyxy)
+            g1 = vload(fdf, z + u4, xyxy)
+            fv = vquad(vlane(g0, 0), vlane(g0, 1), vlane(g1, 0), vlane(g1, 1))
+        else:
+            fv = vload(f, x, xyxy)
+            g0 = g1 = fv  # not read without the tangent
+        vv = vload(v, x, xyxy) + (w * fv - half_g4)
         vstore(v, x, vv)
         pp = vload(p, x, xyxy) + dt * vv
         vstore(p, x, pp)
@@ -187,12 +214,11 @@ def first_half_step(p, v, f, pb, dp, dv, df, kick, inv_mass, n_mobile, half, g, 
         if tangent_on:
             dpv = vload(dp, x, xyxy)
             dvv = vload(dv, x, xyxy)
-            dfv = vload(df, x, xyxy)
+            dfv = vquad(vlane(g0, 2), vlane(g0, 3), vlane(g1, 2), vlane(g1, 3))
             if rescale:
                 dpv = dpv * scale
                 dvv = dvv * scale
                 dfv = dfv * scale
-                vstore(df, x, dfv)
             a = dpv * dpv
             b = dvv * dvv
             b0 = vlane(b, 0)
@@ -207,12 +233,21 @@ def first_half_step(p, v, f, pb, dp, dv, df, kick, inv_mass, n_mobile, half, g, 
             before_si[i1] = w_r * sr1 + w_v * (b2 + b3)
             dvv = dvv + w * dfv
             vstore(dv, x, dvv)
-            vstore(dp, x, dpv + dt * dvv)
+            dpv = dpv + dt * dvv
+            vstore(dp, x, dpv)
+            vstore(q, y, vquad(vlane(pp, 0), vlane(pp, 1), vlane(vv, 0), vlane(vv, 1)))
+            vstore(q, y + u4, vquad(vlane(dpv, 0), vlane(dpv, 1), vlane(dvv, 0), vlane(dvv, 1)))
+            vstore(q, y + u8, vquad(vlane(pp, 2), vlane(pp, 3), vlane(vv, 2), vlane(vv, 3)))
+            vstore(q, y + np.uint64(12),
+                   vquad(vlane(dpv, 2), vlane(dpv, 3), vlane(dvv, 2), vlane(dvv, 3)))
     if n_odd:
         i = np.uint64(n_mobile - 1)
-        x = 2 * i
+        x = u2 * i
+        y = u8 * i
+        z = u4 * i
         w = half * inv_mass[i]
-        vv = vload(v, x, xy) + (w * vload(f, x, xy) - half_g)
+        fv = vload(fdf, z, xy) if tangent_on else vload(f, x, xy)
+        vv = vload(v, x, xy) + (w * fv - half_g)
         vstore(v, x, vv)
         pp = vload(p, x, xy) + dt * vv
         vstore(p, x, pp)
@@ -223,12 +258,11 @@ def first_half_step(p, v, f, pb, dp, dv, df, kick, inv_mass, n_mobile, half, g, 
         if tangent_on:
             dpv = vload(dp, x, xy)
             dvv = vload(dv, x, xy)
-            dfv = vload(df, x, xy)
+            dfv = vload(fdf, z + u2, xy)
             if rescale:
                 dpv = dpv * scale
                 dvv = dvv * scale
                 dfv = dfv * scale
-                vstore(df, x, dfv)
             a = dpv * dpv
             b = dvv * dvv
             b0 = vlane(b, 0)
@@ -238,16 +272,21 @@ def first_half_step(p, v, f, pb, dp, dv, df, kick, inv_mass, n_mobile, half, g, 
             before_si[i] = w_r * sr + w_v * (b0 + b1)
             dvv = dvv + w * dfv
             vstore(dv, x, dvv)
-            vstore(dp, x, dpv + dt * dvv)
+            dpv = dpv + dt * dvv
+            vstore(dp, x, dpv)
+            vstore(q, y, vquad(vlane(pp, 0), vlane(pp, 1), vlane(vv, 0), vlane(vv, 1)))
+            vstore(q, y + u4, vquad(vlane(dpv, 0), vlane(dpv, 1), vlane(dvv, 0), vlane(dvv, 1)))
     return moved
 
 
 @njit(cache=True, error_model="numpy")
-def second_half_step(v, f, dp, dv, df, inv_mass, ncontact, n_mobile, half, g, before, before_si,
-                     w_r, w_v, tangent_on):
-    """The second per-disk pass of :func:`run_steps` (flat (2M,) views), on Vec2 (x, y) lanes:
-    the half kick and the reductions of the step, each summed disk by disk in disk order:
-    returns (V^2, rattlers, num, den, total, total2, den_all, num_si, den_si)."""
+def second_half_step(v, f, fdf, dp, dv, inv_mass, ncontact, n_mobile, half, g, before,
+                     before_si, w_r, w_v, tangent_on):
+    """The second per-disk pass of :func:`run_steps`, on Vec2 (x, y) lanes: the half kick of v
+    (and dv; flat (2M,) views, updated; dp read) and the reductions of the step, each summed disk
+    by disk in disk order: returns (V^2, rattlers, num, den, total, total2, den_all, num_si,
+    den_si).  The forces come from f (flat (2M,)), with the tangent from the force records fdf
+    (flat (4M,) view of (M, 4) = (fx, fy, dfx, dfy), :func:`first_half_step`)."""
     xy = (0.0, 0.0)
     half_g = vpair(0.0, half * g)
     v2 = 0.0
@@ -262,8 +301,10 @@ def second_half_step(v, f, dp, dv, df, inv_mass, ncontact, n_mobile, half, g, be
     for ii in range(n_mobile):
         i = np.uint64(ii)
         x = 2 * i
+        z = np.uint64(4) * i
         w = half * inv_mass[i]
-        vv = vload(v, x, xy) + (w * vload(f, x, xy) - half_g)
+        fv = vload(fdf, z, xy) if tangent_on else vload(f, x, xy)
+        vv = vload(v, x, xy) + (w * fv - half_g)
         vstore(v, x, vv)
         q = vv * vv
         v2 += vlane(q, 0) + vlane(q, 1)
@@ -271,7 +312,7 @@ def second_half_step(v, f, dp, dv, df, inv_mass, ncontact, n_mobile, half, g, be
         if nc <= 1:
             rattlers += 1
         if tangent_on:
-            dvv = vload(dv, x, xy) + w * vload(df, x, xy)
+            dvv = vload(dv, x, xy) + w * vload(fdf, z + np.uint64(2), xy)
             vstore(dv, x, dvv)
             dpv = vload(dp, x, xy)
             a = dpv * dpv
@@ -325,6 +366,18 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     is the scalar IEEE operation and every sum adds one disk at a time in disk order, so results
     are bitwise those of the plain (M, 2) form (tests/test_integrate_lanes.py).
 
+    With the tangent, packed working records (kernels/contact.py, issue 10): the JVP pair loop
+    reads each disk's (r, v, dr, dv) from one disk record q (M, 8), written by the drift
+    (mobile disks) and the wall placement (walls; their dr, dv, never changed in a call, are
+    those packed at its start: zero as the tangent is set up), and writes (F, dF) into one
+    force record fdf (M, 4), which the two half kicks read; the per-pair contact distance
+    cd = (d_i + d_j)/2 and smaller diameter md = min(d_i, d_j) are computed at the start and
+    after every list build.  pos, vel, dpos, dvel stay the state (the list build, the
+    displacement test and the second kick use them); force and dforce are filled from fdf
+    before every return.  Only the memory layout differs: every result is bitwise that of the
+    (M, 2) arrays.  The state-only step keeps force (M, 2) and the (M, 2) pair loop (packed it
+    measured slower, benchmarks/README.md).
+
     Returns (status, steps_done, bad_disk, other_disk, pairs, npairs, n_rebuilds).
     """
     dt = prm[P_DT]
@@ -342,11 +395,23 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     rot_cs, rot_sc = wall_rotation_lanes(wall_phase)
     p = pos.reshape(pos.size)
     v = vel.reshape(vel.size)
-    f = force.reshape(force.size)
     pb = pos_at_build.reshape(pos_at_build.size)
     dp = dpos.reshape(dpos.size)
     dv = dvel.reshape(dvel.size)
-    df = dforce.reshape(dforce.size)
+    f = force.reshape(force.size)
+    # The packed records of the tangent step (zeros, unused and not filled without the tangent:
+    # dpos, dvel, dforce may then be (1, 2) placeholders).
+    m = pos.shape[0]
+    q = np.zeros((m, DISK_RECORD))
+    fdf = np.zeros((m, FORCE_RECORD))
+    cd = np.zeros(pairs.shape[0])
+    md = np.zeros(pairs.shape[0])
+    if tangent_on:
+        pack_disks(pos, vel, dpos, dvel, q)
+        pack_forces(force, dforce, fdf)
+        pair_contact_distances(diam, pairs, npairs, cd, md)
+    qf = q.reshape(q.size)
+    ff = fdf.reshape(fdf.size)
     # kick[2 i] = kick[2 i + 1] = half * inv_mass[i]: the half-kick factor in both lanes of disk i.
     kick = np.empty(2 * n_mobile)
     for ii in range(n_mobile):
@@ -355,7 +420,7 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     # Renormalisation is applied lazily, fused into the next step's first pass.
     scale = 1.0
     for k in range(nsteps):
-        moved = first_half_step(p, v, f, pb, dp, dv, df, kick, inv_mass, n_mobile, half, g, dt,
+        moved = first_half_step(p, v, f, pb, dp, dv, qf, ff, kick, inv_mass, n_mobile, half, g, dt,
                                 limit, scale, before, before_si, w_r, w_v, tangent_on)
         scale = 1.0
         # With the drum at rest the walls are placed once a call: every later step would write
@@ -363,17 +428,22 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
         # displacement test is then false (a wall that tripped it was followed by a rebuild).
         if k == 0 or omega != 0.0:
             theta = theta_start + omega * dt * (segment_step + k + 1)
-            if place_walls_lanes(p, v, pb, n_mobile, wall_radius, rot_cs, rot_sc, center, theta,
-                                 omega, limit):
+            if place_walls_lanes(p, v, pb, qf, n_mobile, wall_radius, rot_cs, rot_sc, center,
+                                 theta, omega, limit):
                 moved = True
         if moved:
             pairs, npairs = build_pairs(pos, diam, is_wall, skin, pairs)
             pos_at_build[:, :] = pos
             n_rebuilds += 1
-        worst, wi, wj, contacts = compute_forces(pos, vel, dpos, dvel, diam, pairs, npairs, prm,
-                                                 force, dforce, ncontact, branch_count, tangent_on)
+            if tangent_on:
+                if cd.shape[0] < npairs:
+                    cd = np.zeros(pairs.shape[0])
+                    md = np.zeros(pairs.shape[0])
+                pair_contact_distances(diam, pairs, npairs, cd, md)
+        worst, wi, wj, contacts = compute_forces(pos, vel, diam, force, q, cd, md, pairs, npairs,
+                                                 prm, fdf, ncontact, branch_count, tangent_on)
         (v2, rattlers, num, den, total, total2, den_all, num_si,
-         den_si) = second_half_step(v, f, dp, dv, df, inv_mass, ncontact, n_mobile, half, g,
+         den_si) = second_half_step(v, f, ff, dp, dv, inv_mass, ncontact, n_mobile, half, g,
                                     before, before_si, w_r, w_v, tangent_on)
         out_speed[k] = math.sqrt(v2)
         out_contacts[k] = contacts
@@ -391,12 +461,12 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
         if renormalize and total > 0.0:
             scale = 1.0 / math.sqrt(total)
         if not math.isfinite(v2):
-            finish_scaling(dpos, dvel, dforce, n_mobile, scale, tangent_on)
+            finish_tangent(fdf, force, dpos, dvel, dforce, n_mobile, scale, tangent_on)
             return STATUS_NAN, k, first_bad_disk(pos, vel, n_mobile), -1, pairs, npairs, n_rebuilds
         if worst > prm[P_OVERLAP]:
-            finish_scaling(dpos, dvel, dforce, n_mobile, scale, tangent_on)
+            finish_tangent(fdf, force, dpos, dvel, dforce, n_mobile, scale, tangent_on)
             return STATUS_OVERLAP, k, wi, wj, pairs, npairs, n_rebuilds
-    finish_scaling(dpos, dvel, dforce, n_mobile, scale, tangent_on)
+    finish_tangent(fdf, force, dpos, dvel, dforce, n_mobile, scale, tangent_on)
     return STATUS_OK, nsteps, -1, -1, pairs, npairs, n_rebuilds
 
 
@@ -430,6 +500,16 @@ def finish_scaling(dpos, dvel, dforce, n_mobile, scale, tangent_on):
     if tangent_on and scale != 1.0:
         for i in range(n_mobile):
             scale_row(dpos, dvel, dforce, i, scale)
+
+
+@njit(cache=True)
+def finish_tangent(fdf, force, dpos, dvel, dforce, n_mobile, scale, tangent_on):
+    """Before :func:`run_steps` returns, with the tangent: the forces and tangent forces out of
+    the force records fdf (M, 4) into force, dforce (M, 2), then the pending renormalisation
+    (:func:`finish_scaling`)."""
+    if tangent_on:
+        unpack_forces(fdf, force, dforce)
+    finish_scaling(dpos, dvel, dforce, n_mobile, scale, tangent_on)
 
 
 @njit(cache=True, inline="always")

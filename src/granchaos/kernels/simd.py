@@ -221,6 +221,23 @@ def vsplat(typingctx, x, token):
 
 
 @intrinsic
+def vload_lanes(typingctx, arr, idx, token):
+    """arr[idx : idx + len(token)] as one Vec of exactly len(token) = 2, 4 or 8 lanes (unlike
+    :func:`vload`, whose width is min(len(token), 4)); no bounds check."""
+    _check_array(arr)
+    if not isinstance(idx, types.Integer):
+        raise TypeError("index must be an integer")
+    width = _exact_width(token)
+
+    def codegen(context, builder, sig, args):
+        ptr = _lane_pointer(context, builder, sig.args[0], args[0], args[1])
+        ll = ir.VectorType(ir.DoubleType(), width)
+        return builder.load(builder.bitcast(ptr, ll.as_pointer()), align=8, typ=ll)
+
+    return _TYPES[width](arr, idx, token), codegen
+
+
+@intrinsic
 def vinsert(typingctx, v, lane, x):
     """v with lane ``lane`` replaced by the float x (insertelement: the bits of x, unchanged)."""
     if not (isinstance(v, VecType) and isinstance(lane, types.Integer)
@@ -262,6 +279,23 @@ def vpair(typingctx, x, y):
                                                       types.float64), _i32(1))
 
     return _TYPES[2](x, y), codegen
+
+
+@intrinsic
+def vquad(typingctx, a, b, c, d):
+    """The Vec4 (a, b, c, d) of four floats, e.g. a disk's (x, y, vx, vy) or (fx, fy, dfx, dfy)
+    for a packed record of kernels/contact.py (lane inserts: the bits of each, unchanged)."""
+    if not all(isinstance(x, types.Float) for x in (a, b, c, d)):
+        raise TypeError("vquad(float, float, float, float)")
+
+    def codegen(context, builder, sig, args):
+        v = ir.Constant(ir.VectorType(ir.DoubleType(), 4), ir.Undefined)
+        for k in range(4):
+            v = builder.insert_element(v, context.cast(builder, args[k], sig.args[k],
+                                                       types.float64), _i32(k))
+        return v
+
+    return _TYPES[4](a, b, c, d), codegen
 
 
 def _unary_call(name):
