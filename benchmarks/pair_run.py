@@ -1,0 +1,100 @@
+"""Wall time of one pair run at the paper's durations and the share of its settling (issue 10).
+
+    python benchmarks/pair_run.py [--rounds 3] [--index 0] [--baseline OLD_TREE/src]
+
+Each measurement is a fresh process on one core (warm Numba cache): the settling of run
+``--index`` of ensemble seed 0 alone (``protocols.prepare``: fill and settle, state steps only),
+then the whole pair run (``ensemble.run_single("pair", Config(), 0, index)``: fill, settle, 1°
+equilibration, 25 s onset record, 15 s decay record), Table 1 throughout.  With ``--baseline``
+(the ``src`` folder of another checkout, e.g. from ``git worktree add /tmp/old <commit>``) the
+same run is timed with that tree in alternating processes (old, new, old, new, ...; each tree its
+own ``NUMBA_CACHE_DIR``) and the new / old ratios of the minima and medians are printed.  The
+machines are shared: quote medians and ratios, with the load printed beside them.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from granchaos.config import Config
+from granchaos.ensemble import run_seed, run_single, warm_numba_cache
+from granchaos.protocols import prepare
+
+
+def time_one(index: int) -> dict:
+    """In this process: the settling of run index alone, then the whole pair run [s]."""
+    warm_numba_cache()
+    cfg = Config()
+    t0 = time.perf_counter()
+    prepare(cfg, run_seed(0, index), False)
+    settle = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    run_single("pair", cfg, 0, index)
+    total = time.perf_counter() - t0
+    return {"pair_run_s": total, "settle_s": settle, "load": os.getloadavg()[0]}
+
+
+def measure(src: Path | None, cache: Path, index: int) -> dict:
+    """One child process timing the settling and the pair run; src None = this checkout."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(cache))
+    if src is not None:
+        env["PYTHONPATH"] = str(src)
+    out = subprocess.run([sys.executable, __file__, "--child", str(index)], env=env, check=True,
+                         capture_output=True, text=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def summary(rows: list[dict], key: str) -> tuple[float, float]:
+    values = [r[key] for r in rows]
+    return min(values), statistics.median(values)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rounds", type=int, default=3, help="processes per tree (default 3)")
+    ap.add_argument("--index", type=int, default=0, help="run index in ensemble seed 0")
+    ap.add_argument("--baseline", type=Path, default=None,
+                    help="the src folder of another checkout to time against (alternating)")
+    ap.add_argument("--child", type=int, default=None, help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.child is not None:  # one measurement, in the tree PYTHONPATH selects
+        print(json.dumps(time_one(args.child)))
+        return
+    if args.baseline is not None and not (args.baseline / "granchaos").is_dir():
+        sys.exit(f"--baseline {args.baseline}: no granchaos package there (give a tree's src)")
+    trees = {"new": None} if args.baseline is None else {"old": args.baseline, "new": None}
+    rows: dict[str, list[dict]] = {name: [] for name in trees}
+    with tempfile.TemporaryDirectory() as tmp:
+        caches = {name: Path(tmp) / name for name in trees}
+        for name, src in trees.items():  # compile once per tree, untimed
+            measure(src, caches[name], args.index)
+        for r in range(args.rounds):
+            for name, src in trees.items():
+                row = measure(src, caches[name], args.index)
+                rows[name].append(row)
+                print(f"round {r + 1} {name}: pair run {row['pair_run_s']:.2f} s, settling "
+                      f"{row['settle_s']:.2f} s ({100 * row['settle_s'] / row['pair_run_s']:.1f} %),"
+                      f" load {row['load']:.2f}", flush=True)
+    print(f"\n{'tree':5s} {'pair run min / median [s]':>27s} {'settling min / median [s]':>27s} "
+          f"{'settling share (median)':>24s}")
+    for name, rs in rows.items():
+        pmin, pmed = summary(rs, "pair_run_s")
+        smin, smed = summary(rs, "settle_s")
+        share = statistics.median(r["settle_s"] / r["pair_run_s"] for r in rs)
+        print(f"{name:5s} {pmin:12.2f} / {pmed:<12.2f} {smin:12.2f} / {smed:<12.2f} "
+              f"{100 * share:22.1f} %")
+    if args.baseline is not None:
+        (omin, omed), (nmin, nmed) = summary(rows["old"], "pair_run_s"), summary(rows["new"],
+                                                                                 "pair_run_s")
+        print(f"new / old pair run: {nmin / omin:.3f} (minima), {nmed / omed:.3f} (medians)")
+
+
+if __name__ == "__main__":
+    main()
