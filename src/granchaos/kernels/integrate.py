@@ -157,6 +157,77 @@ def compute_forces(pos, vel, diam, force, q, cd, md, pairs, npairs, prm, fdf, nc
                              prm[P_MU], force, ncontact)
 
 
+@njit(cache=True, inline="always", error_model="numpy")
+def first_half_disks(p, v, f, pb, dp, dv, q, fdf, kick, i0, n_groups, half_g, dt, limit,
+                     rescale, scale, before, before_si, w_r, w_v, tangent_on, token):
+    """The body of :func:`first_half_step`: its pass over n_groups groups of len(token) // 2
+    consecutive disks (len(token) = 4: two disks on Vec4 lanes (x_i, y_i, x_i+1, y_i+1); 2: one
+    disk on Vec2 lanes (x_i, y_i); kernels/simd.py :func:`lanes_token`) from disk i0 on, half_g
+    being (0, half g) in the lanes of each disk.  Returns True when one of them moved more than
+    sqrt(limit).  The lane loops over the constant number of disks of a group are unrolled by
+    LLVM, so lane indices are constants.
+
+    The loop over the groups is in here, not in the caller: Numba's inliner binds the eleven
+    array arguments to new variables, with an (atomic) reference count increment and decrement
+    of each every time the body is entered, which the reference-count pruner does not remove
+    across the body's branches; entered once per group they made the whole step three to
+    five times slower, entered once per pass they cost what the pass's own arguments do."""
+    q4 = (0.0, 0.0, 0.0, 0.0)
+    nd = len(token) // 2
+    moved = False
+    for jj in range(n_groups):
+        i = i0 + np.uint64(nd) * np.uint64(jj)
+        x = np.uint64(2) * i
+        y = np.uint64(8) * i  # disk record of i; i + d's at y + 8 d
+        z = np.uint64(4) * i  # force record of i; i + d's at z + 4 d
+        w = vload(kick, x, token)
+        if tangent_on:
+            fv = vsplat(0.0, token)
+            dfv = vsplat(0.0, token)
+            for d in range(nd):
+                g = vload(fdf, z + np.uint64(4 * d), q4)
+                fv = vinsert(vinsert(fv, 2 * d, vlane(g, 0)), 2 * d + 1, vlane(g, 1))
+                dfv = vinsert(vinsert(dfv, 2 * d, vlane(g, 2)), 2 * d + 1, vlane(g, 3))
+        else:
+            fv = vload(f, x, token)
+            dfv = fv  # not read without the tangent
+        vv = vload(v, x, token) + (w * fv - half_g)
+        vstore(v, x, vv)
+        pp = vload(p, x, token) + dt * vv
+        vstore(p, x, pp)
+        e = pp - vload(pb, x, token)
+        e2 = e * e
+        for d in range(nd):
+            if vlane(e2, 2 * d) + vlane(e2, 2 * d + 1) > limit:
+                moved = True
+        if tangent_on:
+            dpv = vload(dp, x, token)
+            dvv = vload(dv, x, token)
+            if rescale:
+                dpv = dpv * scale
+                dvv = dvv * scale
+                dfv = dfv * scale
+            a = dpv * dpv
+            b = dvv * dvv
+            for d in range(nd):
+                b0 = vlane(b, 2 * d)
+                b1 = vlane(b, 2 * d + 1)
+                sr = vlane(a, 2 * d) + vlane(a, 2 * d + 1)
+                before[i + np.uint64(d)] = (sr + b0) + b1
+                before_si[i + np.uint64(d)] = w_r * sr + w_v * (b0 + b1)
+            dvv = dvv + w * dfv
+            vstore(dv, x, dvv)
+            dpv = dpv + dt * dvv
+            vstore(dp, x, dpv)
+            for d in range(nd):
+                r = y + np.uint64(8 * d)
+                vstore(q, r, vquad(vlane(pp, 2 * d), vlane(pp, 2 * d + 1), vlane(vv, 2 * d),
+                                   vlane(vv, 2 * d + 1)))
+                vstore(q, r + np.uint64(4), vquad(vlane(dpv, 2 * d), vlane(dpv, 2 * d + 1),
+                                                  vlane(dvv, 2 * d), vlane(dvv, 2 * d + 1)))
+    return moved
+
+
 @njit(cache=True, error_model="numpy")
 def first_half_step(p, v, f, pb, dp, dv, q, fdf, kick, inv_mass, n_mobile, half, g, dt, limit,
                     scale, before, before_si, w_r, w_v, tangent_on):
@@ -172,110 +243,23 @@ def first_half_step(p, v, f, pb, dp, dv, q, fdf, kick, inv_mass, n_mobile, half,
     disk's new (x, y, vx, vy, dx, dy, dvx, dvy) is stored into q, the flat (8M,) view of the disk
     records (M, 8), for the pair loop.
 
-    Two disks a block on Vec4 lanes (x_i, y_i, x_i+1, y_i+1), an odd last disk on Vec2 lanes; each
-    lane is the scalar IEEE operation (w f_x - 0.0 is w f_x bitwise, so the gravity term rides in
-    the y lanes) and kick[2 i] = kick[2 i + 1] = half * inv_mass[i]."""
+    One body, :func:`first_half_disks`, for two disks a block on Vec4 lanes
+    (x_i, y_i, x_i+1, y_i+1) and for an odd last disk on Vec2 lanes; each lane is the scalar IEEE
+    operation (w f_x - 0.0 is w f_x bitwise, so the gravity term rides in the y lanes) and w is
+    loaded from kick[2 i] = kick[2 i + 1] = half * inv_mass[i] (inv_mass is not read)."""
     xy = (0.0, 0.0)
     xyxy = (0.0, 0.0, 0.0, 0.0)
     half_g = vpair(0.0, half * g)
     half_g4 = vinsert(vinsert(vsplat(0.0, xyxy), 1, half * g), 3, half * g)
-    n_blocks = n_mobile // 2
-    n_odd = n_mobile % 2 == 1
-    moved = False
     rescale = scale != 1.0
-    u2 = np.uint64(2)
-    u4 = np.uint64(4)
-    u8 = np.uint64(8)
-    # Two disks a block, lanes (x_i, y_i, x_i+1, y_i+1); an odd last disk on Vec2 lanes.
-    for jj in range(n_blocks):
-        i = u2 * np.uint64(jj)
-        i1 = i + np.uint64(1)
-        x = u2 * i
-        y = u8 * i  # disk record of i; i + 1's at y + 8
-        z = u4 * i  # force record of i; i + 1's at z + 4
-        w = vload(kick, x, xyxy)
-        if tangent_on:
-            g0 = vload(fdf, z, xyxy)
-            g1 = vload(fdf, z + u4, xyxy)
-            fv = vquad(vlane(g0, 0), vlane(g0, 1), vlane(g1, 0), vlane(g1, 1))
-        else:
-            fv = vload(f, x, xyxy)
-            g0 = g1 = fv  # not read without the tangent
-        vv = vload(v, x, xyxy) + (w * fv - half_g4)
-        vstore(v, x, vv)
-        pp = vload(p, x, xyxy) + dt * vv
-        vstore(p, x, pp)
-        e = pp - vload(pb, x, xyxy)
-        e2 = e * e
-        if vlane(e2, 0) + vlane(e2, 1) > limit:
+    moved = first_half_disks(p, v, f, pb, dp, dv, q, fdf, kick, np.uint64(0),
+                             n_mobile // 2, half_g4, dt, limit, rescale, scale, before,
+                             before_si, w_r, w_v, tangent_on, xyxy)
+    if n_mobile % 2 == 1:
+        if first_half_disks(p, v, f, pb, dp, dv, q, fdf, kick, np.uint64(n_mobile - 1), 1,
+                            half_g, dt, limit, rescale, scale, before, before_si, w_r, w_v,
+                            tangent_on, xy):
             moved = True
-        if vlane(e2, 2) + vlane(e2, 3) > limit:
-            moved = True
-        if tangent_on:
-            dpv = vload(dp, x, xyxy)
-            dvv = vload(dv, x, xyxy)
-            dfv = vquad(vlane(g0, 2), vlane(g0, 3), vlane(g1, 2), vlane(g1, 3))
-            if rescale:
-                dpv = dpv * scale
-                dvv = dvv * scale
-                dfv = dfv * scale
-            a = dpv * dpv
-            b = dvv * dvv
-            b0 = vlane(b, 0)
-            b1 = vlane(b, 1)
-            b2 = vlane(b, 2)
-            b3 = vlane(b, 3)
-            sr0 = vlane(a, 0) + vlane(a, 1)
-            sr1 = vlane(a, 2) + vlane(a, 3)
-            before[i] = (sr0 + b0) + b1
-            before[i1] = (sr1 + b2) + b3
-            before_si[i] = w_r * sr0 + w_v * (b0 + b1)
-            before_si[i1] = w_r * sr1 + w_v * (b2 + b3)
-            dvv = dvv + w * dfv
-            vstore(dv, x, dvv)
-            dpv = dpv + dt * dvv
-            vstore(dp, x, dpv)
-            vstore(q, y, vquad(vlane(pp, 0), vlane(pp, 1), vlane(vv, 0), vlane(vv, 1)))
-            vstore(q, y + u4, vquad(vlane(dpv, 0), vlane(dpv, 1), vlane(dvv, 0), vlane(dvv, 1)))
-            vstore(q, y + u8, vquad(vlane(pp, 2), vlane(pp, 3), vlane(vv, 2), vlane(vv, 3)))
-            vstore(q, y + np.uint64(12),
-                   vquad(vlane(dpv, 2), vlane(dpv, 3), vlane(dvv, 2), vlane(dvv, 3)))
-    if n_odd:
-        i = np.uint64(n_mobile - 1)
-        x = u2 * i
-        y = u8 * i
-        z = u4 * i
-        w = half * inv_mass[i]
-        fv = vload(fdf, z, xy) if tangent_on else vload(f, x, xy)
-        vv = vload(v, x, xy) + (w * fv - half_g)
-        vstore(v, x, vv)
-        pp = vload(p, x, xy) + dt * vv
-        vstore(p, x, pp)
-        e = pp - vload(pb, x, xy)
-        e2 = e * e
-        if vlane(e2, 0) + vlane(e2, 1) > limit:
-            moved = True
-        if tangent_on:
-            dpv = vload(dp, x, xy)
-            dvv = vload(dv, x, xy)
-            dfv = vload(fdf, z + u2, xy)
-            if rescale:
-                dpv = dpv * scale
-                dvv = dvv * scale
-                dfv = dfv * scale
-            a = dpv * dpv
-            b = dvv * dvv
-            b0 = vlane(b, 0)
-            b1 = vlane(b, 1)
-            sr = vlane(a, 0) + vlane(a, 1)
-            before[i] = (sr + b0) + b1
-            before_si[i] = w_r * sr + w_v * (b0 + b1)
-            dvv = dvv + w * dfv
-            vstore(dv, x, dvv)
-            dpv = dpv + dt * dvv
-            vstore(dp, x, dpv)
-            vstore(q, y, vquad(vlane(pp, 0), vlane(pp, 1), vlane(vv, 0), vlane(vv, 1)))
-            vstore(q, y + u4, vquad(vlane(dpv, 0), vlane(dpv, 1), vlane(dvv, 0), vlane(dvv, 1)))
     return moved
 
 
