@@ -15,7 +15,7 @@ import pytest
 
 from conftest import SMALL_ENSEMBLE, write_toml
 from granchaos.cli import main as cli_main
-from granchaos.study import fmt, verdict
+from granchaos.study import _row, fmt, paired_difference, verdict
 
 BIN = 0.01
 TINY = ["--window", "0.03", "--narrow-window", "0.01", "--onset-fit", "0.02", "0.09",
@@ -159,6 +159,35 @@ def test_verdicts():
     assert verdict(16.0, 0.3, 14.5, 0.2) == ("differs", pytest.approx(1.5 / math.hypot(0.3, 0.2)))
     assert verdict(30.0, 17.0, 14.5, 0.2)[0] == "not resolved at this N"  # error > 10 % of 14.5 s
     assert verdict(None, None, 2.628, 0.002)[0] == "not resolved at this N"
+    # a precise root far outside its fit window is an extrapolation, not a sign change: not
+    # resolved, z still reported
+    v, z = verdict(-55.6, 0.5, 14.5, 0.2, in_window=False)
+    assert v == "not resolved at this N" and z == pytest.approx(-70.1 / math.hypot(0.5, 0.2))
+
+
+def test_sign_change_rows_flag_roots_outside_the_fit_window():
+    inside = _row("t*", "k", "s", 19.5, 0.9, 14.5, 0.2, 400, "x", fit_window=(10.0, 20.0))
+    assert inside["in_fit_window"] and inside["verdict"] == "differs" and inside["reason"] is None
+    near = _row("t*", "k", "s", 6.58, 0.76, 8.13, 0.04, 400, "x", fit_window=(7.0, 9.0))
+    assert near["in_fit_window"]                       # 0.55 of its error before the window
+    far = _row("t*", "k", "s", -55.6, 18.0, 14.5, 0.2, 30, "x", fit_window=(10.0, 20.0))
+    assert not far["in_fit_window"] and far["verdict"] == "not resolved at this N"
+    assert "outside its fit window" in far["reason"]
+    assert _row("V", "k", "s", 40.0, 0.1, 2.6, 0.002, 9, "x")["in_fit_window"]  # no window: no rule
+
+
+def test_paired_sign_change_reports_both_roots_and_whether_they_lie_in_the_window():
+    # lambda(t) = a (t - t0) per run, exactly linear: the roots are t0 of each series
+    t = np.arange(0.0, 25.0, 0.5)
+    runs = 8
+    base = np.tile(0.1 * (t - 15.0), (runs, 1))
+    shifted = np.tile(0.1 * (t - 17.0), (runs, 1))
+    d = paired_difference(t, base, shifted, [(10.0, 20.0)], (10.0, 20.0), 50, 0)["sign_change"]
+    assert d["roots_s"] == pytest.approx([15.0, 17.0]) and d["value"] == pytest.approx(2.0)
+    assert d["in_fit_window"] is True
+    far = np.tile(0.001 * (t + 40.0), (runs, 1))        # crosses zero at -40 s
+    d = paired_difference(t, base, far, [(10.0, 20.0)], (10.0, 20.0), 50, 0)["sign_change"]
+    assert d["roots_s"][1] == pytest.approx(-40.0) and d["in_fit_window"] is False
 
 
 @pytest.mark.parametrize("extra, needle", [

@@ -29,13 +29,11 @@ import numpy as np
 
 from . import analysis as A
 from .errors import GranchaosError
-from .study import StudyParams, _config_change, block_spearman, fmt
+from .study import LAG_SIGMAS, StudyParams, _config_change, block_spearman, fmt, root_in_window
 
 COMPARE_FORMAT = "granchaos-compare/1"
 """Value of `format` in compare.json."""
 
-LAG_SIGMAS = 2.0
-"""A lag counts as resolved (positive or negative) when |lag| / err >= LAG_SIGMAS."""
 
 CURVE_STRIDE_S = 0.05
 """Spacing [s] of the points of the moving-averaged curves kept for the figure and the JSON."""
@@ -93,15 +91,6 @@ def lag_verdict(lag: dict, slope: float | None = None, expected: float = 0.0) ->
     if z <= -LAG_SIGMAS:
         return "reversed"
     return "not resolved"
-
-
-def root_in_window(root: float | None, err: float | None, window) -> bool:
-    """Whether a fitted root [s] lies in the fit window (t0, t1) [s] within LAG_SIGMAS of its
-    error: a root farther out is an extrapolation of a line that does not cross zero there."""
-    if root is None:
-        return False
-    margin = LAG_SIGMAS * err if err is not None and math.isfinite(err) else 0.0
-    return window[0] - margin <= root <= window[1] + margin
 
 
 def _curves(rec, window_s: float) -> dict:

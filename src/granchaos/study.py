@@ -94,10 +94,33 @@ class StudyParams:
 
 # ------------------------------------------------------------------------------ verdicts
 
-def verdict(ours, err, paper, paper_err, reason=None) -> tuple[str, float | None]:
-    """('agrees within 2σ' | 'differs' | 'not resolved at this N', z) for one number."""
+LAG_SIGMAS = 2.0
+"""A lag counts as resolved (positive or negative) when |lag| / err >= LAG_SIGMAS, and a fitted
+root as inside its fit window when within LAG_SIGMAS of its error (:func:`root_in_window`)."""
+
+
+def root_in_window(root: float | None, err: float | None, window) -> bool:
+    """Whether a fitted root [s] lies in the fit window (t0, t1) [s] within LAG_SIGMAS of its
+    error: a root farther out is an extrapolation of a line that does not cross zero there."""
+    if root is None:
+        return False
+    margin = LAG_SIGMAS * err if err is not None and math.isfinite(err) else 0.0
+    return window[0] - margin <= root <= window[1] + margin
+
+
+OUTSIDE_WINDOW = (f"the fitted line's root lies outside its fit window by more than {LAG_SIGMAS:g} "
+                  "of its errors: an extrapolation, not a sign change of λ̄ in the window")
+
+
+def verdict(ours, err, paper, paper_err, reason=None, in_window: bool = True
+            ) -> tuple[str, float | None]:
+    """('agrees within 2σ' | 'differs' | 'not resolved at this N', z) for one number; a sign
+    change whose root lies outside its fit window (in_window False) is not resolved."""
     if ours is None or err is None or not math.isfinite(err):
         return "not resolved at this N", None
+    if not in_window:
+        sigma = math.hypot(err, paper_err or 0.0)
+        return "not resolved at this N", (ours - paper) / sigma if sigma > 0 else None
     sigma = math.hypot(err, paper_err or 0.0)
     z = (ours - paper) / sigma if sigma > 0 else None
     if err > RESOLVED_FRACTION * abs(paper):
@@ -107,11 +130,17 @@ def verdict(ours, err, paper, paper_err, reason=None) -> tuple[str, float | None
     return "differs", z
 
 
-def _row(quantity, key, unit, ours, err, paper, paper_err, runs, source, reason=None) -> dict:
-    v, z = verdict(ours, err, paper, paper_err)
+def _row(quantity, key, unit, ours, err, paper, paper_err, runs, source, reason=None,
+         fit_window=None) -> dict:
+    """One table row; fit_window (t0, t1) [s] for a sign change: a root outside it (beyond
+    LAG_SIGMAS of its error) is 'not resolved', with the reason."""
+    in_window = fit_window is None or ours is None or root_in_window(ours, err, fit_window)
+    v, z = verdict(ours, err, paper, paper_err, in_window=in_window)
+    if not in_window:
+        reason = OUTSIDE_WINDOW
     return {"quantity": quantity, "key": key, "unit": unit, "ours": ours, "ours_err": err,
             "paper": paper, "paper_err": paper_err, "runs": runs, "z": z, "verdict": v,
-            "source": source, "reason": reason}
+            "source": source, "reason": reason, "in_fit_window": in_window}
 
 
 # ------------------------------------------------------------------------------ blocks
@@ -262,7 +291,9 @@ def paired_difference(block_t, base, other, windows, fit_window, n_boot: int, se
     """Paired differences other - base of per-run blocks (rows = the same runs): per window the
     mean over runs of each run's window-mean difference with its standard error, and the
     difference of the sign changes of the linear fits over fit_window with a bootstrap error
-    (the same runs drawn for both)."""
+    (the same runs drawn for both); roots_s are the two fitted roots [s] (default, variant) and
+    in_fit_window whether both lie inside fit_window (else the difference compares two
+    extrapolations)."""
     from .report import bootstrap_spread
     from .reproduce import run_window_means
 
@@ -281,9 +312,15 @@ def paired_difference(block_t, base, other, windows, fit_window, n_boot: int, se
         return (A.linear_zero_crossing(t_w, b, fit_window).t_star
                 - A.linear_zero_crossing(t_w, a, fit_window).t_star)
 
-    sc = {"value": None, "err": None, "reason": None, "fit_window_s": list(fit_window)}
+    sc = {"value": None, "err": None, "reason": None, "fit_window_s": list(fit_window),
+          "roots_s": None, "in_fit_window": None}
     try:
-        sc["value"] = float(stat(_block_means(base[:, inside]), _block_means(other[:, inside])))
+        mean_base, mean_other = _block_means(base[:, inside]), _block_means(other[:, inside])
+        roots = [float(A.linear_zero_crossing(t_w, m, fit_window).t_star)
+                 for m in (mean_base, mean_other)]
+        sc["value"] = roots[1] - roots[0]
+        sc["roots_s"] = roots
+        sc["in_fit_window"] = all(fit_window[0] <= r <= fit_window[1] for r in roots)
     except AnalysisError as err:
         sc["reason"] = str(err)
     if runs >= MIN_BOOTSTRAP_RUNS and np.count_nonzero(inside) >= 3:
@@ -326,7 +363,7 @@ def _config_change(ref_cfg: dict, cfg: dict) -> str:
     return ", ".join(config_changes(ref_cfg, cfg)) or "same config"
 
 
-def _paper_rows(summ: dict, blocks: dict, runs: int) -> list[dict]:
+def _paper_rows(summ: dict, blocks: dict, runs: int, p: StudyParams) -> list[dict]:
     """The table rows of the reference ensemble next to the paper."""
     from .report import PAPER
 
@@ -348,14 +385,15 @@ def _paper_rows(summ: dict, blocks: dict, runs: int) -> list[dict]:
                      why(on, "avalanche_onset")))
     sc = branch(on, lambda b: (b["sign_change"]["t_s"], b["sign_change"]["err_s"]))
     rows.append(_row("onset sign change of λ (linear fit)", "onset_sign_change", "s", *sc,
-                     *PAPER["onset_sign_change_s"], runs, "analyze_ensemble", why(on, "sign_change")))
+                     *PAPER["onset_sign_change_s"], runs, "analyze_ensemble", why(on, "sign_change"),
+                     fit_window=p.onset_fit))
     lag = branch(on, lambda b: (b["lag"]["value_s"], b["lag"]["err_s"]))
     rows.append(_row("onset lag (sign change − avalanche onset)", "onset_lag", "s", *lag,
                      *PAPER["onset_lag_s"], runs, "analyze_ensemble", why(on, "lag")))
     dsc = branch(off, lambda b: (b["sign_change"]["t_s"], b["sign_change"]["err_s"]))
     rows.append(_row("decay sign change of λ (linear fit, drum stopped at the stop time)",
                      "decay_sign_change", "s", *dsc, *PAPER["decay_sign_change_s"], runs,
-                     "analyze_ensemble", why(off, "sign_change")))
+                     "analyze_ensemble", why(off, "sign_change"), fit_window=p.decay_fit))
     dlag = branch(off, lambda b: (b["lag"]["value_s"], b["lag"]["err_s"]))
     rows.append(_row("decay lag (sign change − drum stop)", "decay_lag", "s", *dlag,
                      *PAPER["decay_lag_s"], runs, "analyze_ensemble", why(off, "lag")))
@@ -434,14 +472,18 @@ def _variant(name: str, path: Path, ref, ref_path: Path, ref_summary: dict, p: S
     if on.get("present"):
         v["speed_bins"] = speed_bins(ens.records["onset"], p.vbar_bin_s, p.vbar_until_s)
         v["onset_sign_change"] = {"value": on["sign_change"]["t_s"], "err": on["sign_change"]["err_s"]}
+        v["onset_sign_change"]["in_fit_window"] = root_in_window(
+            v["onset_sign_change"]["value"], v["onset_sign_change"]["err"], p.onset_fit)
         v["avalanche_onset"] = {"value": on["avalanche_onset"]["t_s"], "err": on["avalanche_onset"]["err_s"]}
         r = ref_summary["onset"]["sign_change"]
         a = v["onset_sign_change"]
         if a["value"] is not None and r["t_s"] is not None:
             err = (math.hypot(a["err"], r["err_s"]) if a["err"] is not None and r["err_s"] is not None
                    else None)
+            comparable = a["in_fit_window"] and root_in_window(r["t_s"], r["err_s"], p.onset_fit)
             v["difference_from_reference"] = {"value": a["value"] - r["t_s"], "err": err,
-                                              "z": (a["value"] - r["t_s"]) / err if err else None}
+                                              "z": (a["value"] - r["t_s"]) / err if err else None,
+                                              "comparable": comparable}
         v["paired"] = _paired_variant(ens, ref, p)
     return v
 
@@ -526,7 +568,7 @@ def run_study(reference, out_dir, *, variants: dict | None = None, markdown=None
     blocks["onset"]["spearman"] = block_spearman(  # from the table's onset (record start: none)
         ref.records["onset"], float(ref.records["onset"].block_t[0]) if onset_t is None else onset_t,
         p.n_boot, seeds[0], p.window_s)
-    rows = _paper_rows(ref_summary, blocks, runs)
+    rows = _paper_rows(ref_summary, blocks, runs, p)
     var_results = [_variant(n, path, ref, ref_path, ref_summary, p, out_dir) for n, path in variants.items()]
     from .report import PAPER
 
@@ -534,7 +576,7 @@ def run_study(reference, out_dir, *, variants: dict | None = None, markdown=None
         sc = v["onset_sign_change"] or {"value": None, "err": None}
         row = _row(f"onset sign change of λ, variant {v['name']} ({v['change']})",
                    f"variant_{v['name']}", "s", sc["value"], sc["err"], *PAPER["onset_sign_change_s"],
-                   v["runs"], "analyze_ensemble of the variant file")
+                   v["runs"], "analyze_ensemble of the variant file", fit_window=p.onset_fit)
         rows.append(row)
     conv = _convergence(ref, p)
     vb = speed_bins(ref.records["onset"], p.vbar_bin_s, p.vbar_until_s)
@@ -630,6 +672,7 @@ def verdict_paragraphs(s: dict) -> list[str]:
             if r["verdict"].startswith("not resolved"):
                 why = (f" (no estimate: {r['reason'] or 'the fit or the bootstrap failed'})"
                        if r["ours"] is None or r["ours_err"] is None
+                       else f" ({OUTSIDE_WINDOW})" if not r.get("in_fit_window", True)
                        else f" (the error exceeds {RESOLVED_FRACTION:g} of the paper's value)")
             unit = f" {r['unit']}" if r["ours"] is not None else ""
             text = (f"**{r['quantity']}**: granchaos {ours}{unit} from {n} runs against the paper's "
@@ -637,6 +680,7 @@ def verdict_paragraphs(s: dict) -> list[str]:
         if r["key"] == "onset_sign_change" and s["variants"]:
             moved = [v for v in s["variants"] if v["difference_from_reference"]
                      and v["difference_from_reference"]["z"] is not None
+                     and v["difference_from_reference"].get("comparable", True)
                      and abs(v["difference_from_reference"]["z"]) > AGREE_SIGMAS]
             text += (" Variants that move it by more than 2σ from the default: "
                      + (", ".join(f"{v['name']} ({fmt(v['difference_from_reference']['value'], v['difference_from_reference']['err'])} s)"
@@ -712,11 +756,13 @@ def study_markdown(s: dict, md_path: Path) -> str:
         paper = "monotonic" if r["paper"] is None else fmt(r["paper"], r["paper_err"]) + unit
         z = "—" if r["z"] is None else f"{r['z']:.2g}"
         ours_unit = unit if r["ours"] is not None else ""
+        ours_unit += "" if r.get("in_fit_window", True) else " †"
         L.append(f"| {r['quantity']} | {paper} | {fmt(r['ours'], r['ours_err'])}{ours_unit} (N = {r['runs']}) "
                  f"| {z} | {r['verdict']} |")
     L += ["", f"σ = hypot(ours, paper). Errors are bootstraps over runs ({s['params']['n_boot']} replicates; "
           "half-width of the central 68 % interval). 'Not resolved at this N': the fit or the bootstrap "
-          f"failed, or our error exceeds {RESOLVED_FRACTION:g} of the paper's value. Fit windows: onset λ "
+          f"failed, our error exceeds {RESOLVED_FRACTION:g} of the paper's value, or (†) the fitted line's "
+          f"root lies outside its fit window by more than {LAG_SIGMAS:g} of its errors. Fit windows: onset λ "
           f"{s['params']['onset_fit'][0]:g}–{s['params']['onset_fit'][1]:g} s, decay λ "
           f"{s['params']['decay_fit'][0]:g}–{s['params']['decay_fit'][1]:g} s, V "
           f"{s['params']['onset_V_fit'][0]:g}–{s['params']['onset_V_fit'][1]:g} s. Spearman ρ uses the "
@@ -777,12 +823,18 @@ def study_markdown(s: dict, md_path: Path) -> str:
         for v in s["variants"]:
             sc, av, d = v["onset_sign_change"] or {}, v["avalanche_onset"] or {}, v["difference_from_reference"] or {}
             z = "—" if d.get("z") is None else f"{d['z']:.2g}"
-            L.append(f"| {v['name']} | {v['change']} | {v['runs']} | {fmt(sc.get('value'), sc.get('err'))} | "
+            dagger = "" if sc.get("in_fit_window", True) or sc.get("value") is None else " †"
+            if not d.get("comparable", True):
+                z += " †"
+            L.append(f"| {v['name']} | {v['change']} | {v['runs']} | {fmt(sc.get('value'), sc.get('err'))}{dagger} | "
                      f"{fmt(av.get('value'), av.get('err'))} | {fmt(d.get('value'), d.get('err'))} | {z} | "
                      f"{fmt(v['cost']['core_hours_per_100_runs'], digits=3)} |")
         L += ["", "'− default': the variant's estimate minus the reference's, errors in quadrature (independent "
               "ensembles). Trajectory-changing variants need ≥ 100 onset runs "
-              "(studies/reproduction/README.md).", ""]
+              "(studies/reproduction/README.md). † the fitted line's root lies outside the "
+              f"{s['params']['onset_fit'][0]:g}–{s['params']['onset_fit'][1]:g} s fit window by more than "
+              f"{LAG_SIGMAS:g} of its errors (an extrapolation, not a sign change of λ̄ in the window): "
+              "its difference from the default is not a shift of the sign change.", ""]
     else:
         L += ["No variant files were given (`--variant NAME=FILE`); see studies/reproduction/README.md.", ""]
     L += ["### Paired variants (same trajectories)", ""]
@@ -791,8 +843,16 @@ def study_markdown(s: dict, md_path: Path) -> str:
                for o in s["observables"].values() if o["present"]]
     for label, pr in paired:
         sc = pr["sign_change"]
+        outside = ""
+        if sc.get("in_fit_window") is False:
+            r0, r1 = sc["roots_s"]
+            outside = (f" — but the roots of the two fitted lines, {fmt(r0)} s (default) and "
+                       f"{fmt(r1)} s (variant) on these runs, are not both inside the "
+                       f"{sc['fit_window_s'][0]:g}–{sc['fit_window_s'][1]:g} s fit window: λ̄ does "
+                       "not cross zero there at this N, so read the window differences below")
         L += [f"**{label}**, {pr['runs']} runs: paired difference of the onset sign change "
-              f"{fmt(sc['value'], sc['err'])} s" + (f" ({sc['reason']})" if sc.get("reason") else "") + ".", "",
+              f"{fmt(sc['value'], sc['err'])} s" + (f" ({sc['reason']})" if sc.get("reason") else "")
+              + outside + ".", "",
               "| window [s] | Δλ̄ [1/s] (variant − default) |", "|---|---|"]
         L += [f"| {w['window_s'][0]:g}–{w['window_s'][1]:g} | {fmt(w['difference'], w['err'])} |"
               for w in pr["windows"]]
