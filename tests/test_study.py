@@ -281,3 +281,22 @@ def test_growth_rate_variant_is_paired_and_named(files, tmp_path):
     assert ("- f: metric in SI units, m and m/s (observable lambda_si): measured as variant f above "
             "(lyapunov.growth_rate = 'si_metric').") in md
     assert "- g: no rattler exclusion (observable lambda_all): not measured" in md
+
+
+def test_session_cost_reports_the_latest_computing_session_alone(tmp_path):
+    from granchaos.ensemble_file import session_cost
+
+    sessions = [{"started": "2026-12-15T20:00:00+00:00", "git_commit": "aaa", "runs": 20,
+                 "compute_s": 2000.0},
+                {"started": "2026-12-17T20:00:00+00:00", "git_commit": "bbb", "runs": 10,
+                 "compute_s": 300.0},
+                {"started": "2026-12-17T21:00:00+00:00", "git_commit": "ccc", "merged": 2}]
+    path = tmp_path / "s.h5"
+    with h5py.File(path, "w") as f:
+        f.attrs["sessions"] = json.dumps(sessions)
+    c = session_cost(path)
+    assert c["sessions"] == 2 and c["runs"] == 30
+    assert c["core_s_per_run"] == pytest.approx(2300.0 / 30)
+    assert c["latest"]["git_commit"] == "bbb"                  # the merge computed nothing
+    assert c["latest"]["core_s_per_run"] == pytest.approx(30.0)
+    assert c["latest"]["core_hours_per_100_runs"] == pytest.approx(100 * 30.0 / 3600)

@@ -883,11 +883,14 @@ def read_ensemble(path) -> EnsembleFile:
 
 def session_cost(path) -> dict:
     """Compute cost from the file's `sessions` attribute: seconds of one core per run and
-    core-hours per 100 runs, summed over the sessions that computed runs (merges compute none)."""
+    core-hours per 100 runs, summed over the sessions that computed runs (merges compute none),
+    and the same for the latest of them alone (``latest``: its start time, git commit, runs,
+    core_s_per_run; None without one), i.e. what the code of that commit costs."""
     with h5py.File(path, "r") as f:
         raw = f.attrs.get("sessions")
     out = {"sessions": 0, "runs": 0, "compute_s": 0.0, "core_s_per_run": None,
-           "core_hours_per_100_runs": None, "engines": [], "source": "sessions attribute"}
+           "core_hours_per_100_runs": None, "engines": [], "source": "sessions attribute",
+           "latest": None}
     if raw is None:
         out["source"] = "no sessions attribute in the file"
         return out
@@ -904,6 +907,11 @@ def session_cost(path) -> dict:
             out["compute_s"] += sec
             if s.get("engine") and s["engine"] not in out["engines"]:
                 out["engines"].append(s["engine"])
+            if out["latest"] is None or str(s.get("started", "")) >= out["latest"]["started"]:
+                out["latest"] = {"started": str(s.get("started", "")),
+                                 "git_commit": s.get("git_commit"), "runs": runs,
+                                 "core_s_per_run": sec / runs,
+                                 "core_hours_per_100_runs": 100 * sec / runs / 3600.0}
     if out["runs"]:
         out["core_s_per_run"] = out["compute_s"] / out["runs"]
         out["core_hours_per_100_runs"] = 100 * out["core_s_per_run"] / 3600.0

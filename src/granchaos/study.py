@@ -814,6 +814,15 @@ def study_markdown(s: dict, md_path: Path) -> str:
                  f"({fmt(c['core_s_per_run'], digits=3)} s of one core per pair run), from the reference file's "
                  f"`sessions` attribute (the workers that computed it): {fmt(c['compute_s'], digits=5)} s of compute time over "
                  f"{c['runs']} runs in {c['sessions']} sessions ({'; '.join(c['engines']) or 'engine not recorded'}).")
+        last = c.get("latest")
+        if last and c["sessions"] > 1:
+            commit = (last["git_commit"] or "commit not recorded")[:10]
+            L.append("")
+            L.append(f"The latest of those sessions alone ({last['started'][:10]}, commit {commit}, "
+                     f"{last['runs']} runs): {fmt(last['core_s_per_run'], digits=3)} s of one core per "
+                     f"pair run, **{fmt(last['core_hours_per_100_runs'], digits=3)} core-hours per 100 "
+                     "pairs** — the sessions ran on a shared machine with different code versions "
+                     "(the same runs bit for bit), so the average mixes both.")
     else:
         L.append(f"Not available: {c['source']}.")
     L += ["", "## Sensitivity of the onset sign change to the unstated choices", ""]
