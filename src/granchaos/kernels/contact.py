@@ -203,36 +203,25 @@ U8 = np.uint64(8)
 def pack_disks(pos, vel, dpos, dvel, q):
     """q (M, 8) = [pos, vel, dpos, dvel] row by row, from four (M, 2) arrays (reduced units);
     exact copies."""
-    for i in range(pos.shape[0]):
-        q[i, 0] = pos[i, 0]
-        q[i, 1] = pos[i, 1]
-        q[i, 2] = vel[i, 0]
-        q[i, 3] = vel[i, 1]
-        q[i, 4] = dpos[i, 0]
-        q[i, 5] = dpos[i, 1]
-        q[i, 6] = dvel[i, 0]
-        q[i, 7] = dvel[i, 1]
+    q[:, 0:2] = pos
+    q[:, 2:4] = vel
+    q[:, 4:6] = dpos
+    q[:, 6:8] = dvel
 
 
 @njit(cache=True)
 def pack_forces(force, dforce, g):
     """g (M, 4) = [force, dforce] row by row, from two (M, 2) arrays; exact copies."""
-    for i in range(force.shape[0]):
-        g[i, 0] = force[i, 0]
-        g[i, 1] = force[i, 1]
-        g[i, 2] = dforce[i, 0]
-        g[i, 3] = dforce[i, 1]
+    g[:, 0:2] = force
+    g[:, 2:4] = dforce
 
 
 @njit(cache=True)
 def unpack_forces(g, force, dforce):
     """force (M, 2) = g[:, :2] and dforce (M, 2) = g[:, 2:]; exact copies, the inverse of
     :func:`pack_forces`."""
-    for i in range(force.shape[0]):
-        force[i, 0] = g[i, 0]
-        force[i, 1] = g[i, 1]
-        dforce[i, 0] = g[i, 2]
-        dforce[i, 1] = g[i, 3]
+    force[:, :] = g[:, 0:2]
+    dforce[:, :] = g[:, 2:4]
 
 
 @njit(cache=True)
