@@ -61,13 +61,11 @@ def _lane_pointer(context, builder, aryty, ary, idx):
     return cgutils.gep(builder, data, idx, inbounds=True)
 
 
-@intrinsic
-def vload(typingctx, arr, idx, token):
-    """arr[idx : idx + width] as one value (a float64 for width 1; no bounds check)."""
+def _typed_load(arr, idx, token, width):
+    """Signature and codegen of a load of arr[idx : idx + width] (a float64 for width 1)."""
     _check_array(arr)
     if not isinstance(idx, types.Integer):
         raise TypeError("index must be an integer")
-    width = _width(token)
     rtype = types.float64 if width == 1 else _TYPES[width]
 
     def codegen(context, builder, sig, args):
@@ -78,6 +76,12 @@ def vload(typingctx, arr, idx, token):
         return builder.load(builder.bitcast(ptr, ll.as_pointer()), align=8, typ=ll)
 
     return rtype(arr, idx, token), codegen
+
+
+@intrinsic
+def vload(typingctx, arr, idx, token):
+    """arr[idx : idx + width] as one value (a float64 for width 1; no bounds check)."""
+    return _typed_load(arr, idx, token, _width(token))
 
 
 @intrinsic
@@ -226,17 +230,7 @@ def vsplat(typingctx, x, token):
 def vload_lanes(typingctx, arr, idx, token):
     """arr[idx : idx + len(token)] as one Vec of exactly len(token) = 2, 4 or 8 lanes (unlike
     :func:`vload`, whose width is min(len(token), 4)); no bounds check."""
-    _check_array(arr)
-    if not isinstance(idx, types.Integer):
-        raise TypeError("index must be an integer")
-    width = _exact_width(token)
-
-    def codegen(context, builder, sig, args):
-        ptr = _lane_pointer(context, builder, sig.args[0], args[0], args[1])
-        ll = ir.VectorType(ir.DoubleType(), width)
-        return builder.load(builder.bitcast(ptr, ll.as_pointer()), align=8, typ=ll)
-
-    return _TYPES[width](arr, idx, token), codegen
+    return _typed_load(arr, idx, token, _exact_width(token))
 
 
 @intrinsic
@@ -269,35 +263,29 @@ def vlane(typingctx, v, lane):
 def vpair(typingctx, x, y):
     """The Vec2 (x, y) of two floats, e.g. a force (fx, fy) to add to a flat (2M,) array at 2 i
     with :func:`vload` / :func:`vstore` (adding both lanes at once is the two scalar additions)."""
-    if not (isinstance(x, types.Float) and isinstance(y, types.Float)):
-        raise TypeError("vpair(float, float)")
+    return _vector_of("vpair", (x, y))
+
+
+def _vector_of(name, floats):
+    """Signature and codegen of the Vec of len(floats) lanes holding the given floats, lane k
+    the k-th (insertelement: the bits of each, unchanged)."""
+    if not all(isinstance(x, types.Float) for x in floats):
+        raise TypeError(f"{name}({', '.join(['float'] * len(floats))})")
 
     def codegen(context, builder, sig, args):
-        ll = ir.VectorType(ir.DoubleType(), 2)
-        v = builder.insert_element(ir.Constant(ll, ir.Undefined),
-                                   context.cast(builder, args[0], sig.args[0], types.float64),
-                                   _i32(0))
-        return builder.insert_element(v, context.cast(builder, args[1], sig.args[1],
-                                                      types.float64), _i32(1))
+        v = ir.Constant(ir.VectorType(ir.DoubleType(), len(args)), ir.Undefined)
+        for k, (arg, ty) in enumerate(zip(args, sig.args)):
+            v = builder.insert_element(v, context.cast(builder, arg, ty, types.float64), _i32(k))
+        return v
 
-    return _TYPES[2](x, y), codegen
+    return _TYPES[len(floats)](*floats), codegen
 
 
 @intrinsic
 def vquad(typingctx, a, b, c, d):
     """The Vec4 (a, b, c, d) of four floats, e.g. a disk's (x, y, vx, vy) or (fx, fy, dfx, dfy)
     for a packed record of kernels/contact.py (lane inserts: the bits of each, unchanged)."""
-    if not all(isinstance(x, types.Float) for x in (a, b, c, d)):
-        raise TypeError("vquad(float, float, float, float)")
-
-    def codegen(context, builder, sig, args):
-        v = ir.Constant(ir.VectorType(ir.DoubleType(), 4), ir.Undefined)
-        for k in range(4):
-            v = builder.insert_element(v, context.cast(builder, args[k], sig.args[k],
-                                                       types.float64), _i32(k))
-        return v
-
-    return _TYPES[4](a, b, c, d), codegen
+    return _vector_of("vquad", (a, b, c, d))
 
 
 def _unary_call(name):
