@@ -71,7 +71,7 @@ def test_first_half_step_is_the_scalar_pass(n, scale, tangent_on):
     moved = first_half_step(*(got[k].reshape(-1) for k in ("p", "v")), a["f"].reshape(-1),
                             a["pb"].reshape(-1), *(got[k].reshape(-1) for k in ("dp", "dv")),
                             q.reshape(-1),
-                            fdf.reshape(-1), kick, a["inv_mass"], n, HALF, G, DT, limit, scale,
+                            fdf.reshape(-1), kick, n, HALF, G, DT, limit, scale,
                             before, before_si, W_R, W_V, tangent_on)
     assert moved == moved_ref
     for k in got:
@@ -91,7 +91,7 @@ def test_first_half_step_is_the_scalar_pass(n, scale, tangent_on):
         assert np.array_equal(bits(before_si), bits(before_si_ref))
     # a displacement test that no disk passes
     moved = first_half_step(*(a[k].copy().reshape(-1) for k in ("p", "v", "f", "pb", "dp", "dv")),
-                            q.reshape(-1), fdf.reshape(-1), kick, a["inv_mass"], n, HALF, G, DT,
+                            q.reshape(-1), fdf.reshape(-1), kick, n, HALF, G, DT,
                             1e300, scale, before, before_si, W_R, W_V, tangent_on)
     assert not moved
 
@@ -150,7 +150,6 @@ def test_place_walls_lanes_is_place_walls_rotated(theta):
     omega = 0.0371
     pos, vel = a["p"].copy(), a["v"].copy()
     place_walls_rotated(pos, vel, n, radius, np.cos(phase), np.sin(phase), center, theta, omega)
-    p, v = a["p"].copy(), a["v"].copy()
     rot_cs, rot_sc = wall_rotation_lanes(phase)
     q0 = rng.standard_normal((n + n_wall, 8))
     want_q = q0.copy()
@@ -158,10 +157,13 @@ def test_place_walls_lanes_is_place_walls_rotated(theta):
     want_q[n:, 2:4] = vel[n:]
     for limit in (1e300, 0.0):
         pb = pos.copy() if limit else a["pb"]
-        q = q0.copy()
-        moved = place_walls_lanes(p.reshape(-1), v.reshape(-1), pb.reshape(-1), q.reshape(-1), n,
-                                  radius, rot_cs, rot_sc, center, theta, omega, limit)
-        assert np.array_equal(bits(p), bits(pos)) and np.array_equal(bits(v), bits(vel))
-        # the walls' disk records get their (r, v); their (dr, dv) and the mobile disks' stay
-        assert np.array_equal(bits(q), bits(want_q))
-        assert moved == walls_moved(pos.reshape(-1), pb.reshape(-1), n, n_wall, limit)
+        for pack in (True, False):
+            p, v, q = a["p"].copy(), a["v"].copy(), q0.copy()
+            moved = place_walls_lanes(p.reshape(-1), v.reshape(-1), pb.reshape(-1),
+                                      q.reshape(-1), n, radius, rot_cs, rot_sc, center, theta,
+                                      omega, limit, pack)
+            assert np.array_equal(bits(p), bits(pos)) and np.array_equal(bits(v), bits(vel))
+            # with pack, the walls' disk records get their (r, v); their (dr, dv) and the mobile
+            # disks' stay; without, no record is written
+            assert np.array_equal(bits(q), bits(want_q if pack else q0))
+            assert moved == walls_moved(pos.reshape(-1), pb.reshape(-1), n, n_wall, limit)

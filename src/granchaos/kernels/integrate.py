@@ -94,12 +94,12 @@ def wall_rotation_lanes(wall_phase):
 
 @njit(cache=True, error_model="numpy", inline="always")
 def place_walls_lanes(p, v, pb, q, n_mobile, wall_radius, rot_cs, rot_sc, center, theta, omega,
-                      limit):
+                      limit, pack):
     """:func:`place_walls_rotated` on Vec2 (x, y) lanes of the flat (2M,) views p, v, fused with
     the wall part of the Verlet-list test (True when a wall moved more than sqrt(limit) from its
-    position in pb); each wall's (x, y, vx, vy) is also stored into its packed disk record, the
-    flat (8M,) view q (kernels/contact.py :func:`pack_disks`; a wall's dr, dv there stay as they
-    were packed).  Bitwise the scalar form: c = cos phi cos theta + (-sin phi) sin theta is
+    position in pb); with pack (the tangent step's records, :func:`run_steps`), each wall's
+    (x, y, vx, vy) is also stored into its packed disk record, the flat (8M,) view q
+    (kernels/contact.py :func:`pack_disks`; a wall's dr, dv there stay as they were packed).  Bitwise the scalar form: c = cos phi cos theta + (-sin phi) sin theta is
     cos phi cos theta - sin phi sin theta (a - b is a + (-b) in IEEE arithmetic), and the x
     velocity ((-omega) R) s is -omega R s of the scalar code, evaluated left to right."""
     xy = (0.0, 0.0)
@@ -119,7 +119,8 @@ def place_walls_lanes(p, v, pb, q, n_mobile, wall_radius, rot_cs, rot_sc, center
         vel = (spin * radius) * sc
         vstore(p, x, pp)
         vstore(v, x, vel)
-        vstore(q, 4 * x, vquad(vlane(pp, 0), vlane(pp, 1), vlane(vel, 0), vlane(vel, 1)))
+        if pack:
+            vstore(q, 4 * x, vquad(vlane(pp, 0), vlane(pp, 1), vlane(vel, 0), vlane(vel, 1)))
         e = pp - vload(pb, x, xy)
         e2 = e * e
         if vlane(e2, 0) + vlane(e2, 1) > limit:
@@ -229,8 +230,8 @@ def first_half_disks(p, v, f, pb, dp, dv, q, fdf, kick, i0, n_groups, half_g, dt
 
 
 @njit(cache=True, error_model="numpy")
-def first_half_step(p, v, f, pb, dp, dv, q, fdf, kick, inv_mass, n_mobile, half, g, dt, limit,
-                    scale, before, before_si, w_r, w_v, tangent_on):
+def first_half_step(p, v, f, pb, dp, dv, q, fdf, kick, n_mobile, half, g, dt, limit, scale,
+                    before, before_si, w_r, w_v, tangent_on):
     """The first per-disk pass of :func:`run_steps` on flat views: half kick and drift of the
     mobile disks and their Verlet-list displacement test (returned: True when one moved more
     than sqrt(limit)); with the tangent, the pending renormalisation by scale, the squared norms
@@ -246,7 +247,7 @@ def first_half_step(p, v, f, pb, dp, dv, q, fdf, kick, inv_mass, n_mobile, half,
     One body, :func:`first_half_disks`, for two disks a block on Vec4 lanes
     (x_i, y_i, x_i+1, y_i+1) and for an odd last disk on Vec2 lanes; each lane is the scalar IEEE
     operation (w f_x - 0.0 is w f_x bitwise, so the gravity term rides in the y lanes) and w is
-    loaded from kick[2 i] = kick[2 i + 1] = half * inv_mass[i] (inv_mass is not read)."""
+    loaded from kick[2 i] = kick[2 i + 1] = half * inv_mass[i]."""
     xy = (0.0, 0.0)
     xyxy = (0.0, 0.0, 0.0, 0.0)
     half_g = vpair(0.0, half * g)
@@ -383,13 +384,13 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     dp = dpos.reshape(dpos.size)
     dv = dvel.reshape(dvel.size)
     f = force.reshape(force.size)
-    # The packed records of the tangent step (zeros, unused and not filled without the tangent:
-    # dpos, dvel, dforce may then be (1, 2) placeholders).
-    m = pos.shape[0]
+    # The packed records of the tangent step; empty, never read or written, without the tangent
+    # (dpos, dvel, dforce may then be (1, 2) placeholders).
+    m = pos.shape[0] if tangent_on else 0
     q = np.zeros((m, DISK_RECORD))
     fdf = np.zeros((m, FORCE_RECORD))
-    cd = np.zeros(pairs.shape[0])
-    md = np.zeros(pairs.shape[0])
+    cd = np.zeros(pairs.shape[0] if tangent_on else 0)
+    md = np.zeros(cd.shape[0])
     if tangent_on:
         pack_disks(pos, vel, dpos, dvel, q)
         pack_forces(force, dforce, fdf)
@@ -404,8 +405,8 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     # Renormalisation is applied lazily, fused into the next step's first pass.
     scale = 1.0
     for k in range(nsteps):
-        moved = first_half_step(p, v, f, pb, dp, dv, qf, ff, kick, inv_mass, n_mobile, half, g, dt,
-                                limit, scale, before, before_si, w_r, w_v, tangent_on)
+        moved = first_half_step(p, v, f, pb, dp, dv, qf, ff, kick, n_mobile, half, g, dt, limit,
+                                scale, before, before_si, w_r, w_v, tangent_on)
         scale = 1.0
         # With the drum at rest the walls are placed once a call: every later step would write
         # the same positions and velocities (theta is the same number each step), and their
@@ -413,7 +414,7 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
         if k == 0 or omega != 0.0:
             theta = theta_start + omega * dt * (segment_step + k + 1)
             if place_walls_lanes(p, v, pb, qf, n_mobile, wall_radius, rot_cs, rot_sc, center,
-                                 theta, omega, limit):
+                                 theta, omega, limit, tangent_on):
                 moved = True
         if moved:
             pairs, npairs = build_pairs(pos, diam, is_wall, skin, pairs)
