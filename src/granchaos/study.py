@@ -118,12 +118,9 @@ def verdict(ours, err, paper, paper_err, reason=None, in_window: bool = True
     change whose root lies outside its fit window (in_window False) is not resolved."""
     if ours is None or err is None or not math.isfinite(err):
         return "not resolved at this N", None
-    if not in_window:
-        sigma = math.hypot(err, paper_err or 0.0)
-        return "not resolved at this N", (ours - paper) / sigma if sigma > 0 else None
     sigma = math.hypot(err, paper_err or 0.0)
     z = (ours - paper) / sigma if sigma > 0 else None
-    if err > RESOLVED_FRACTION * abs(paper):
+    if not in_window or err > RESOLVED_FRACTION * abs(paper):
         return "not resolved at this N", z
     if z is not None and abs(z) <= AGREE_SIGMAS:
         return "agrees within 2σ", z
