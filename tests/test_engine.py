@@ -18,7 +18,7 @@ from granchaos.config import ModelParams, SettleParams, circumradius
 from granchaos.integrate import advance, new_state, refresh_forces
 from granchaos.io import load_state, save_state
 from granchaos.kernels import integrate as _k
-from granchaos.kernels.neighbors import build_pairs
+from granchaos.kernels.neighbors import build_pairs, select_near_pairs
 from granchaos.lyapunov import random_perturbation
 
 
@@ -119,6 +119,67 @@ def test_build_pairs_drum_and_tiny_buffer_grows(flowing):
     assert npairs == len(expected) > 1000
     assert pairs.shape[0] >= npairs > tiny.shape[0]  # grown, not truncated
     assert set(map(tuple, pairs[:npairs].tolist())) == expected
+    # growing restarts the fill: the list is the one a large enough buffer gets, in its order
+    # (the order sets the order of every force sum)
+    big, nbig = build_pairs(s.pos, s.diam, s.is_wall, skin, np.zeros((8 * npairs, 2), np.int64))
+    np.testing.assert_array_equal(pairs[:npairs], big[:nbig])
+
+
+@pytest.mark.parametrize("reach", [0.0, 0.01, 0.1])
+def test_select_near_pairs_is_the_ordered_subsequence_within_reach(flowing, reach):
+    """The near list: exactly the Verlet pairs with gap <= reach (the same IEEE test evaluated by
+    NumPy), in the Verlet list's order, every touching pair among them."""
+    s = flowing.state
+    pairs = s.pairs[: s.npairs]
+    i, j = pairs[:, 0], pairs[:, 1]
+    dx = s.pos[i, 0] - s.pos[j, 0]
+    dy = s.pos[i, 1] - s.pos[j, 1]
+    cut = 0.5 * (s.diam[i] + s.diam[j]) + reach
+    expected = pairs[dx * dx + dy * dy <= cut * cut]
+    near = np.full_like(s.pairs, -1)
+    n = select_near_pairs(s.pos, s.diam, s.pairs, s.npairs, reach, near)
+    np.testing.assert_array_equal(near[:n], expected)
+    touching = set(map(tuple, contact_pairs(s.pos, s.diam, s.is_wall).tolist()))
+    assert touching <= set(map(tuple, near[:n].tolist()))
+    assert len(touching) < n < s.npairs if reach > 0 else n == len(touching)
+
+
+def _trajectory(sim, nsteps, tangent, near_reach, overlap_limit=0.25):
+    """Copies of the state (and a tangent) advanced nsteps with the given near-list reach."""
+    s = sim.state.copy()
+    t = random_perturbation(s, np.random.default_rng(5), 1e-6) if tangent else None
+    rec = advance(s, sim.model, nsteps, s.omega, t, overlap_limit=overlap_limit,
+                  near_reach=near_reach)
+    arrays = [s.pos, s.vel, s.force, s.ncontact, s.pairs[: s.npairs], s.pos_at_build,
+              rec.speed, rec.contacts, rec.rattlers, rec.max_overlap, rec.lam, rec.pr,
+              rec.lam_all, rec.lam_si]
+    if tangent:
+        arrays += [t.dpos, t.dvel, t.dforce]
+    return arrays, s.n_rebuilds
+
+
+@pytest.mark.parametrize("tangent", [False, True])
+def test_near_list_changes_no_bit(flowing, tangent):
+    """The pair loops run over the near list (the Verlet pairs close to contact); whatever its
+    reach, from the whole Verlet list (1 skin) to almost nothing but the contacts, every output
+    of a run is bitwise the same: on the flowing Table 1 drum (walls turning) and on the small
+    drum's falling random fill (rebuilds every few steps, impacts)."""
+    fill = Simulation.from_seed(small_config(), 4)
+    for sim, nsteps, limit in ((flowing, 1500, 0.25), (fill, 3000, 0.5)):
+        ref, rebuilds = _trajectory(sim, nsteps, tangent, 1.0, limit)
+        for reach in (0.05, 0.002):
+            got, n = _trajectory(sim, nsteps, tangent, reach, limit)
+            assert n == rebuilds
+            for a, b in zip(got, ref):
+                np.testing.assert_array_equal(np.asarray(a).view(np.uint8),
+                                              np.asarray(b).view(np.uint8))
+    assert rebuilds > 20  # the fill rebuilt its Verlet list many times
+
+
+@pytest.mark.parametrize("bad", [0.0, -0.1, 1.5, float("nan")])
+def test_near_reach_out_of_range_is_an_error(settled, bad):
+    with pytest.raises(ValueError, match="near_reach"):
+        advance(settled.state, settled.model, 10, 0.0, near_reach=bad)
 
 
 def test_verlet_list_holds_every_contact_while_running(flowing):

@@ -23,6 +23,7 @@ def arrays(n, n_wall, seed):
     m = n + n_wall
     a = {k: rng.standard_normal((m, 2)) for k in ("p", "v", "f", "dp", "dv", "df")}
     a["pb"] = a["p"] + 1e-2 * rng.standard_normal((m, 2))
+    a["pn"] = a["p"] + 1e-2 * rng.standard_normal((m, 2))
     a["inv_mass"] = np.concatenate([rng.uniform(0.5, 2.0, n), np.zeros(n_wall)])
     a["ncontact"] = rng.integers(0, 4, m).astype(np.int64)
     return a
@@ -68,11 +69,11 @@ def test_first_half_step_is_the_scalar_pass(n, scale, tangent_on):
     q = q0.copy()
     fdf = np.hstack([a["f"], a["df"]])
     fdf0 = fdf.copy()
-    moved = first_half_step(*(got[k].reshape(-1) for k in ("p", "v")), a["f"].reshape(-1),
-                            a["pb"].reshape(-1), *(got[k].reshape(-1) for k in ("dp", "dv")),
-                            q.reshape(-1),
-                            fdf.reshape(-1), kick, n, HALF, G, DT, limit, scale,
-                            before, before_si, W_R, W_V, tangent_on)
+    moved, _ = first_half_step(*(got[k].reshape(-1) for k in ("p", "v")), a["f"].reshape(-1),
+                               a["pb"].reshape(-1), a["pn"].reshape(-1),
+                               *(got[k].reshape(-1) for k in ("dp", "dv")), q.reshape(-1),
+                               fdf.reshape(-1), kick, n, HALF, G, DT, limit, 1e300, scale,
+                               before, before_si, W_R, W_V, tangent_on)
     assert moved == moved_ref
     for k in got:
         assert np.array_equal(bits(got[k]), bits(ref[k])), k
@@ -90,10 +91,36 @@ def test_first_half_step_is_the_scalar_pass(n, scale, tangent_on):
         assert np.array_equal(bits(before), bits(before_ref))
         assert np.array_equal(bits(before_si), bits(before_si_ref))
     # a displacement test that no disk passes
-    moved = first_half_step(*(a[k].copy().reshape(-1) for k in ("p", "v", "f", "pb", "dp", "dv")),
-                            q.reshape(-1), fdf.reshape(-1), kick, n, HALF, G, DT,
-                            1e300, scale, before, before_si, W_R, W_V, tangent_on)
-    assert not moved
+    moved, near_moved = first_half_step(
+        *(a[k].copy().reshape(-1) for k in ("p", "v", "f", "pb", "pn", "dp", "dv")),
+        q.reshape(-1), fdf.reshape(-1), kick, n, HALF, G, DT, 1e300, 1e300, scale, before,
+        before_si, W_R, W_V, tangent_on)
+    assert not moved and not near_moved
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 7, 8, 61])
+def test_first_half_step_near_list_test_is_a_sound_bound(n):
+    """The near list's displacement test (branch free: max dx^2 + max dy^2 > limit_near) trips
+    whenever a disk moved more than sqrt(limit_near) from pn, and never when even that bound
+    stays below limit_near; thresholds at every disk's squared displacement and between."""
+    a = arrays(n, 5, 100 + n)
+    ref, _, _, _ = first_reference(a, n, 1e300, 1.0, False)
+    e = ref["p"][:n] - a["pn"][:n]
+    d2 = e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1]
+    bound = np.max(e[:, 0] ** 2) + np.max(e[:, 1] ** 2)
+    kick = np.repeat(HALF * a["inv_mass"][:n], 2)
+    thresholds = np.concatenate([d2, np.nextafter(d2, 0), [0.5 * (d2.max() + bound)], [bound],
+                                 [np.nextafter(bound, np.inf)], [0.0]])
+    for limit_near in thresholds:
+        moved, near_moved = first_half_step(
+            *(a[k].copy().reshape(-1) for k in ("p", "v", "f", "pb", "pn")), np.zeros(2),
+            np.zeros(2), np.zeros(0), np.zeros(0), kick, n, HALF, G, DT, 1e300, limit_near,
+            1.0, np.zeros(n), np.zeros(n), W_R, W_V, False)
+        assert not moved
+        if d2.max() > limit_near:
+            assert near_moved, limit_near
+        if bound <= limit_near:
+            assert not near_moved, limit_near
 
 
 @pytest.mark.parametrize("n", [1, 2, 3, 8, 61])
@@ -159,11 +186,15 @@ def test_place_walls_lanes_is_place_walls_rotated(theta):
         pb = pos.copy() if limit else a["pb"]
         for pack in (True, False):
             p, v, q = a["p"].copy(), a["v"].copy(), q0.copy()
-            moved = place_walls_lanes(p.reshape(-1), v.reshape(-1), pb.reshape(-1),
-                                      q.reshape(-1), n, radius, rot_cs, rot_sc, center, theta,
-                                      omega, limit, pack)
+            moved, near_moved = place_walls_lanes(p.reshape(-1), v.reshape(-1), pb.reshape(-1),
+                                                  pb.reshape(-1), q.reshape(-1), n, radius,
+                                                  rot_cs, rot_sc, center, theta, omega, limit,
+                                                  2.0 * limit, pack)
             assert np.array_equal(bits(p), bits(pos)) and np.array_equal(bits(v), bits(vel))
             # with pack, the walls' disk records get their (r, v); their (dr, dv) and the mobile
             # disks' stay; without, no record is written
             assert np.array_equal(bits(q), bits(want_q if pack else q0))
             assert moved == walls_moved(pos.reshape(-1), pb.reshape(-1), n, n_wall, limit)
+            # the near test, against the same positions: its bound is at most twice the largest
+            # squared displacement, so with twice the limit it trips only if the exact test does
+            assert near_moved == (limit == 0.0)

@@ -234,7 +234,8 @@ def test_simd_pair_loops_bitwise_scalar(width, npairs):
         m = len(pos)
         f = np.full((m, 2), 7.0)  # overwritten
         nc = np.full(m, 3, np.int64)
-        stats = accumulate_forces_w(pos, vel, diam, pairs, npairs, KN, GN, GT, MU, f, nc, token)
+        cd, md = contact_distance_arrays(diam, pairs, npairs)
+        stats = accumulate_forces_w(pos, vel, cd, md, pairs, npairs, KN, GN, GT, MU, f, nc, token)
         assert_bitwise(f, fs_ref)
         np.testing.assert_array_equal(nc, ncs_ref)
         assert stats == stats_s_ref

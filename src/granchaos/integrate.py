@@ -16,7 +16,7 @@ from .errors import SimulationError
 from .kernels import frictional as _fr
 from .kernels import integrate as _k
 from .kernels.contact import accumulate_forces
-from .kernels.neighbors import build_pairs
+from .kernels.neighbors import NEAR_REACH, build_pairs
 from .units import ReducedModel
 from . import drum
 
@@ -153,9 +153,11 @@ smaller diameter of a pair stops a run (see docs/model.md for why not 10 %)."""
 
 
 def packed_params(model: ReducedModel, overlap_limit: float = OVERLAP_LIMIT,
-                  renormalize: bool = True) -> np.ndarray:
+                  renormalize: bool = True, near_reach: float = NEAR_REACH) -> np.ndarray:
     """The kernel's parameter vector (k_n, gamma_n, gamma_t, mu, dt, g, skin, overlap limit,
-    renormalise flag), reduced units."""
+    renormalise flag, near-list reach in skins), reduced units.  The near-list reach
+    (kernels/neighbors.py :func:`select_near_pairs`) changes only which out-of-contact pairs the
+    pair loop visits, never a result."""
     prm = np.empty(_k.N_PARAMS)
     prm[_k.P_KN], prm[_k.P_GN], prm[_k.P_GT], prm[_k.P_MU] = model.contact_params
     prm[_k.P_DT] = model.dt
@@ -163,6 +165,7 @@ def packed_params(model: ReducedModel, overlap_limit: float = OVERLAP_LIMIT,
     prm[_k.P_SKIN] = model.skin
     prm[_k.P_OVERLAP] = overlap_limit
     prm[_k.P_RENORM] = 1.0 if renormalize else 0.0
+    prm[_k.P_NEAR] = near_reach
     return prm
 
 
@@ -200,7 +203,7 @@ def zero_tangent(state: State) -> Tangent:
 
 def advance(state: State, model: ReducedModel, nsteps: int, omega: float,
             tangent: Tangent | None = None, overlap_limit: float = OVERLAP_LIMIT,
-            renormalize: bool = True) -> StepRecord:
+            renormalize: bool = True, near_reach: float = NEAR_REACH) -> StepRecord:
     """Advance the drum by nsteps at drum angular velocity omega [rad per sqrt(d_s/g)].
 
     The state (and the tangent, if given) is updated in place.  Changing omega relative to the
@@ -208,8 +211,15 @@ def advance(state: State, model: ReducedModel, nsteps: int, omega: float,
     blow-up (NaN, or an overlap beyond overlap_limit times the smaller diameter of a pair),
     naming the step and disk.  The tangent is renormalised to unit norm after every step unless
     renormalize is False (exact Jacobian products, for verification).
+
+    near_reach (in skins, 0 < near_reach <= 1) only tunes speed: the Eq. (1) pair loop visits
+    the Verlet pairs within near_reach skins of contact, reselected as disks move
+    (kernels/neighbors.py :func:`select_near_pairs`); every result is bitwise the same for any
+    value (1 visits the whole Verlet list).  The frictional models ignore it.
     """
     nsteps = int(nsteps)
+    if not 0.0 < near_reach <= 1.0:
+        raise ValueError(f"near_reach = {near_reach} must be in (0, 1] (a fraction of the skin)")
     if nsteps < 0:
         raise ValueError(f"nsteps = {nsteps} must be >= 0")
     _start_segment(state, omega)
@@ -227,7 +237,7 @@ def advance(state: State, model: ReducedModel, nsteps: int, omega: float,
         state.pos, state.vel, state.force, t.dpos, t.dvel, t.dforce, state.diam, state.is_wall,
         state.inv_mass, state.n_mobile, state.wall_radius, state.wall_phase, state.center,
         state.segment_theta, state.omega, state.segment_step,
-        packed_params(model, overlap_limit, renormalize),
+        packed_params(model, overlap_limit, renormalize, near_reach),
         state.pairs, state.npairs, state.pos_at_build, nsteps, tangent_on,
         out.speed, out.contacts, out.lam, out.rattlers, out.max_overlap, state.ncontact,
         si_metric(model), out.pr, out.lam_all, out.lam_si)

@@ -254,14 +254,17 @@ def accumulate_forces(pos, vel, diam, pairs, npairs, kn, gamma_n, gamma_t, mu, f
     overwritten.  Returns (largest overlap -delta/min(d_i, d_j), its disk i, its disk j, number of
     contacts).  See :func:`_flat` for the indexing and :func:`accumulate_forces_w` for the SIMD.
     """
-    return accumulate_forces_w(pos, vel, diam, pairs, npairs, kn, gamma_n, gamma_t, mu, force,
+    cd, md = contact_distance_arrays(diam, pairs, npairs)
+    return accumulate_forces_w(pos, vel, cd, md, pairs, npairs, kn, gamma_n, gamma_t, mu, force,
                                ncontact, PAIR_TOKEN)
 
 
 @njit(cache=True, error_model="numpy")
-def accumulate_forces_w(pos, vel, diam, pairs, npairs, kn, gamma_n, gamma_t, mu, force, ncontact,
-                        token):
-    """:func:`accumulate_forces` with W = len(token) pairs at a time in SIMD lanes.
+def accumulate_forces_w(pos, vel, cd, md, pairs, npairs, kn, gamma_n, gamma_t, mu, force,
+                        ncontact, token):
+    """:func:`accumulate_forces` with the pairs' contact distances cd and smaller diameters md
+    given ((>= npairs,), :func:`pair_contact_distances`), W = len(token) pairs at a time in SIMD
+    lanes.
 
     The inputs of W pairs are gathered straight into lanes, Eq. (1) is evaluated for all of them
     (:func:`pair_frame_lanes`), and the forces are then added pair by pair in pair order, as the
@@ -283,8 +286,6 @@ def accumulate_forces_w(pos, vel, diam, pairs, npairs, kn, gamma_n, gamma_t, mu,
         ry = rx
         vx = rx
         vy = rx
-        di = rx
-        dj = rx
         for lane in range(w):
             i, j, xi, xj = pair_indices(pr, k0 + lane)
             r = vload(p, xi, _XY) - vload(p, xj, _XY)
@@ -293,12 +294,11 @@ def accumulate_forces_w(pos, vel, diam, pairs, npairs, kn, gamma_n, gamma_t, mu,
             ry = vinsert(ry, lane, vlane(r, 1))
             vx = vinsert(vx, lane, vlane(u, 0))
             vy = vinsert(vy, lane, vlane(u, 1))
-            di = vinsert(di, lane, diam[i])
-            dj = vinsert(dj, lane, diam[j])
+        kb = np.uint64(k0)
         dist, delta, nx, ny, vn, vt, fn, ft, contact, viscous = pair_frame_lanes(
-            rx, ry, vx, vy, 0.5 * (di + dj), kn, gamma_n, gamma_t, mu)
+            rx, ry, vx, vy, vload_lanes(cd, kb, token), kn, gamma_n, gamma_t, mu)
         fx, fy = frame_force(nx, ny, fn, ft)
-        overlap = -delta / min(di, dj)
+        overlap = -delta / vload_lanes(md, kb, token)
         better = contact & vgt(overlap, worst)  # worst only grows within the block
         for lane in range(w):
             if mlane(contact, lane):
@@ -315,7 +315,7 @@ def accumulate_forces_w(pos, vel, diam, pairs, npairs, kn, gamma_n, gamma_t, mu,
         i, j, xi, xj = pair_indices(pr, kk)
         fx, fy, delta, branch = pair_force(
             p[xi] - p[xj], p[xi + U1] - p[xj + U1], v[xi] - v[xj], v[xi + U1] - v[xj + U1],
-            0.5 * (diam[i] + diam[j]), kn, gamma_n, gamma_t, mu)
+            cd[kk], kn, gamma_n, gamma_t, mu)
         if branch == 0:
             continue
         f[xi] += fx
@@ -325,7 +325,7 @@ def accumulate_forces_w(pos, vel, diam, pairs, npairs, kn, gamma_n, gamma_t, mu,
         ncontact[i] += 1
         ncontact[j] += 1
         contacts += 1
-        overlap = -delta / min(diam[i], diam[j])
+        overlap = -delta / md[kk]
         if overlap > worst:
             worst = overlap
             wi = np.int64(i)

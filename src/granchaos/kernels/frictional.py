@@ -46,9 +46,9 @@ from .integrate import (P_DT, P_G, P_GN, P_GT, P_KN, P_MU, P_OVERLAP, P_RENORM, 
                         place_walls_rotated)
 from .neighbors import build_pairs, needs_rebuild
 
-# Packed parameters beyond kernels.integrate's first nine.
-P_KT, P_SPRING, P_ROT = 9, 10, 11
-N_PARAMS = 12
+# Packed parameters beyond kernels.integrate's first ten (its near-list reach unused here).
+P_KT, P_SPRING, P_ROT = 10, 11, 12
+N_PARAMS = 13
 
 STICK = 1  # spring within the Coulomb limit (or the viscous branch of linear_nohistory)
 SLIP = 2  # at the Coulomb limit

@@ -26,15 +26,22 @@ import math
 import numpy as np
 from numba import njit
 
-from .contact import (DISK_RECORD, FORCE_RECORD, PAIR_TOKEN, accumulate_forces,
-                      accumulate_forces_jvp_packed, pack_disks, pack_forces,
+from .contact import (DISK_RECORD, FORCE_RECORD, PAIR_TOKEN, accumulate_forces_jvp_packed,
+                      accumulate_forces_w, pack_disks, pack_forces,
                       pair_contact_distances, unpack_forces)
-from .neighbors import build_pairs
-from .simd import vinsert, vlane, vload, vpair, vquad, vsplat, vstore
+from .neighbors import build_pairs, select_near_pairs
+from .simd import vgt, vinsert, vlane, vload, vpair, vquad, vselect, vsplat, vstore
 
 # Indices into the packed parameter vector `prm`.
-P_KN, P_GN, P_GT, P_MU, P_DT, P_G, P_SKIN, P_OVERLAP, P_RENORM = 0, 1, 2, 3, 4, 5, 6, 7, 8
-N_PARAMS = 9
+P_KN, P_GN, P_GT, P_MU, P_DT, P_G, P_SKIN, P_OVERLAP, P_RENORM, P_NEAR = 0, 1, 2, 3, 4, 5, 6, 7, 8, 9
+N_PARAMS = 10
+
+# How far (in near-list reaches) a disk may move before the near list is selected again: two
+# disks then close a gap by at most 0.9 reach, so a pair left out keeps a gap of at least 0.1
+# reach, far above the rounding of the positions, and cannot touch.  Defined here, where the
+# run loop compiles it in: Numba's cache of a function is not invalidated by a change of a
+# constant in another module.
+NEAR_MOVE = 0.45
 
 STATUS_OK = 0
 STATUS_NAN = 1
@@ -93,11 +100,12 @@ def wall_rotation_lanes(wall_phase):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def place_walls_lanes(p, v, pb, q, n_mobile, wall_radius, rot_cs, rot_sc, center, theta, omega,
-                      limit, pack):
+def place_walls_lanes(p, v, pb, pn, q, n_mobile, wall_radius, rot_cs, rot_sc, center, theta,
+                      omega, limit, limit_near, pack):
     """:func:`place_walls_rotated` on Vec2 (x, y) lanes of the flat (2M,) views p, v, fused with
-    the wall part of the Verlet-list test (True when a wall moved more than sqrt(limit) from its
-    position in pb); with pack (the tangent step's records, :func:`run_steps`), each wall's
+    the wall part of the two displacement tests: returns (moved, near_moved), moved True when a
+    wall moved more than sqrt(limit) from its position in pb (the Verlet list's build),
+    near_moved the near list's test (positions pn, :func:`first_half_disks`); with pack (the tangent step's records, :func:`run_steps`), each wall's
     (x, y, vx, vy) is also stored into its packed disk record, the flat (8M,) view q
     (kernels/contact.py :func:`pack_disks`; a wall's dr, dv there stay as they were packed).  Bitwise the scalar form: c = cos phi cos theta + (-sin phi) sin theta is
     cos phi cos theta - sin phi sin theta (a - b is a + (-b) in IEEE arithmetic), and the x
@@ -108,6 +116,7 @@ def place_walls_lanes(p, v, pb, q, n_mobile, wall_radius, rot_cs, rot_sc, center
     origin = vpair(center[0], center[1])
     spin = vpair(-omega, omega)
     moved = False
+    far = vsplat(0.0, xy)
     for kk in range(wall_radius.shape[0]):
         k = np.uint64(kk)
         r = 4 * k
@@ -125,7 +134,10 @@ def place_walls_lanes(p, v, pb, q, n_mobile, wall_radius, rot_cs, rot_sc, center
         e2 = e * e
         if vlane(e2, 0) + vlane(e2, 1) > limit:
             moved = True
-    return moved
+        e = pp - vload(pn, x, xy)
+        e2 = e * e
+        far = vselect(vgt(e2, far), e2, far)
+    return moved, vlane(far, 0) + vlane(far, 1) > limit_near
 
 
 @njit(cache=True)
@@ -147,25 +159,30 @@ def first_bad_disk(pos, vel, n_mobile):
 @njit(cache=True)
 def compute_forces(pos, vel, diam, force, q, cd, md, pairs, npairs, prm, fdf, ncontact,
                    branch_count, tangent_on):
-    """Contact forces of Eq. (1) from the pair list: with tangent_on, forces and tangent forces
-    on the packed records of kernels/contact.py (disk records q (M, 8), pair distances cd, md,
-    force records fdf (M, 4), written); without, forces from pos, vel, diam into force (M, 2)."""
+    """Contact forces of Eq. (1) from the pair list and its per-pair contact distances cd and
+    smaller diameters md: with tangent_on, forces and tangent forces on the packed records of
+    kernels/contact.py (disk records q (M, 8), force records fdf (M, 4), written); without,
+    forces from pos, vel into force (M, 2)."""
     if tangent_on:
         return accumulate_forces_jvp_packed(q, cd, md, pairs, npairs, prm[P_KN], prm[P_GN],
                                             prm[P_GT], prm[P_MU], fdf, ncontact, branch_count,
                                             PAIR_TOKEN)
-    return accumulate_forces(pos, vel, diam, pairs, npairs, prm[P_KN], prm[P_GN], prm[P_GT],
-                             prm[P_MU], force, ncontact)
+    return accumulate_forces_w(pos, vel, cd, md, pairs, npairs, prm[P_KN], prm[P_GN], prm[P_GT],
+                               prm[P_MU], force, ncontact, PAIR_TOKEN)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def first_half_disks(p, v, f, pb, dp, dv, q, fdf, kick, i0, n_groups, half_g, dt, limit,
-                     rescale, scale, before, before_si, w_r, w_v, tangent_on, token):
+def first_half_disks(p, v, f, pb, pn, dp, dv, q, fdf, kick, i0, n_groups, half_g, dt, limit,
+                     limit_near, rescale, scale, before, before_si, w_r, w_v, tangent_on, token):
     """The body of :func:`first_half_step`: its pass over n_groups groups of len(token) // 2
     consecutive disks (len(token) = 4: two disks on Vec4 lanes (x_i, y_i, x_i+1, y_i+1); 2: one
     disk on Vec2 lanes (x_i, y_i); kernels/simd.py :func:`lanes_token`) from disk i0 on, half_g
-    being (0, half g) in the lanes of each disk.  Returns True when one of them moved more than
-    sqrt(limit).  The lane loops over the constant number of disks of a group are unrolled by
+    being (0, half g) in the lanes of each disk.  Returns (moved, near_moved): moved True when
+    one of them moved more than sqrt(limit) from pb (the Verlet list's test), near_moved True
+    when max (x - x_n)^2 + max (y - y_n)^2 over them exceeds limit_near, pn = (x_n, y_n) the
+    positions at the near list's selection (kernels/neighbors.py :func:`select_near_pairs`): a
+    bound on the largest squared displacement that needs no branch, so it trips whenever a disk
+    has moved more than sqrt(limit_near), and at worst when one has moved sqrt(limit_near / 2).  The lane loops over the constant number of disks of a group are unrolled by
     LLVM, so lane indices are constants.
 
     The loop over the groups is in here, not in the caller: Numba's inliner binds the eleven
@@ -176,6 +193,7 @@ def first_half_disks(p, v, f, pb, dp, dv, q, fdf, kick, i0, n_groups, half_g, dt
     q4 = (0.0, 0.0, 0.0, 0.0)
     nd = len(token) // 2
     moved = False
+    far = vsplat(0.0, token)
     for jj in range(n_groups):
         i = i0 + np.uint64(nd) * np.uint64(jj)
         x = np.uint64(2) * i
@@ -201,6 +219,9 @@ def first_half_disks(p, v, f, pb, dp, dv, q, fdf, kick, i0, n_groups, half_g, dt
         for d in range(nd):
             if vlane(e2, 2 * d) + vlane(e2, 2 * d + 1) > limit:
                 moved = True
+        en = pp - vload(pn, x, token)
+        en2 = en * en
+        far = vselect(vgt(en2, far), en2, far)
         if tangent_on:
             dpv = vload(dp, x, token)
             dvv = vload(dv, x, token)
@@ -226,15 +247,21 @@ def first_half_disks(p, v, f, pb, dp, dv, q, fdf, kick, i0, n_groups, half_g, dt
                                    vlane(vv, 2 * d + 1)))
                 vstore(q, r + np.uint64(4), vquad(vlane(dpv, 2 * d), vlane(dpv, 2 * d + 1),
                                                   vlane(dvv, 2 * d), vlane(dvv, 2 * d + 1)))
-    return moved
+    far_x = 0.0
+    far_y = 0.0
+    for d in range(nd):
+        far_x = max(far_x, vlane(far, 2 * d))
+        far_y = max(far_y, vlane(far, 2 * d + 1))
+    return moved, far_x + far_y > limit_near
 
 
 @njit(cache=True, error_model="numpy")
-def first_half_step(p, v, f, pb, dp, dv, q, fdf, kick, n_mobile, half, g, dt, limit, scale,
-                    before, before_si, w_r, w_v, tangent_on):
+def first_half_step(p, v, f, pb, pn, dp, dv, q, fdf, kick, n_mobile, half, g, dt, limit,
+                    limit_near, scale, before, before_si, w_r, w_v, tangent_on):
     """The first per-disk pass of :func:`run_steps` on flat views: half kick and drift of the
-    mobile disks and their Verlet-list displacement test (returned: True when one moved more
-    than sqrt(limit)); with the tangent, the pending renormalisation by scale, the squared norms
+    mobile disks and their two displacement tests (returned: (moved, near_moved) of
+    :func:`first_half_disks`, from the positions pb at the Verlet list's build and pn at the
+    near list's selection); with the tangent, the pending renormalisation by scale, the squared norms
     before the step (before, before_si) and the tangent's half kick and drift.
 
     p, v, f, pb, dp, dv are flat (2M,) views of (M, 2) arrays (updated: p, v, dp, dv).  With the
@@ -253,15 +280,17 @@ def first_half_step(p, v, f, pb, dp, dv, q, fdf, kick, n_mobile, half, g, dt, li
     half_g = vpair(0.0, half * g)
     half_g4 = vinsert(vinsert(vsplat(0.0, xyxy), 1, half * g), 3, half * g)
     rescale = scale != 1.0
-    moved = first_half_disks(p, v, f, pb, dp, dv, q, fdf, kick, np.uint64(0),
-                             n_mobile // 2, half_g4, dt, limit, rescale, scale, before,
-                             before_si, w_r, w_v, tangent_on, xyxy)
+    moved, near_moved = first_half_disks(p, v, f, pb, pn, dp, dv, q, fdf, kick, np.uint64(0),
+                                         n_mobile // 2, half_g4, dt, limit, limit_near, rescale,
+                                         scale, before, before_si, w_r, w_v, tangent_on, xyxy)
     if n_mobile % 2 == 1:
-        if first_half_disks(p, v, f, pb, dp, dv, q, fdf, kick, np.uint64(n_mobile - 1), 1,
-                            half_g, dt, limit, rescale, scale, before, before_si, w_r, w_v,
-                            tangent_on, xy):
-            moved = True
-    return moved
+        last, last_near = first_half_disks(p, v, f, pb, pn, dp, dv, q, fdf, kick,
+                                           np.uint64(n_mobile - 1), 1, half_g, dt, limit,
+                                           limit_near, rescale, scale, before, before_si, w_r,
+                                           w_v, tangent_on, xy)
+        moved = moved or last
+        near_moved = near_moved or last_near
+    return moved, near_moved
 
 
 @njit(cache=True, error_model="numpy")
@@ -363,12 +392,25 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     (M, 2) arrays.  The state-only step keeps force (M, 2) and the (M, 2) pair loop (packed it
     measured slower, benchmarks/README.md).
 
+    The pair loops run over the near list (issue 10, kernels/neighbors.py
+    :func:`select_near_pairs`): the Verlet pairs within prm[P_NEAR] skins of contact, selected at
+    the start of the call, after every list build, and whenever the branch-free bound of the
+    first pass (:func:`first_half_disks`) or of the wall placement says that a disk may have
+    moved NEAR_MOVE reaches since the last selection; per-pair contact distances cd and smaller
+    diameters md are computed at each selection.  It holds every pair in contact, in the
+    Verlet list's order, so every sum adds the same terms in the same order: all results are
+    bitwise those of the loop over the whole list, for any reach, while a settled pile's loop
+    visits about 13 % fewer pairs.  The Verlet list itself, its builds and its displacement test
+    are unchanged.
+
     Returns (status, steps_done, bad_disk, other_disk, pairs, npairs, n_rebuilds).
     """
     dt = prm[P_DT]
     g = prm[P_G]
     skin = prm[P_SKIN]
     limit = 0.25 * skin * skin
+    reach = prm[P_NEAR] * skin
+    limit_near = (NEAR_MOVE * reach) ** 2
     renormalize = prm[P_RENORM] != 0.0
     half = 0.5 * dt
     before = np.zeros(n_mobile)
@@ -381,6 +423,11 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     p = pos.reshape(pos.size)
     v = vel.reshape(vel.size)
     pb = pos_at_build.reshape(pos_at_build.size)
+    # The near list: the pairs of the Verlet list that can touch before its next selection.
+    near = np.empty_like(pairs)
+    nnear = select_near_pairs(pos, diam, pairs, npairs, reach, near)
+    pos_at_near = pos.copy()
+    pn = pos_at_near.reshape(pos_at_near.size)
     dp = dpos.reshape(dpos.size)
     dv = dvel.reshape(dvel.size)
     f = force.reshape(force.size)
@@ -389,12 +436,12 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     m = pos.shape[0] if tangent_on else 0
     q = np.zeros((m, DISK_RECORD))
     fdf = np.zeros((m, FORCE_RECORD))
-    cd = np.zeros(pairs.shape[0] if tangent_on else 0)
-    md = np.zeros(cd.shape[0])
+    cd = np.zeros(near.shape[0])
+    md = np.zeros(near.shape[0])
+    pair_contact_distances(diam, near, nnear, cd, md)
     if tangent_on:
         pack_disks(pos, vel, dpos, dvel, q)
         pack_forces(force, dforce, fdf)
-        pair_contact_distances(diam, pairs, npairs, cd, md)
     qf = q.reshape(q.size)
     ff = fdf.reshape(fdf.size)
     # kick[2 i] = kick[2 i + 1] = half * inv_mass[i]: the half-kick factor in both lanes of disk i.
@@ -405,27 +452,34 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     # Renormalisation is applied lazily, fused into the next step's first pass.
     scale = 1.0
     for k in range(nsteps):
-        moved = first_half_step(p, v, f, pb, dp, dv, qf, ff, kick, n_mobile, half, g, dt, limit,
-                                scale, before, before_si, w_r, w_v, tangent_on)
+        moved, near_moved = first_half_step(p, v, f, pb, pn, dp, dv, qf, ff, kick, n_mobile, half,
+                                            g, dt, limit, limit_near, scale, before, before_si,
+                                            w_r, w_v, tangent_on)
         scale = 1.0
         # With the drum at rest the walls are placed once a call: every later step would write
         # the same positions and velocities (theta is the same number each step), and their
         # displacement test is then false (a wall that tripped it was followed by a rebuild).
         if k == 0 or omega != 0.0:
             theta = theta_start + omega * dt * (segment_step + k + 1)
-            if place_walls_lanes(p, v, pb, qf, n_mobile, wall_radius, rot_cs, rot_sc, center,
-                                 theta, omega, limit, tangent_on):
-                moved = True
+            walls, walls_near = place_walls_lanes(p, v, pb, pn, qf, n_mobile, wall_radius, rot_cs,
+                                                  rot_sc, center, theta, omega, limit, limit_near,
+                                                  tangent_on)
+            moved = moved or walls
+            near_moved = near_moved or walls_near
         if moved:
             pairs, npairs = build_pairs(pos, diam, is_wall, skin, pairs)
             pos_at_build[:, :] = pos
             n_rebuilds += 1
-            if tangent_on:
-                if cd.shape[0] < npairs:
-                    cd = np.zeros(pairs.shape[0])
-                    md = np.zeros(pairs.shape[0])
-                pair_contact_distances(diam, pairs, npairs, cd, md)
-        worst, wi, wj, contacts = compute_forces(pos, vel, diam, force, q, cd, md, pairs, npairs,
+            if near.shape[0] < npairs:
+                near = np.empty_like(pairs)
+        if moved or near_moved:
+            nnear = select_near_pairs(pos, diam, pairs, npairs, reach, near)
+            pos_at_near[:, :] = pos
+            if cd.shape[0] < nnear:
+                cd = np.zeros(near.shape[0])
+                md = np.zeros(near.shape[0])
+            pair_contact_distances(diam, near, nnear, cd, md)
+        worst, wi, wj, contacts = compute_forces(pos, vel, diam, force, q, cd, md, near, nnear,
                                                  prm, fdf, ncontact, branch_count, tangent_on)
         (v2, rattlers, num, den, total, total2, den_all, num_si,
          den_si) = second_half_step(v, f, ff, dp, dv, inv_mass, ncontact, n_mobile, half, g,

@@ -15,22 +15,44 @@ def build_pairs(pos, diam, is_wall, skin, pairs):
     """Fill the pair list; grow it (never truncate) when it would overflow.
 
     pos (M, 2), diam (M,), is_wall (M,) uint8, pairs (P, 2) int64 buffer.  Returns
-    (pairs, npairs): `pairs` is a new, larger array when the buffer was too small.
+    (pairs, npairs): `pairs` is a new, larger array (2 P + 64 rows, doubled again as often as
+    needed) when the buffer was too small.
     """
-    m = pos.shape[0]
-    if m == 0:
-        return pairs, 0
-    dmax = diam.max()
-    cell = dmax + skin
+    npairs = fill_pairs(pos, diam, is_wall, skin, pairs)
+    while npairs < 0:
+        pairs = np.empty((2 * pairs.shape[0] + 64, 2), dtype=np.int64)
+        npairs = fill_pairs(pos, diam, is_wall, skin, pairs)
+    return pairs, npairs
+
+
+@njit(cache=True, inline="always")
+def cell_grid(pos, diam, skin, m):
+    """The cell list's square cells: (side, x origin, y origin, columns, rows) in reduced units.
+    The side is the largest diameter plus the skin, so a pair's disks sit in neighbouring
+    cells; sparse configurations get coarser cells (still valid) so the grid stays O(M)."""
+    cell = diam.max() + skin
     xmin = pos[:, 0].min()
     ymin = pos[:, 1].min()
     width = pos[:, 0].max() - xmin
     height = pos[:, 1].max() - ymin
-    # Sparse configurations get coarser cells (still valid) so the grid stays O(M).
     while (width / cell + 1.0) * (height / cell + 1.0) > 4.0 * m + 64.0:
         cell *= 2.0
-    nx = int(width / cell) + 1
-    ny = int(height / cell) + 1
+    return cell, xmin, ymin, int(width / cell) + 1, int(height / cell) + 1
+
+
+@njit(cache=True)
+def fill_pairs(pos, diam, is_wall, skin, pairs):
+    """Write the pair list into pairs (P, 2); returns npairs, or -1 when P rows are too few.
+
+    Pairs run by ascending i; for each i by the neighbouring cells in (row, column) order and
+    within a cell by descending j.  The buffer is never replaced in here: growing it inside
+    the loop (as this function did before) made every candidate test pay reference counting of
+    the array, ten times the time of the tests themselves (benchmarks/README.md).
+    """
+    m = pos.shape[0]
+    if m == 0:
+        return 0
+    cell, xmin, ymin, nx, ny = cell_grid(pos, diam, skin, m)
     head = np.full(nx * ny, -1, dtype=np.int64)
     nxt = np.empty(m, dtype=np.int64)
     cx = np.empty(m, dtype=np.int64)
@@ -42,7 +64,11 @@ def build_pairs(pos, diam, is_wall, skin, pairs):
         nxt[i] = head[c]
         head[c] = i
     npairs = 0
+    capacity = pairs.shape[0]
     for i in range(m):
+        xi = pos[i, 0]
+        yi = pos[i, 1]
+        wall_i = is_wall[i]
         for oy in range(-1, 2):
             gy = cy[i] + oy
             if gy < 0 or gy >= ny:
@@ -55,20 +81,18 @@ def build_pairs(pos, diam, is_wall, skin, pairs):
                 # A cell's chain runs in descending index order (disks are pushed onto its head
                 # in ascending order), so its pairs j > i are a prefix: stop at the first j <= i.
                 while j > i:
-                    if not (is_wall[i] and is_wall[j]):
-                        dx = pos[i, 0] - pos[j, 0]
-                        dy = pos[i, 1] - pos[j, 1]
+                    if not (wall_i and is_wall[j]):
+                        dx = xi - pos[j, 0]
+                        dy = yi - pos[j, 1]
                         cut = 0.5 * (diam[i] + diam[j]) + skin
                         if dx * dx + dy * dy < cut * cut:
-                            if npairs == pairs.shape[0]:
-                                bigger = np.empty((2 * pairs.shape[0] + 64, 2), dtype=np.int64)
-                                bigger[:npairs] = pairs[:npairs]
-                                pairs = bigger
+                            if npairs == capacity:
+                                return -1
                             pairs[npairs, 0] = i
                             pairs[npairs, 1] = j
                             npairs += 1
                     j = nxt[j]
-    return pairs, npairs
+    return npairs
 
 
 @njit(cache=True)
@@ -81,3 +105,34 @@ def needs_rebuild(pos, pos_at_build, skin):
         if dx * dx + dy * dy > limit:
             return True
     return False
+
+
+# The near list (issue 10): by default the Verlet pairs whose gap is below NEAR_REACH skins
+# (0.01 d_s with the default skin); kernels/integrate.py :data:`NEAR_MOVE` sets how far a disk
+# may move before it is selected again.
+NEAR_REACH = 0.05
+
+
+@njit(cache=True)
+def select_near_pairs(pos, diam, pairs, npairs, reach, near):
+    """near[:n] = the pairs of pairs[:npairs], in their order, whose gap |r_i - r_j| - (d_i + d_j)/2
+    is at most reach (reduced units); returns n.  near (P', 2) int64 with P' >= npairs.
+
+    Every pair in contact (gap <= 0) is among them as long as no disk has moved more than
+    reach / 2 since this selection, so the pair loops may run over the near list instead of
+    the Verlet list: the pairs they skip are out of contact, which adds nothing to any sum, and
+    the pairs they keep come in the Verlet list's order, so every force is summed in the same
+    order and comes out bitwise the same.
+    """
+    n = 0
+    for k in range(npairs):
+        i = pairs[k, 0]
+        j = pairs[k, 1]
+        dx = pos[i, 0] - pos[j, 0]
+        dy = pos[i, 1] - pos[j, 1]
+        cut = 0.5 * (diam[i] + diam[j]) + reach
+        if dx * dx + dy * dy <= cut * cut:
+            near[n, 0] = i
+            near[n, 1] = j
+            n += 1
+    return n
