@@ -1,6 +1,6 @@
 """Wall time of one pair run at the paper's durations and the share of its settling (issue 10).
 
-    python benchmarks/pair_run.py [--rounds 3] [--index 0] [--baseline OLD_TREE/src]
+    python benchmarks/pair_run.py [--rounds 3] [--index 0 | --indices 0-9] [--baseline OLD_TREE/src]
 
 Each measurement is a fresh process on one core (warm Numba cache): the settling of run
 ``--index`` of ensemble seed 0 alone (``protocols.prepare``: fill and settle, state steps only),
@@ -10,6 +10,12 @@ equilibration, 25 s onset record, 15 s decay record), Table 1 throughout.  With 
 same run is timed with that tree in alternating processes (old, new, old, new, ...; each tree its
 own ``NUMBA_CACHE_DIR``) and the new / old ratios of the minima and medians are printed.  The
 machines are shared: quote medians and ratios, with the load printed beside them.
+
+A run's settling time depends on its seed (3-13 s of simulated time in the shipped reference,
+median 7.9 s; run 0 takes 10.6 s), so its share of a pair run does too.  ``--indices 0-9`` (or
+``0,4,7``) times one round of each of several runs and prints, besides each run's share, the
+ensemble's: the summed settling over the summed pair runs, the fraction of an ensemble's core
+time that goes into settling.
 """
 from __future__ import annotations
 
@@ -51,6 +57,51 @@ def measure(src: Path | None, cache: Path, index: int) -> dict:
     return json.loads(out.strip().splitlines()[-1])
 
 
+def parse_indices(text: str) -> list[int]:
+    """'0-9' -> [0, ..., 9]; '0,4,7' -> [0, 4, 7] (argparse type)."""
+    try:
+        if "-" in text:
+            lo, hi = (int(x) for x in text.split("-"))
+            out = list(range(lo, hi + 1))
+        else:
+            out = [int(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: give 'A-B' or 'A,B,C' (run indices)")
+    if not out or min(out) < 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: no run indices, or a negative one")
+    return out
+
+
+def ensemble_share(indices: list[int], baseline: Path | None) -> None:
+    """One measurement of each run index per tree (alternating trees run by run); prints each
+    run's settling share and the ensemble's (summed settling / summed pair runs)."""
+    trees = {"new": None} if baseline is None else {"old": baseline, "new": None}
+    rows: dict[str, list[dict]] = {name: [] for name in trees}
+    with tempfile.TemporaryDirectory() as tmp:
+        caches = {name: Path(tmp) / name for name in trees}
+        for name, src in trees.items():  # compile once per tree, untimed
+            measure(src, caches[name], indices[0])
+        for index in indices:
+            for name, src in trees.items():
+                row = measure(src, caches[name], index)
+                rows[name].append(row)
+                print(f"run {index} {name}: pair run {row['pair_run_s']:.2f} s, settling "
+                      f"{row['settle_s']:.2f} s ({100 * row['settle_s'] / row['pair_run_s']:.1f} %),"
+                      f" load {row['load']:.2f}", flush=True)
+    for name, rs in rows.items():
+        settle = sum(r["settle_s"] for r in rs)
+        total = sum(r["pair_run_s"] for r in rs)
+        shares = [r["settle_s"] / r["pair_run_s"] for r in rs]
+        print(f"{name}: runs {indices[0]}..{indices[-1]} ({len(rs)}): pair runs {total:.1f} s "
+              f"(mean {total / len(rs):.2f} s), settling {settle:.1f} s: ensemble share "
+              f"{100 * settle / total:.1f} % (per run {100 * min(shares):.1f}-"
+              f"{100 * max(shares):.1f} %, median {100 * statistics.median(shares):.1f} %)")
+    if baseline is not None:
+        old = sum(r["pair_run_s"] for r in rows["old"])
+        new = sum(r["pair_run_s"] for r in rows["new"])
+        print(f"new / old summed pair runs: {new / old:.3f}")
+
+
 def summary(rows: list[dict], key: str) -> tuple[float, float]:
     values = [r[key] for r in rows]
     return min(values), statistics.median(values)
@@ -60,6 +111,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=3, help="processes per tree (default 3)")
     ap.add_argument("--index", type=int, default=0, help="run index in ensemble seed 0")
+    ap.add_argument("--indices", type=parse_indices, default=None,
+                    help="several run indices, one round each: '0-9' or '0,4,7'")
     ap.add_argument("--baseline", type=Path, default=None,
                     help="the src folder of another checkout to time against (alternating)")
     ap.add_argument("--child", type=int, default=None, help=argparse.SUPPRESS)
@@ -69,6 +122,9 @@ def main() -> None:
         return
     if args.baseline is not None and not (args.baseline / "granchaos").is_dir():
         sys.exit(f"--baseline {args.baseline}: no granchaos package there (give a tree's src)")
+    if args.indices is not None:
+        ensemble_share(args.indices, args.baseline)
+        return
     trees = {"new": None} if args.baseline is None else {"old": args.baseline, "new": None}
     rows: dict[str, list[dict]] = {name: [] for name in trees}
     with tempfile.TemporaryDirectory() as tmp:

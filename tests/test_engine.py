@@ -18,6 +18,7 @@ from granchaos.config import ModelParams, SettleParams, circumradius
 from granchaos.integrate import advance, new_state, refresh_forces
 from granchaos.io import load_state, save_state
 from granchaos.kernels import integrate as _k
+from granchaos.kernels.contact import contact_distance_arrays
 from granchaos.kernels.neighbors import build_pairs, select_near_pairs
 from granchaos.lyapunov import random_perturbation
 
@@ -137,8 +138,12 @@ def test_select_near_pairs_is_the_ordered_subsequence_within_reach(flowing, reac
     cut = 0.5 * (s.diam[i] + s.diam[j]) + reach
     expected = pairs[dx * dx + dy * dy <= cut * cut]
     near = np.full_like(s.pairs, -1)
-    n = select_near_pairs(s.pos, s.diam, s.pairs, s.npairs, reach, near)
+    cd, md = np.zeros(len(near)), np.zeros(len(near))
+    n = select_near_pairs(s.pos, s.diam, s.pairs, s.npairs, reach, near, cd, md)
     np.testing.assert_array_equal(near[:n], expected)
+    want_cd, want_md = contact_distance_arrays(s.diam, near, n)  # what the pair loops used
+    np.testing.assert_array_equal(cd[:n], want_cd[:n])
+    np.testing.assert_array_equal(md[:n], want_md[:n])
     touching = set(map(tuple, contact_pairs(s.pos, s.diam, s.is_wall).tolist()))
     assert touching <= set(map(tuple, near[:n].tolist()))
     assert len(touching) < n < s.npairs if reach > 0 else n == len(touching)

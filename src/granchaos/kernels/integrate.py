@@ -27,8 +27,7 @@ import numpy as np
 from numba import njit
 
 from .contact import (DISK_RECORD, FORCE_RECORD, PAIR_TOKEN, accumulate_forces_jvp_packed,
-                      accumulate_forces_w, pack_disks, pack_forces,
-                      pair_contact_distances, unpack_forces)
+                      accumulate_forces_w, pack_disks, pack_forces, unpack_forces)
 from .neighbors import build_pairs, select_near_pairs
 from .simd import vgt, vinsert, vlane, vload, vpair, vquad, vselect, vsplat, vstore
 
@@ -42,6 +41,10 @@ N_PARAMS = 10
 # run loop compiles it in: Numba's cache of a function is not invalidated by a change of a
 # constant in another module.
 NEAR_MOVE = 0.45
+# A near list that must be selected again within fewer steps than this (a falling fill, an
+# impact) is widened to the whole Verlet list until the next build: a selection costs what
+# several steps of the narrower loop save.
+NEAR_MIN_LIFE = 8
 
 STATUS_OK = 0
 STATUS_NAN = 1
@@ -182,7 +185,8 @@ def first_half_disks(p, v, f, pb, pn, dp, dv, q, fdf, kick, i0, n_groups, half_g
     when max (x - x_n)^2 + max (y - y_n)^2 over them exceeds limit_near, pn = (x_n, y_n) the
     positions at the near list's selection (kernels/neighbors.py :func:`select_near_pairs`): a
     bound on the largest squared displacement that needs no branch, so it trips whenever a disk
-    has moved more than sqrt(limit_near), and at worst when one has moved sqrt(limit_near / 2).  The lane loops over the constant number of disks of a group are unrolled by
+    has moved more than sqrt(limit_near), and at worst when one has moved sqrt(limit_near / 2).
+    The lane loops over the constant number of disks of a group are unrolled by
     LLVM, so lane indices are constants.
 
     The loop over the groups is in here, not in the caller: Numba's inliner binds the eleven
@@ -396,8 +400,9 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     :func:`select_near_pairs`): the Verlet pairs within prm[P_NEAR] skins of contact, selected at
     the start of the call, after every list build, and whenever the branch-free bound of the
     first pass (:func:`first_half_disks`) or of the wall placement says that a disk may have
-    moved NEAR_MOVE reaches since the last selection; per-pair contact distances cd and smaller
-    diameters md are computed at each selection.  It holds every pair in contact, in the
+    moved NEAR_MOVE reaches since the last selection (the per-pair contact distances cd and
+    smaller diameters md come with each selection); a list that lasts fewer than NEAR_MIN_LIFE
+    steps is widened to the whole Verlet list until the next build.  It holds every pair in contact, in the
     Verlet list's order, so every sum adds the same terms in the same order: all results are
     bitwise those of the loop over the whole list, for any reach, while a settled pile's loop
     visits about 13 % fewer pairs.  The Verlet list itself, its builds and its displacement test
@@ -411,6 +416,8 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     limit = 0.25 * skin * skin
     reach = prm[P_NEAR] * skin
     limit_near = (NEAR_MOVE * reach) ** 2
+    wide = False  # the near list widened to the whole Verlet list (NEAR_MIN_LIFE)
+    selected_at = 0
     renormalize = prm[P_RENORM] != 0.0
     half = 0.5 * dt
     before = np.zeros(n_mobile)
@@ -425,7 +432,9 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     pb = pos_at_build.reshape(pos_at_build.size)
     # The near list: the pairs of the Verlet list that can touch before its next selection.
     near = np.empty_like(pairs)
-    nnear = select_near_pairs(pos, diam, pairs, npairs, reach, near)
+    cd = np.zeros(near.shape[0])
+    md = np.zeros(near.shape[0])
+    nnear = select_near_pairs(pos, diam, pairs, npairs, reach, near, cd, md)
     pos_at_near = pos.copy()
     pn = pos_at_near.reshape(pos_at_near.size)
     dp = dpos.reshape(dpos.size)
@@ -436,9 +445,6 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     m = pos.shape[0] if tangent_on else 0
     q = np.zeros((m, DISK_RECORD))
     fdf = np.zeros((m, FORCE_RECORD))
-    cd = np.zeros(near.shape[0])
-    md = np.zeros(near.shape[0])
-    pair_contact_distances(diam, near, nnear, cd, md)
     if tangent_on:
         pack_disks(pos, vel, dpos, dvel, q)
         pack_forces(force, dforce, fdf)
@@ -472,13 +478,17 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
             n_rebuilds += 1
             if near.shape[0] < npairs:
                 near = np.empty_like(pairs)
-        if moved or near_moved:
-            nnear = select_near_pairs(pos, diam, pairs, npairs, reach, near)
-            pos_at_near[:, :] = pos
-            if cd.shape[0] < nnear:
                 cd = np.zeros(near.shape[0])
                 md = np.zeros(near.shape[0])
-            pair_contact_distances(diam, near, nnear, cd, md)
+            wide = False
+        elif near_moved and k - selected_at < NEAR_MIN_LIFE:
+            wide = True
+        if moved or near_moved:
+            width = skin if wide else reach
+            nnear = select_near_pairs(pos, diam, pairs, npairs, width, near, cd, md)
+            limit_near = (NEAR_MOVE * width) ** 2
+            pos_at_near[:, :] = pos
+            selected_at = k
         worst, wi, wj, contacts = compute_forces(pos, vel, diam, force, q, cd, md, near, nnear,
                                                  prm, fdf, ncontact, branch_count, tangent_on)
         (v2, rattlers, num, den, total, total2, den_all, num_si,

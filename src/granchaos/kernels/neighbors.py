@@ -114,9 +114,11 @@ NEAR_REACH = 0.05
 
 
 @njit(cache=True)
-def select_near_pairs(pos, diam, pairs, npairs, reach, near):
+def select_near_pairs(pos, diam, pairs, npairs, reach, near, cd, md):
     """near[:n] = the pairs of pairs[:npairs], in their order, whose gap |r_i - r_j| - (d_i + d_j)/2
-    is at most reach (reduced units); returns n.  near (P', 2) int64 with P' >= npairs.
+    is at most reach (reduced units); returns n.  near (P', 2) int64 with P' >= npairs; cd, md
+    (P',) get each selected pair's contact distance (d_i + d_j)/2 and smaller diameter
+    min(d_i, d_j), the same numbers as kernels/contact.py :func:`pair_contact_distances`.
 
     Every pair in contact (gap <= 0) is among them as long as no disk has moved more than
     reach / 2 since this selection, so the pair loops may run over the near list instead of
@@ -130,9 +132,12 @@ def select_near_pairs(pos, diam, pairs, npairs, reach, near):
         j = pairs[k, 1]
         dx = pos[i, 0] - pos[j, 0]
         dy = pos[i, 1] - pos[j, 1]
-        cut = 0.5 * (diam[i] + diam[j]) + reach
+        contact_distance = 0.5 * (diam[i] + diam[j])
+        cut = contact_distance + reach
         if dx * dx + dy * dy <= cut * cut:
             near[n, 0] = i
             near[n, 1] = j
+            cd[n] = contact_distance
+            md[n] = min(diam[i], diam[j])
             n += 1
     return n
