@@ -6,8 +6,11 @@ Settles a Table 1 drum, rotates it 3 s, then times the whole state step and stat
 (:func:`granchaos.integrate.advance`), the pair loops alone (with and without the JVP; the JVP
 loop on the packed records run_steps keeps, prepared once outside the timing, where the kernels
 have them), the
-Verlet-list displacement test, one list rebuild, and counts rebuilds while rotating.  Prints a
-table in microseconds per step with each part's share; see benchmarks/README.md.
+Verlet-list displacement test, one list rebuild, and counts rebuilds while rotating; where the
+tree has the near list (issue 10), also the pair loops over it, one selection, and the whole
+steps with it off (``advance(..., near_reach=1)``, the same process) and with the drum at rest
+(as in settling).  Prints a table in microseconds per step with each part's share (of the
+step it belongs to); see benchmarks/README.md.
 """
 from __future__ import annotations
 
@@ -27,6 +30,11 @@ try:  # the packed per-disk records of run_steps (issue 10); older trees time th
                                            contact_distance_arrays, pack_disks)
 except ImportError:
     accumulate_forces_jvp_packed = None
+try:  # the near list of run_steps (issue 10); older trees have none
+    from granchaos.kernels.contact import accumulate_forces_w
+    from granchaos.kernels.neighbors import NEAR_REACH, select_near_pairs
+except ImportError:
+    select_near_pairs = None
 
 
 def median_seconds(fn, calls: int, repeats: int) -> float:
@@ -84,6 +92,37 @@ def main() -> None:
     probe = s.copy()
     probe.n_rebuilds = 0
     advance(probe, m, 25_000, m.omega)
+    near_rows = []
+    if select_near_pairs is not None:
+        near = np.empty_like(s.pairs)
+        ncd, nmd = np.zeros(len(near)), np.zeros(len(near))
+        reach = NEAR_REACH * m.skin
+        nnear = select_near_pairs(s.pos, s.diam, s.pairs, s.npairs, reach, near, ncd, nmd)
+        select = median_seconds(lambda: select_near_pairs(s.pos, s.diam, s.pairs, s.npairs, reach,
+                                                          near, ncd, nmd), args.calls, args.repeats)
+        near_pair = median_seconds(lambda: accumulate_forces_w(
+            s.pos, s.vel, ncd, nmd, near, nnear, kn, gn, gt, mu, f, nc, PAIR_TOKEN), args.calls,
+            args.repeats)
+        near_jvp = median_seconds(lambda: accumulate_forces_jvp_packed(
+            q, ncd, nmd, near, nnear, kn, gn, gt, mu, g, nc, bc, PAIR_TOKEN), args.calls,
+            args.repeats)
+        wide_state = median_seconds(lambda: advance(s.copy(), m, steps, m.omega, near_reach=1.0),
+                                    1, args.repeats)
+        wide_tan = median_seconds(lambda: advance(s.copy(), m, steps, m.omega, tg.copy(),
+                                                  near_reach=1.0), 1, args.repeats)
+        rest = median_seconds(lambda: advance(s.copy(), m, steps, 0.0), 1, args.repeats)
+        wide_rest = median_seconds(lambda: advance(s.copy(), m, steps, 0.0, near_reach=1.0), 1,
+                                   args.repeats)
+        near_rows = [
+            (f"  pair loop over the near list ({nnear} pairs, as run_steps)", near_pair,
+             whole_state / steps),
+            ("  pair loop with JVP over the near list", near_jvp, whole_tan / steps),
+            ("  near-list selection (each; not amortised)", select, whole_state / steps),
+            ("state step, near list off (advance near_reach=1)", wide_state / steps,
+             whole_state / steps),
+            ("state + tangent step, near list off", wide_tan / steps, whole_tan / steps),
+            ("state step, drum at rest (omega = 0, as settling)", rest / steps, rest / steps),
+            ("state step, drum at rest, near list off", wide_rest / steps, rest / steps)]
     us = 1e6
     print(f"drum: {s.n_disks} disks, {s.npairs} Verlet pairs, settle {settled.steps} steps "
           f"({settled.time:.2f} s simulated) in {settle_wall:.2f} s wall (incl. compile if cold), "
@@ -96,7 +135,7 @@ def main() -> None:
             ("  pair loop with JVP (accumulate_forces_jvp)", pair_jvp, whole_tan / steps),
             (f"list rebuilds amortised ({probe.n_rebuilds} per 25,000 rotating steps, "
              f"{rebuild * us:.0f} us each)", rebuild * probe.n_rebuilds / 25_000,
-             whole_state / steps)]
+             whole_state / steps)] + near_rows
     for name, value, whole in rows:
         print(f"{name:70s} {value * us:9.2f} {100 * value / whole:6.1f}%")
 
