@@ -71,8 +71,15 @@ def main() -> None:
     df = np.zeros_like(s.pos)
     nc = np.zeros(s.n_disks, np.int64)
     bc = np.zeros(3, np.int64)
-    pair = median_seconds(lambda: accumulate_forces(s.pos, s.vel, s.diam, s.pairs, s.npairs, kn,
-                                                    gn, gt, mu, f, nc), args.calls, args.repeats)
+    if select_near_pairs is None:
+        pair = median_seconds(lambda: accumulate_forces(s.pos, s.vel, s.diam, s.pairs, s.npairs,
+                                                        kn, gn, gt, mu, f, nc), args.calls,
+                              args.repeats)
+    else:  # the loop of run_steps on the whole Verlet list, contact distances computed once
+        wcd, wmd = contact_distance_arrays(s.diam, s.pairs, s.npairs)
+        pair = median_seconds(lambda: accumulate_forces_w(
+            s.pos, s.vel, wcd, wmd, s.pairs, s.npairs, kn, gn, gt, mu, f, nc, PAIR_TOKEN),
+            args.calls, args.repeats)
     if accumulate_forces_jvp_packed is None:
         pair_jvp = median_seconds(lambda: accumulate_forces_jvp(
             s.pos, s.vel, tg.dpos, tg.dvel, s.diam, s.pairs, s.npairs, kn, gn, gt, mu, f, df, nc,
@@ -129,10 +136,10 @@ def main() -> None:
           f"{s.n_rebuilds} rebuilds")
     print(f"{'part':70s} {'us/step':>9s} {'share':>7s}")
     rows = [("state step (advance)", whole_state / steps, whole_state / steps),
-            ("  pair loop (accumulate_forces)", pair, whole_state / steps),
+            (f"  pair loop over the Verlet list ({s.npairs} pairs)", pair, whole_state / steps),
             ("  displacement test (needs_rebuild, standalone)", check, whole_state / steps),
             ("state + tangent step (advance)", whole_tan / steps, whole_tan / steps),
-            ("  pair loop with JVP (accumulate_forces_jvp)", pair_jvp, whole_tan / steps),
+            ("  pair loop with JVP over the Verlet list", pair_jvp, whole_tan / steps),
             (f"list rebuilds amortised ({probe.n_rebuilds} per 25,000 rotating steps, "
              f"{rebuild * us:.0f} us each)", rebuild * probe.n_rebuilds / 25_000,
              whole_state / steps)] + near_rows
