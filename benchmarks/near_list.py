@@ -5,8 +5,9 @@
 Settles the Table 1 drum of ``--seed``, turns it 3 s, then times ``advance`` over ``--steps``
 steps from copies of that state with the near list (``near_reach`` = 0.05 skins, the default)
 and with it off (``near_reach=1``: the loops visit the whole Verlet list), alternating the order
-every round, for the state step, the state + tangent step, and the state step with the drum at
-rest (as in settling).  The trajectories are bitwise the same (tests/test_engine.py); only the
+every round, for the state step, the state + tangent step, the state step with the drum at
+rest (as in settling), and the Lyapunov-spectrum step (``advance_k``, 4 vectors, QR every 10
+steps).  The trajectories are bitwise the same (tests/test_engine.py); only the
 time differs.  Prints medians and minima in microseconds per step and the ratio near / whole.
 """
 from __future__ import annotations
@@ -16,8 +17,11 @@ import os
 import statistics
 import time
 
+import numpy as np
+
 from granchaos import Config, Simulation
-from granchaos.integrate import advance
+from granchaos.integrate import advance, advance_k
+from granchaos.lyapunov import random_tangent_set
 
 REACHES = (1.0, 0.05)
 
@@ -33,18 +37,27 @@ def main() -> None:
     sim.run(3.0, rotating=True)
     s, m = sim.state, sim.model
     tangent = sim.init_perturbation()
+    vectors = random_tangent_set(s, np.random.default_rng(1), 4)
     cases = {"state, turning": (m.omega, False), "state + tangent, turning": (m.omega, True),
-             "state, drum at rest": (0.0, False)}
+             "state, drum at rest": (0.0, False), "spectrum, 4 vectors, turning": (m.omega, None)}
+
+    def step(omega, tan, reach, nsteps):
+        state = s.copy()
+        if tan is None:
+            return lambda: advance_k(state, m, nsteps, omega, vectors.copy(), qr_every=10,
+                                     near_reach=reach)
+        tg = tangent.copy() if tan else None
+        return lambda: advance(state, m, nsteps, omega, tg, near_reach=reach)
     times: dict[tuple[str, float], list[float]] = {(c, r): [] for c in cases for r in REACHES}
     for c, (omega, tan) in cases.items():  # compile and warm up, untimed
         for r in REACHES:
-            advance(s.copy(), m, 10, omega, tangent.copy() if tan else None, near_reach=r)
+            step(omega, tan, r, 10)()
     for rnd in range(args.rounds):
         for c, (omega, tan) in cases.items():
             for r in (REACHES if rnd % 2 == 0 else REACHES[::-1]):
-                state, tg = s.copy(), (tangent.copy() if tan else None)
+                run = step(omega, tan, r, args.steps)
                 t0 = time.perf_counter()
-                advance(state, m, args.steps, omega, tg, near_reach=r)
+                run()
                 times[(c, r)].append((time.perf_counter() - t0) / args.steps * 1e6)
     print(f"Table 1 drum, seed {args.seed}, {s.npairs} Verlet pairs; {args.rounds} rounds of "
           f"{args.steps} steps, us/step (median, min); load {os.getloadavg()[0]:.2f}")

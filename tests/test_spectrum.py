@@ -228,3 +228,22 @@ def test_vector_0_is_the_one_vector_engine_bit_for_bit(k):
                  (tangents.dforce[0], one.dforce)):
         assert np.array_equal(a, b)
     np.testing.assert_allclose(rec.local[:, 0], rec.lam_all, rtol=0, atol=1e-10)
+
+
+def test_near_list_changes_no_bit_of_the_spectrum(flowing):
+    """advance_k's pair loop over the near list (kernels/spectrum.py): any reach, from the whole
+    Verlet list (1 skin) to almost only the contacts, gives bitwise the same vectors, local
+    exponents and records on the turning Table 1 drum, QR every 5 steps."""
+    s0, model = flowing.state, flowing.model
+    base = random_tangent_set(s0, np.random.default_rng(11), 3)
+    runs = []
+    for reach in (1.0, 0.05, 0.002):
+        s, t = s0.copy(), base.copy()
+        rec = advance_k(s, model, 1500, s.omega, t, qr_every=5, near_reach=reach)
+        runs.append([s.pos, s.vel, s.force, s.ncontact, s.pairs[: s.npairs], t.dpos, t.dvel,
+                     t.dforce, rec.local, rec.lam, rec.speed, rec.contacts, rec.rattlers,
+                     np.array([s.n_rebuilds])])
+    for other in runs[1:]:
+        for a, b in zip(other, runs[0]):
+            np.testing.assert_array_equal(np.asarray(a).view(np.uint8),
+                                          np.asarray(b).view(np.uint8))

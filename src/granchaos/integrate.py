@@ -201,6 +201,12 @@ def zero_tangent(state: State) -> Tangent:
                    np.zeros_like(state.history))
 
 
+def _check_near_reach(near_reach: float) -> None:
+    """ValueError unless 0 < near_reach <= 1 (skins)."""
+    if not 0.0 < near_reach <= 1.0:
+        raise ValueError(f"near_reach = {near_reach} must be in (0, 1] (a fraction of the skin)")
+
+
 def advance(state: State, model: ReducedModel, nsteps: int, omega: float,
             tangent: Tangent | None = None, overlap_limit: float = OVERLAP_LIMIT,
             renormalize: bool = True, near_reach: float = NEAR_REACH) -> StepRecord:
@@ -218,8 +224,7 @@ def advance(state: State, model: ReducedModel, nsteps: int, omega: float,
     value (1 visits the whole Verlet list).  The frictional models ignore it.
     """
     nsteps = int(nsteps)
-    if not 0.0 < near_reach <= 1.0:
-        raise ValueError(f"near_reach = {near_reach} must be in (0, 1] (a fraction of the skin)")
+    _check_near_reach(near_reach)
     if nsteps < 0:
         raise ValueError(f"nsteps = {nsteps} must be >= 0")
     _start_segment(state, omega)
@@ -310,17 +315,20 @@ class SpectrumStepRecord(StepRecord):
 
 def advance_k(state: State, model: ReducedModel, nsteps: int, omega: float,
               tangents: TangentSet, qr_every: int = 1,
-              overlap_limit: float = OVERLAP_LIMIT) -> SpectrumStepRecord:
+              overlap_limit: float = OVERLAP_LIMIT,
+              near_reach: float = NEAR_REACH) -> SpectrumStepRecord:
     """As :func:`advance`, with K tangent vectors re-orthonormalised by QR every qr_every steps.
 
     The vectors are advanced by the exact Jacobian of each step (kernels/spectrum.py) and
     orthonormalised in the reduced metric over the mobile disks' (dr, dv).  Updated in place.
+    near_reach as for :func:`advance` (speed only; every result bitwise the same).
     """
     from .kernels.spectrum import lanes_per_row, run_steps_k, token_for
 
     nsteps = int(nsteps)
     if nsteps < 0:
         raise ValueError(f"nsteps = {nsteps} must be >= 0")
+    _check_near_reach(near_reach)
     if int(qr_every) < 1:
         raise ValueError(f"qr_every = {qr_every} must be >= 1")
     if model.frictional:
@@ -342,7 +350,8 @@ def advance_k(state: State, model: ReducedModel, nsteps: int, omega: float,
         state.pos, state.vel, state.force, *work, k, token_for(k),
         state.diam, state.is_wall, state.inv_mass, state.n_mobile, state.wall_radius,
         state.wall_phase, state.center, state.segment_theta, state.omega, state.segment_step,
-        packed_params(model, overlap_limit), state.pairs, state.npairs, state.pos_at_build,
+        packed_params(model, overlap_limit, near_reach=near_reach), state.pairs, state.npairs,
+        state.pos_at_build,
         nsteps, int(qr_every), int(tangents.qr_phase), out.speed, out.contacts, out.lam,
         out.rattlers, out.max_overlap, out.local, state.ncontact, si_metric(model), out.pr,
         out.lam_all, out.lam_si)

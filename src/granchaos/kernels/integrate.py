@@ -39,7 +39,8 @@ N_PARAMS = 10
 # disks then close a gap by at most 0.9 reach, so a pair left out keeps a gap of at least 0.1
 # reach, far above the rounding of the positions, and cannot touch.  Defined here, where the
 # run loop compiles it in: Numba's cache of a function is not invalidated by a change of a
-# constant in another module.
+# constant in another module (kernels/spectrum.py imports it: after changing it, clear the
+# Numba cache, e.g. delete src/granchaos/kernels/__pycache__).
 NEAR_MOVE = 0.45
 # A near list that must be selected again within fewer steps than this (a falling fill, an
 # impact) is widened to the whole Verlet list until the next build: a selection costs what

@@ -54,10 +54,10 @@ from numba import njit
 
 from .contact import (U1, U2, VISCOUS, frame_force, pair_frame, pair_indices,
                       tangent_force)
-from .integrate import (P_DT, P_G, P_GN, P_GT, P_KN, P_MU, P_OVERLAP, P_SKIN, STATUS_NAN,
-                        STATUS_OK, STATUS_OVERLAP, first_bad_disk, growth_rate,
-                        participation_ratio, place_walls_rotated, walls_moved)
-from .neighbors import build_pairs
+from .integrate import (NEAR_MIN_LIFE, NEAR_MOVE, P_DT, P_G, P_GN, P_GT, P_KN, P_MU, P_NEAR,
+                        P_OVERLAP, P_SKIN, STATUS_NAN, STATUS_OK, STATUS_OVERLAP, first_bad_disk,
+                        growth_rate, participation_ratio, place_walls_rotated, walls_moved)
+from .neighbors import build_pairs, select_near_pairs
 from .simd import lanes_token, vload, vstore
 
 
@@ -369,12 +369,27 @@ def run_steps_k(pos, vel, force, dpos, dvel, dforce, nvec, token, diam, is_wall,
     qr_every = 1 it is bitwise run_steps' vector for every K (and lambda_1 does not depend on
     K); column q depends on columns 0..q only.  See :data:`CHOLESKY_TOL` for the fallback.
 
+    The pair loop runs over the near list of :func:`granchaos.kernels.integrate.run_steps`
+    (the Verlet pairs within prm[P_NEAR] skins of contact, in the list's order; bitwise the loop
+    over the whole list), selected again after every build and when a disk (its largest
+    squared displacement, as a running maximum) or a wall may have moved NEAR_MOVE reaches.
+
     Returns (status, steps_done, bad_disk, other_disk, pairs, npairs, n_rebuilds, qr_phase).
     """
     dt = prm[P_DT]
     g = prm[P_G]
     skin = prm[P_SKIN]
     limit = 0.25 * skin * skin
+    reach = prm[P_NEAR] * skin
+    limit_near = (NEAR_MOVE * reach) ** 2
+    wide = False
+    selected_at = 0
+    near = np.empty_like(pairs)
+    cd = np.zeros(near.shape[0])
+    md = np.zeros(near.shape[0])
+    nnear = select_near_pairs(pos, diam, pairs, npairs, reach, near, cd, md)
+    pos_at_near = pos.copy()
+    pn = pos_at_near.reshape(pos_at_near.size)
     half = 0.5 * dt
     m2 = pos.size
     width, nl = lane_layout(token, dpos.shape[2])
@@ -402,6 +417,7 @@ def run_steps_k(pos, vel, force, dpos, dvel, dforce, nvec, token, diam, is_wall,
     for k in range(nsteps):
         qr_now = qr_phase + 1 >= qr_every
         moved = False
+        far = 0.0
         for ii in range(n_mobile):
             i = np.uint64(ii)
             x = U2 * i
@@ -414,6 +430,9 @@ def run_steps_k(pos, vel, force, dpos, dvel, dforce, nvec, token, diam, is_wall,
             ey = p[x + U1] - pb[x + U1]
             if ex * ex + ey * ey > limit:
                 moved = True
+            ex = p[x] - pn[x]
+            ey = p[x + U1] - pn[x + U1]
+            far = max(far, ex * ex + ey * ey)
             bx = x * nl
             by = bx + nl
             if pending:
@@ -434,12 +453,28 @@ def run_steps_k(pos, vel, force, dpos, dvel, dforce, nvec, token, diam, is_wall,
                             omega)
         if not moved:
             moved = walls_moved(p, pb, n_mobile, n_wall, limit)
+        near_moved = far > limit_near
+        if not near_moved and (k == 0 or omega != 0.0):
+            near_moved = walls_moved(p, pn, n_mobile, n_wall, limit_near)
         if moved:
             pairs, npairs = build_pairs(pos, diam, is_wall, skin, pairs)
             pos_at_build[:, :] = pos
             n_rebuilds += 1
+            if near.shape[0] < npairs:
+                near = np.empty_like(pairs)
+                cd = np.zeros(near.shape[0])
+                md = np.zeros(near.shape[0])
+            wide = False
+        elif near_moved and k - selected_at < NEAR_MIN_LIFE:
+            wide = True
+        if moved or near_moved:
+            span = skin if wide else reach  # (width is the SIMD lane width here)
+            nnear = select_near_pairs(pos, diam, pairs, npairs, span, near, cd, md)
+            limit_near = (NEAR_MOVE * span) ** 2
+            pos_at_near[:, :] = pos
+            selected_at = k
         worst, wi, wj, contacts = accumulate_forces_lanes(pos, vel, dp, dv, df, token, diam,
-                                                          pairs, npairs, prm[P_KN], prm[P_GN],
+                                                          near, nnear, prm[P_KN], prm[P_GN],
                                                           prm[P_GT], prm[P_MU], force, ncontact)
         gram_now = qr_now and nvec > 1
         if gram_now:
