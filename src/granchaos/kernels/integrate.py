@@ -473,23 +473,13 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
                                                   tangent_on)
             moved = moved or walls
             near_moved = near_moved or walls_near
-        if moved:
-            pairs, npairs = build_pairs(pos, diam, is_wall, skin, pairs)
-            pos_at_build[:, :] = pos
-            n_rebuilds += 1
-            if near.shape[0] < npairs:
-                near = np.empty_like(pairs)
-                cd = np.zeros(near.shape[0])
-                md = np.zeros(near.shape[0])
-            wide = False
-        elif near_moved and k - selected_at < NEAR_MIN_LIFE:
-            wide = True
         if moved or near_moved:
-            width = skin if wide else reach
-            nnear = select_near_pairs(pos, diam, pairs, npairs, width, near, cd, md)
-            limit_near = (NEAR_MOVE * width) ** 2
-            pos_at_near[:, :] = pos
-            selected_at = k
+            (pairs, npairs, near, cd, md, nnear, limit_near, wide,
+             selected_at) = refresh_lists(pos, diam, is_wall, skin, reach, pairs, npairs,
+                                          pos_at_build, near, cd, md, pos_at_near, moved, k,
+                                          selected_at, wide)
+            if moved:
+                n_rebuilds += 1
         worst, wi, wj, contacts = compute_forces(pos, vel, diam, force, q, cd, md, near, nnear,
                                                  prm, fdf, ncontact, branch_count, tangent_on)
         (v2, rattlers, num, den, total, total2, den_all, num_si,
@@ -518,6 +508,32 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
             return STATUS_OVERLAP, k, wi, wj, pairs, npairs, n_rebuilds
     finish_tangent(fdf, force, dpos, dvel, dforce, n_mobile, scale, tangent_on)
     return STATUS_OK, nsteps, -1, -1, pairs, npairs, n_rebuilds
+
+
+@njit(cache=True)
+def refresh_lists(pos, diam, is_wall, skin, reach, pairs, npairs, pos_at_build, near, cd, md,
+                  pos_at_near, rebuild, k, selected_at, wide):
+    """Step k's list upkeep, called when a displacement test tripped: with rebuild, a new
+    Verlet list from pos (pos_at_build updated, the near arrays grown to its buffer); then the
+    near list selected again (kernels/neighbors.py :func:`select_near_pairs`; reach in reduced
+    units), widened to the whole Verlet list (reach = skin) when the last selection lasted
+    fewer than NEAR_MIN_LIFE steps, until the next build.  Returns (pairs, npairs, near, cd, md,
+    nnear, limit_near, wide, selected_at), limit_near the squared move that trips the next
+    selection.  Shared by :func:`run_steps` and kernels/spectrum.py."""
+    if rebuild:
+        pairs, npairs = build_pairs(pos, diam, is_wall, skin, pairs)
+        pos_at_build[:, :] = pos
+        if near.shape[0] < npairs:
+            near = np.empty_like(pairs)
+            cd = np.zeros(near.shape[0])
+            md = np.zeros(near.shape[0])
+        wide = False
+    elif k - selected_at < NEAR_MIN_LIFE:
+        wide = True
+    span = skin if wide else reach
+    nnear = select_near_pairs(pos, diam, pairs, npairs, span, near, cd, md)
+    pos_at_near[:, :] = pos
+    return pairs, npairs, near, cd, md, nnear, (NEAR_MOVE * span) ** 2, wide, k
 
 
 @njit(cache=True, inline="always")

@@ -54,10 +54,10 @@ from numba import njit
 
 from .contact import (U1, U2, VISCOUS, frame_force, pair_frame, pair_indices,
                       tangent_force)
-from .integrate import (NEAR_MIN_LIFE, NEAR_MOVE, P_DT, P_G, P_GN, P_GT, P_KN, P_MU, P_NEAR,
-                        P_OVERLAP, P_SKIN, STATUS_NAN, STATUS_OK, STATUS_OVERLAP, first_bad_disk,
-                        growth_rate, participation_ratio, place_walls_rotated, walls_moved)
-from .neighbors import build_pairs, select_near_pairs
+from .integrate import (NEAR_MOVE, P_DT, P_G, P_GN, P_GT, P_KN, P_MU, P_NEAR, P_OVERLAP, P_SKIN,
+                        STATUS_NAN, STATUS_OK, STATUS_OVERLAP, first_bad_disk, growth_rate,
+                        participation_ratio, place_walls_rotated, refresh_lists, walls_moved)
+from .neighbors import select_near_pairs
 from .simd import lanes_token, vload, vstore
 
 
@@ -456,23 +456,13 @@ def run_steps_k(pos, vel, force, dpos, dvel, dforce, nvec, token, diam, is_wall,
         near_moved = far > limit_near
         if not near_moved and (k == 0 or omega != 0.0):
             near_moved = walls_moved(p, pn, n_mobile, n_wall, limit_near)
-        if moved:
-            pairs, npairs = build_pairs(pos, diam, is_wall, skin, pairs)
-            pos_at_build[:, :] = pos
-            n_rebuilds += 1
-            if near.shape[0] < npairs:
-                near = np.empty_like(pairs)
-                cd = np.zeros(near.shape[0])
-                md = np.zeros(near.shape[0])
-            wide = False
-        elif near_moved and k - selected_at < NEAR_MIN_LIFE:
-            wide = True
         if moved or near_moved:
-            span = skin if wide else reach  # (width is the SIMD lane width here)
-            nnear = select_near_pairs(pos, diam, pairs, npairs, span, near, cd, md)
-            limit_near = (NEAR_MOVE * span) ** 2
-            pos_at_near[:, :] = pos
-            selected_at = k
+            (pairs, npairs, near, cd, md, nnear, limit_near, wide,
+             selected_at) = refresh_lists(pos, diam, is_wall, skin, reach, pairs, npairs,
+                                          pos_at_build, near, cd, md, pos_at_near, moved, k,
+                                          selected_at, wide)
+            if moved:
+                n_rebuilds += 1
         worst, wi, wj, contacts = accumulate_forces_lanes(pos, vel, dp, dv, df, token, diam,
                                                           near, nnear, prm[P_KN], prm[P_GN],
                                                           prm[P_GT], prm[P_MU], force, ncontact)
