@@ -5,8 +5,9 @@
 Each measurement is a fresh process on one core (warm Numba cache): run ``--index`` of
 ensemble seed 0 in its phases, back to back on one simulation (``protocols.prepare``: fill and
 settle, state steps only; then ``record_onset`` and ``record_decay``, with the tangent), whose
-times give the settling share of that run, then the whole pair run (``ensemble.run_single("pair", Config(), 0, index)``: fill, settle, 1°
-equilibration, 25 s onset record, 15 s decay record), Table 1 throughout.  With ``--baseline``
+times give the settling share of that run, then the whole pair run
+(``ensemble.run_single("pair", Config(), 0, index)``: fill, settle, 1° equilibration, 25 s
+onset record, 15 s decay record), Table 1 throughout.  With ``--baseline``
 (the ``src`` folder of another checkout, e.g. from ``git worktree add /tmp/old <commit>``) the
 same run is timed with that tree in alternating processes (old, new, old, new, ...; each tree its
 own ``NUMBA_CACHE_DIR``) and the new / old ratios of the minima and medians are printed.  The

@@ -32,15 +32,17 @@ from .neighbors import build_pairs, select_near_pairs
 from .simd import vgt, vinsert, vlane, vload, vpair, vquad, vselect, vsplat, vstore
 
 # Indices into the packed parameter vector `prm`.
-P_KN, P_GN, P_GT, P_MU, P_DT, P_G, P_SKIN, P_OVERLAP, P_RENORM, P_NEAR = 0, 1, 2, 3, 4, 5, 6, 7, 8, 9
+P_KN, P_GN, P_GT, P_MU, P_DT, P_G, P_SKIN, P_OVERLAP, P_RENORM = 0, 1, 2, 3, 4, 5, 6, 7, 8
+P_NEAR = 9  # near-list reach, in skins
 N_PARAMS = 10
 
 # How far (in near-list reaches) a disk may move before the near list is selected again: two
 # disks then close a gap by at most 0.9 reach, so a pair left out keeps a gap of at least 0.1
 # reach, far above the rounding of the positions, and cannot touch.  Defined here, where the
 # run loop compiles it in: Numba's cache of a function is not invalidated by a change of a
-# constant in another module (kernels/spectrum.py imports it: after changing it, clear the
-# Numba cache, e.g. delete src/granchaos/kernels/__pycache__).
+# constant in another module (kernels/spectrum.py uses it through start_near_list and
+# refresh_lists: after changing it, clear the Numba cache, e.g. delete
+# src/granchaos/kernels/__pycache__).
 NEAR_MOVE = 0.45
 # A near list that must be selected again within fewer steps than this (a falling fill, an
 # impact) is widened to the whole Verlet list until the next build: a selection costs what
@@ -109,11 +111,13 @@ def place_walls_lanes(p, v, pb, pn, q, n_mobile, wall_radius, rot_cs, rot_sc, ce
     """:func:`place_walls_rotated` on Vec2 (x, y) lanes of the flat (2M,) views p, v, fused with
     the wall part of the two displacement tests: returns (moved, near_moved), moved True when a
     wall moved more than sqrt(limit) from its position in pb (the Verlet list's build),
-    near_moved the near list's test (positions pn, :func:`first_half_disks`); with pack (the tangent step's records, :func:`run_steps`), each wall's
-    (x, y, vx, vy) is also stored into its packed disk record, the flat (8M,) view q
-    (kernels/contact.py :func:`pack_disks`; a wall's dr, dv there stay as they were packed).  Bitwise the scalar form: c = cos phi cos theta + (-sin phi) sin theta is
-    cos phi cos theta - sin phi sin theta (a - b is a + (-b) in IEEE arithmetic), and the x
-    velocity ((-omega) R) s is -omega R s of the scalar code, evaluated left to right."""
+    near_moved the near list's test (positions pn, :func:`first_half_disks`); with pack (the
+    tangent step's records, :func:`run_steps`), each wall's (x, y, vx, vy) is also stored into
+    its packed disk record, the flat (8M,) view q (kernels/contact.py :func:`pack_disks`; a
+    wall's dr, dv there stay as they were packed).  Bitwise the scalar form:
+    c = cos phi cos theta + (-sin phi) sin theta is cos phi cos theta - sin phi sin theta
+    (a - b is a + (-b) in IEEE arithmetic), and the x velocity ((-omega) R) s is -omega R s of
+    the scalar code, evaluated left to right."""
     xy = (0.0, 0.0)
     ct = math.cos(theta)
     st = math.sin(theta)
@@ -266,8 +270,8 @@ def first_half_step(p, v, f, pb, pn, dp, dv, q, fdf, kick, n_mobile, half, g, dt
     """The first per-disk pass of :func:`run_steps` on flat views: half kick and drift of the
     mobile disks and their two displacement tests (returned: (moved, near_moved) of
     :func:`first_half_disks`, from the positions pb at the Verlet list's build and pn at the
-    near list's selection); with the tangent, the pending renormalisation by scale, the squared norms
-    before the step (before, before_si) and the tangent's half kick and drift.
+    near list's selection); with the tangent, the pending renormalisation by scale, the squared
+    norms before the step (before, before_si) and the tangent's half kick and drift.
 
     p, v, f, pb, dp, dv are flat (2M,) views of (M, 2) arrays (updated: p, v, dp, dv).  With the
     tangent the forces come from the packed records of kernels/contact.py instead of f: fdf, the
@@ -389,24 +393,24 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     reads each disk's (r, v, dr, dv) from one disk record q (M, 8), written by the drift
     (mobile disks) and the wall placement (walls; their dr, dv, never changed in a call, are
     those packed at its start: zero as the tangent is set up), and writes (F, dF) into one
-    force record fdf (M, 4), which the two half kicks read; the per-pair contact distance
-    cd = (d_i + d_j)/2 and smaller diameter md = min(d_i, d_j) are computed at the start and
-    after every list build.  pos, vel, dpos, dvel stay the state (the list build, the
-    displacement test and the second kick use them); force and dforce are filled from fdf
-    before every return.  Only the memory layout differs: every result is bitwise that of the
-    (M, 2) arrays.  The state-only step keeps force (M, 2) and the (M, 2) pair loop (packed it
-    measured slower, benchmarks/README.md).
+    force record fdf (M, 4), which the two half kicks read.  pos, vel, dpos, dvel stay the
+    state (the list build, the displacement test and the second kick use them); force and
+    dforce are filled from fdf before every return.  Only the memory layout differs: every
+    result is bitwise that of the (M, 2) arrays.  The state-only step keeps force (M, 2) and
+    the (M, 2) pair loop (packed it measured slower, benchmarks/README.md).  Both pair loops
+    read each pair's contact distance cd = (d_i + d_j)/2 and smaller diameter
+    md = min(d_i, d_j), written with every near-list selection.
 
     The pair loops run over the near list (issue 10, kernels/neighbors.py
     :func:`select_near_pairs`): the Verlet pairs within prm[P_NEAR] skins of contact, selected at
     the start of the call, after every list build, and whenever the branch-free bound of the
     first pass (:func:`first_half_disks`) or of the wall placement says that a disk may have
-    moved NEAR_MOVE reaches since the last selection (the per-pair contact distances cd and
-    smaller diameters md come with each selection); a list that lasts fewer than NEAR_MIN_LIFE
-    steps is widened to the whole Verlet list until the next build.  It holds every pair in contact, in the
-    Verlet list's order, so every sum adds the same terms in the same order: all results are
-    bitwise those of the loop over the whole list, for any reach, while a settled pile's loop
-    visits about 13 % fewer pairs.  The Verlet list itself, its builds and its displacement test
+    moved NEAR_MOVE reaches since the last selection (:func:`start_near_list`,
+    :func:`refresh_lists`); a list that lasts fewer than NEAR_MIN_LIFE steps is widened to the
+    whole Verlet list until the next build.  It holds every pair in contact, in the Verlet
+    list's order, so every sum adds the same terms in the same order: all results are bitwise
+    those of the loop over the whole list, for any reach, while a settled pile's loop visits
+    about 13 % fewer pairs.  The Verlet list itself, its builds and its displacement test
     are unchanged.
 
     Returns (status, steps_done, bad_disk, other_disk, pairs, npairs, n_rebuilds).
@@ -416,7 +420,8 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     skin = prm[P_SKIN]
     limit = 0.25 * skin * skin
     reach = prm[P_NEAR] * skin
-    limit_near = (NEAR_MOVE * reach) ** 2
+    near, cd, md, nnear, pos_at_near, limit_near = start_near_list(pos, diam, pairs, npairs, reach)
+    pn = pos_at_near.reshape(pos_at_near.size)
     wide = False  # the near list widened to the whole Verlet list (NEAR_MIN_LIFE)
     selected_at = 0
     renormalize = prm[P_RENORM] != 0.0
@@ -431,13 +436,6 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     p = pos.reshape(pos.size)
     v = vel.reshape(vel.size)
     pb = pos_at_build.reshape(pos_at_build.size)
-    # The near list: the pairs of the Verlet list that can touch before its next selection.
-    near = np.empty_like(pairs)
-    cd = np.zeros(near.shape[0])
-    md = np.zeros(near.shape[0])
-    nnear = select_near_pairs(pos, diam, pairs, npairs, reach, near, cd, md)
-    pos_at_near = pos.copy()
-    pn = pos_at_near.reshape(pos_at_near.size)
     dp = dpos.reshape(dpos.size)
     dv = dvel.reshape(dvel.size)
     f = force.reshape(force.size)
@@ -508,6 +506,20 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
             return STATUS_OVERLAP, k, wi, wj, pairs, npairs, n_rebuilds
     finish_tangent(fdf, force, dpos, dvel, dforce, n_mobile, scale, tangent_on)
     return STATUS_OK, nsteps, -1, -1, pairs, npairs, n_rebuilds
+
+
+@njit(cache=True)
+def start_near_list(pos, diam, pairs, npairs, reach):
+    """The near list at the start of a run call: buffers near (P, 2), cd, md (P,) sized like
+    the Verlet buffer pairs (P, 2), filled by kernels/neighbors.py :func:`select_near_pairs`
+    (reach in reduced units); returns (near, cd, md, nnear, pos_at_near, limit_near), the
+    positions of the selection and the squared move that trips the next one.  Shared by
+    :func:`run_steps` and kernels/spectrum.py."""
+    near = np.empty_like(pairs)
+    cd = np.zeros(near.shape[0])
+    md = np.zeros(near.shape[0])
+    nnear = select_near_pairs(pos, diam, pairs, npairs, reach, near, cd, md)
+    return near, cd, md, nnear, pos.copy(), (NEAR_MOVE * reach) ** 2
 
 
 @njit(cache=True)

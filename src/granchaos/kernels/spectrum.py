@@ -54,10 +54,10 @@ from numba import njit
 
 from .contact import (U1, U2, VISCOUS, frame_force, pair_frame, pair_indices,
                       tangent_force)
-from .integrate import (NEAR_MOVE, P_DT, P_G, P_GN, P_GT, P_KN, P_MU, P_NEAR, P_OVERLAP, P_SKIN,
+from .integrate import (P_DT, P_G, P_GN, P_GT, P_KN, P_MU, P_NEAR, P_OVERLAP, P_SKIN,
                         STATUS_NAN, STATUS_OK, STATUS_OVERLAP, first_bad_disk, growth_rate,
-                        participation_ratio, place_walls_rotated, refresh_lists, walls_moved)
-from .neighbors import select_near_pairs
+                        participation_ratio, place_walls_rotated, refresh_lists,
+                        start_near_list, walls_moved)
 from .simd import lanes_token, vload, vstore
 
 
@@ -381,15 +381,10 @@ def run_steps_k(pos, vel, force, dpos, dvel, dforce, nvec, token, diam, is_wall,
     skin = prm[P_SKIN]
     limit = 0.25 * skin * skin
     reach = prm[P_NEAR] * skin
-    limit_near = (NEAR_MOVE * reach) ** 2
+    near, cd, md, nnear, pos_at_near, limit_near = start_near_list(pos, diam, pairs, npairs, reach)
+    pn = pos_at_near.reshape(pos_at_near.size)
     wide = False
     selected_at = 0
-    near = np.empty_like(pairs)
-    cd = np.zeros(near.shape[0])
-    md = np.zeros(near.shape[0])
-    nnear = select_near_pairs(pos, diam, pairs, npairs, reach, near, cd, md)
-    pos_at_near = pos.copy()
-    pn = pos_at_near.reshape(pos_at_near.size)
     half = 0.5 * dt
     m2 = pos.size
     width, nl = lane_layout(token, dpos.shape[2])
