@@ -81,7 +81,7 @@ def run_steps_k_direct(state, model, nsteps, tangents) -> None:
                 state.segment_step, packed_params(model), state.pairs, state.npairs,
                 state.pos_at_build, nsteps, 1, tangents.qr_phase, out.speed, out.contacts,
                 out.lam, out.rattlers, out.max_overlap, out.local, state.ncontact,
-                si_metric(model), out.pr, out.lam_all, out.lam_si)
+                si_metric(model), out.pr, out.lam_all, out.lam_si, out.speed_drum)
 
 
 def cases(settled: Simulation, which: str, steps: int) -> dict:

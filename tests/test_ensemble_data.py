@@ -197,16 +197,18 @@ LYAPUNOV_EXTRAS = ("PR", "lambda_all", "lambda_si")
 
 def _strip_to_legacy(src, dst):
     """A copy of a binned ensemble file as written before PR, lambda_all and lambda_si existed
-    (the shipped reference chunks): their datasets removed, the observables attribute of then."""
+    (the shipped reference chunks): their datasets (and V_drum's, added later) removed, the
+    observables attribute of then."""
     import shutil
 
     shutil.copy(src, dst)
     with h5py.File(dst, "r+") as f:
         for name in ("onset", "decay"):
             g = f[name]
-            for q in LYAPUNOV_EXTRAS:
+            for q in (*LYAPUNOV_EXTRAS, "V_drum"):
                 for suffix in ("mean", "var", "m2", "count"):
                     del g[f"{q}_{suffix}"]
+            del g["blocks"]["V_drum"]
             g.attrs["observables"] = json.dumps(["lambda", "V", "rattlers", "max_overlap", "contacts"])
     return dst
 
@@ -601,7 +603,7 @@ def test_analyze_draws_the_localisation_figure_when_present(chunks, tmp_path):
 
     d, whole, a, b = chunks
     rec = read_ensemble(whole).records["onset"]
-    assert set(rec.extra) == {"PR", "lambda_all", "lambda_si"}
+    assert set(rec.extra) == {"PR", "lambda_all", "lambda_si", "V_drum"}
     pr = rec.extra["PR"]["mean"]
     assert np.all((pr > 0) & (pr <= 1)) and np.array_equal(rec.extra["PR"]["count"], rec.count)
     new = analyze_ensemble(whole, tmp_path / "new", **LOCALISATION_ANALYSIS)

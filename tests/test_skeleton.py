@@ -46,7 +46,7 @@ def _advance_k_reference(state, model, nsteps, omega, tangents, qr_every):
         state.segment_theta, state.omega, state.segment_step, packed_params(model),
         state.pairs, state.npairs, state.pos_at_build, nsteps, qr_every, tangents.qr_phase,
         out.speed, out.contacts, out.lam, out.rattlers, out.max_overlap, out.local,
-        state.ncontact, si_metric(model), out.pr, out.lam_all, out.lam_si)
+        state.ncontact, si_metric(model), out.pr, out.lam_all, out.lam_si, out.speed_drum)
     assert status == 0 and done == nsteps
     for a, w in zip((tangents.dpos, tangents.dvel, tangents.dforce), work):
         a[...] = w[:, :, :k].transpose(2, 0, 1)

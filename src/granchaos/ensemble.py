@@ -102,7 +102,7 @@ def run_blocks(result: RunResult, config: Config) -> dict[str, dict[str, np.ndar
     for name, rec in result.records.items():
         out[name] = {"t": block_means(record_times(rec, config), steps)}
         for q in BLOCK_QUANTITIES:
-            out[name][q] = block_means(getattr(rec, QUANTITIES[q][0]), steps)
+            out[name][q] = block_means(getattr(rec, OBSERVABLES[q].attr), steps)
     return out
 
 

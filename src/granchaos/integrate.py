@@ -160,7 +160,8 @@ class StepRecord:
     over the non-rattlers in the SI metric [both 1/sqrt(d_s/g)] (kernels/integrate.run_steps);
     lam_sel the growth rate [1/sqrt(d_s/g)] of the metric and exclusion chosen by
     :func:`growth_selection` (NaN when none is chosen, and in the spectrum and frictional
-    loops).
+    loops); speed_drum: V_drum = sqrt(sum_i |v_i - omega z x (r_i - c)|^2), the global speed in
+    the frame turning with the drum [sqrt(g d_s)] (= speed with the drum at rest).
     """
 
     speed: np.ndarray
@@ -172,12 +173,13 @@ class StepRecord:
     lam_all: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
     lam_si: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
     lam_sel: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    speed_drum: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
 
     @classmethod
     def empty(cls, n: int, **extra) -> "StepRecord":
         return cls(np.empty(n), np.empty(n, np.int64), np.empty(n), np.empty(n, np.int64),
                    np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.full(n, np.nan),
-                   **extra)
+                   np.empty(n), **extra)
 
 
 def new_state(model: ReducedModel, mobile_pos: np.ndarray, mobile_diam: np.ndarray,
@@ -389,7 +391,7 @@ def _run_eq1(state: State, t: Tangent, prm: np.ndarray, nsteps: int, tangent_on:
         state.pairs, state.npairs, state.pos_at_build, nsteps, tangent_on,
         out.speed, out.contacts, out.lam, out.rattlers, out.max_overlap, state.ncontact,
         metric, out.pr, out.lam_all, out.lam_si, growth, out.lam_sel, int(renorm_phase),
-        out_local)
+        out_local, out.speed_drum)
     return status, done, bad, other, rebuilds, renorm_phase
 
 
@@ -503,7 +505,7 @@ def advance_k(state: State, model: ReducedModel, nsteps: int, omega: float,
         state.pos_at_build,
         nsteps, int(qr_every), int(tangents.qr_phase), out.speed, out.contacts, out.lam,
         out.rattlers, out.max_overlap, out.local, state.ncontact, si_metric(model), out.pr,
-        out.lam_all, out.lam_si)
+        out.lam_all, out.lam_si, out.speed_drum)
     for a, w in zip((tangents.dpos, tangents.dvel, tangents.dforce), work):
         a[...] = w[:, :, :k].transpose(2, 0, 1)
     _finish_call(state, model, status, done, bad, other, rebuilds, overlap_limit)
@@ -604,7 +606,8 @@ def _run_frictional(state: State, model: ReducedModel, nsteps: int, tangent: Tan
         state.wall_radius, state.wall_phase, state.center, state.segment_theta, state.omega,
         state.segment_step, frictional_params(model, overlap_limit, renormalize, near_reach),
         state.pairs, state.npairs, state.pos_at_build, nsteps, tangent_on,
-        out.speed, out.contacts, out.lam, out.rattlers, out.max_overlap, state.ncontact)
+        out.speed, out.contacts, out.lam, out.rattlers, out.max_overlap, state.ncontact,
+        out.speed_drum)
     if tangent_on:
         tangent.dhistory = dhist
     return status, done, bad, other, rebuilds

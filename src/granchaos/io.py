@@ -4,11 +4,11 @@ Single run file (``granchaos run``)::
 
     /                attrs: format="granchaos-run/1", config (canonical JSON, SI), seed,
                      package_version, git_commit, created, tau_s, tau_over_dt
-    /record/{t, V, lambda, rattlers, contacts, max_overlap, PR, lambda_all, lambda_si}
+    /record/{t, V, lambda, rattlers, contacts, max_overlap, PR, lambda_all, lambda_si, V_drum}
                      per step, attrs "units" and "doc": the declared observables of
-                     granchaos.observables (s, m/s, 1/s, 1, 1, 1, 1, 1/s, 1/s); with
+                     granchaos.observables (s, m/s, 1/s, 1, 1, 1, 1, 1/s, 1/s, m/s); with
                      lyapunov.vectors = k > 1 also lambda_1..lambda_k and lambda_q_running
-                     [1/s].  Files written before PR, lambda_all, lambda_si existed lack them.
+                     [1/s].  Files written before PR, lambda_all, lambda_si (V_drum) existed lack them.
                      (protocol runs: /onset/... and /decay/... instead of /record/)
                      ``granchaos run`` streams /record/ in chunks (granchaos.runstream); with
                      --bin its datasets hold bin averages (attrs sampling="bin",

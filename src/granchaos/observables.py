@@ -66,6 +66,9 @@ RUN_OBSERVABLES: tuple[Observable, ...] = (
                "exclusion)"),
     Observable("lambda_si", "lam_si", "1/s", "1/s^2", "f8", "lam_si", "rate", True,
                "growth rate over the non-rattlers with the metric in SI units (m, m/s)"),
+    Observable("V_drum", "V_drum", "m/s", "m^2/s^2", "f8", "speed_drum", "velocity", False,
+               "global speed sqrt(sum_i |v_i - omega z x (r_i - c)|^2) over the mobile disks in "
+               "the frame turning with the drum (= V with the drum at rest)"),
 )
 """The per-step observables of every run, in storage order (after the time axis t [s])."""
 
@@ -73,7 +76,8 @@ BY_NAME: dict[str, Observable] = {ob.name: ob for ob in RUN_OBSERVABLES}
 
 LEGACY_NAMES = ("V", "lambda", "rattlers", "contacts", "max_overlap")
 """The observables of files written before PR, lambda_all and lambda_si existed (the shipped
-reference chunks); readers treat the others as absent there, never as an error."""
+reference chunks); readers treat the others as absent there, never as an error (and V_drum,
+added after those three, as absent in files written before it)."""
 
 
 def spectrum_observables(k: int) -> tuple[Observable, ...]:

@@ -42,6 +42,7 @@ class Recording:
     the largest overlap of any pair as a fraction of its smaller diameter; pr [1] the
     participation ratio of the (first) tangent vector, lam_all [1/s] its growth rate over all
     mobile disks, lam_si [1/s] its growth rate in the SI metric (NaN without perturbation);
+    V_drum [m/s] the global speed in the frame turning with the drum (V with the drum at rest);
     local, running (K, k) [1/s]: with k > 1 tangent vectors the local exponents lambda_1..k from
     QR (NaN on steps without a QR) and their running time averages ((K, 0) otherwise);
     snapshots: list of dicts from :meth:`Simulation.snapshot`.
@@ -56,6 +57,7 @@ class Recording:
     pr: np.ndarray = field(default_factory=lambda: np.zeros(0))
     lam_all: np.ndarray = field(default_factory=lambda: np.zeros(0))
     lam_si: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    V_drum: np.ndarray = field(default_factory=lambda: np.zeros(0))
     local: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     running: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     snapshots: list = field(default_factory=list)

@@ -20,7 +20,7 @@ from ..stats import RunningStats
 from .reader import describe_file, read_ensemble
 from .records import RecordPart
 from .resume import config_diff, read_record_part
-from .schema import (BLOCK_QUANTITIES, OBSERVABLES, UNAVAILABLE_ATTR, as_str, bin_times,
+from .schema import (BLOCK_QUANTITIES, OBSERVABLES, UNAVAILABLE_ATTR, as_str, bin_times, block_rows,
                      canonical_config, file_records, fixed, steps_per_bin)
 from .writer import (_update_record, _write_record, fsync, new_file, tmp_path, write_bookkeeping,
                      write_snapshots)
@@ -85,7 +85,7 @@ def read_stored(path) -> StoredEnsemble:
                 part = read_record_part(g)
                 b = g["blocks"]
                 part.block_run_index = [int(i) for i in read_dataset(b["run_index"])]
-                part.blocks = {q: list(read_dataset(b[q])) for q in BLOCK_QUANTITIES}
+                part.blocks = {q: list(block_rows(b, q)) for q in BLOCK_QUANTITIES}
                 records[name] = part
                 unavailable[name] = json.loads(as_str(g.attrs.get(UNAVAILABLE_ATTR)) or "[]")
             snap_index, snaps = None, {}
@@ -396,7 +396,8 @@ def bin_file(inp, out, bin_s: float, *, prov: dict, command: str = "") -> dict:
 
 def stored_block_rows(path, indices=None) -> dict[int, dict[str, dict[str, np.ndarray]]]:
     """Block rows of the runs `indices` (default: all) of a file: {index: {record: {"lambda": (B,),
-    "V": (B,)}}}; GranchaosError for an index the file does not hold."""
+    "V": (B,), "V_drum": (B,)}}} (V_drum only for runs that have it: files and runs from before
+    it existed do not); GranchaosError for an index the file does not hold."""
     ens = read_ensemble(path)
     wanted = sorted(int(i) for i in ens.runs_done) if indices is None else [int(i) for i in indices]
     out = {}
@@ -408,6 +409,9 @@ def stored_block_rows(path, indices=None) -> dict[int, dict[str, dict[str, np.nd
                 raise _fail(path, f"run {i} is not in {name}/blocks/run_index")
             out[i][name] = {"lambda": rec.block_lambda[rows[0]], "V": rec.block_V[rows[0]],
                             "t": rec.block_t}
+            drum = rec.block_V_drum[rows[0]]
+            if not np.isnan(drum).all():
+                out[i][name]["V_drum"] = drum
     return out
 
 
@@ -417,7 +421,7 @@ def first_difference(stored: dict, fresh: dict) -> str | None:
     for name in sorted(stored):
         if name not in fresh:
             return f"record {name}/ was not recomputed"
-        for q in ("lambda", "V"):
+        for q in [q for q in BLOCK_QUANTITIES if q in stored[name]]:
             a, b = np.asarray(stored[name][q]), np.asarray(fresh[name][q])
             if a.shape != b.shape:
                 return f"{name}/blocks/{q}: {a.size} blocks stored, {b.size} recomputed"

@@ -28,6 +28,8 @@ OPTIONAL_RECORD_DATASETS = ("rattlers_mean", "rattlers_var")
 
 BLOCK_UNITS = {"t": "s", "lambda": "1/s", "V": "m/s", "run_index": "1"}
 
+_EXTRA = ("PR", "lambda_all", "lambda_si", "V_drum")
+
 SNAPSHOT_UNITS = {"positions": "m", "velocities": "m/s", "diameters": "m", "is_wall": "1"}
 
 _UNIT_ALIASES = {"1/s": {"s^-1", "s-1", "hz"}, "1/s^2": {"s^-2", "s-2"}, "1": {"", "dimensionless"},
@@ -46,6 +48,7 @@ class Record:
     (population variance over runs), lambda_count (runs with finite lambda); V_mean [m/s],
     V_var [m^2/s^2]; rattlers_mean, rattlers_var [1] (None if absent); count (runs merged).
     Blocks: block_t (B,) [s] centres, block_lambda (R, B) [1/s], block_V (R, B) [m/s],
+    block_V_drum (R, B) [m/s] (NaN rows for runs computed before V_drum existed),
     block_run_index (R,).  dt [s] sampling interval, t0 [s] attribute, stop_time [s] of the
     drum stop (decay) or None (onset).
     """
@@ -73,7 +76,8 @@ class Record:
     extra: dict = field(default_factory=dict)
     """Observables beyond the paper's when the file holds them:
     name -> {"mean", "var", "count"} arrays (K,) in the units of granchaos.observables (PR [1],
-    lambda_all and lambda_si [1/s])."""
+    lambda_all and lambda_si [1/s], V_drum [m/s])."""
+    block_V_drum: np.ndarray | None = None
 
     @property
     def n_runs(self) -> int:
@@ -249,17 +253,27 @@ class _Reader:
             rattlers_var=None if data["rattlers_var"] is None else np.asarray(data["rattlers_var"], float),
             block_t=block_t, block_lambda=np.asarray(b["lambda"], dtype=float),
             block_V=np.asarray(b["V"], dtype=float), block_run_index=run_index.astype(np.int64),
+            block_V_drum=self.optional_blocks(blocks, "V_drum", (runs, block_t.size)),
             sampling=as_str(group.attrs.get("sampling")) or "step",
             bin_width=(float(group.attrs["bin_width"]) if "bin_width" in group.attrs else None),
             unavailable=tuple(json.loads(as_str(group.attrs.get(UNAVAILABLE_ATTR)) or "[]")),
             extra=self.extra_observables(group, t.shape))
 
+    def optional_blocks(self, blocks, q: str, shape) -> np.ndarray:
+        """blocks/q [unit of q] of the given (runs, blocks) shape; all NaN if the file lacks it."""
+        if q not in blocks:
+            return np.full(shape, np.nan)
+        rows = np.asarray(self.dataset(blocks, q, OBSERVABLES[q].unit), dtype=float)
+        if rows.shape != shape:
+            self.fail(f"/{blocks.name}/{q} has shape {rows.shape}, expected (runs, blocks) = {shape}")
+        return rows
+
     def extra_observables(self, group, shape) -> dict:
-        """{name: {"mean", "var", "count"}} of PR, lambda_all, lambda_si and the spectrum's
-        lambda_1 .. lambda_k where present."""
+        """{name: {"mean", "var", "count"}} of PR, lambda_all, lambda_si, V_drum and the
+        spectrum's lambda_1 .. lambda_k where present."""
         out = {}
-        for q in ("PR", "lambda_all", "lambda_si", *held_observables(group)):
-            if q in out or q not in ("PR", "lambda_all", "lambda_si") and not is_spectrum(q):
+        for q in (*_EXTRA, *held_observables(group)):
+            if q in out or q not in _EXTRA and not is_spectrum(q):
                 continue
             if f"{q}_mean" not in group:
                 continue

@@ -14,6 +14,7 @@ import h5py
 import numpy as np
 
 from ..errors import GranchaosError
+from ..integrity import read_dataset
 from ..observables import BY_NAME, Observable, is_spectrum, spectrum_observable
 from ..protocols import protocol_names, record_names, records_of
 from ..stats import block_means
@@ -71,12 +72,13 @@ class _MissingAllowed(tuple):
 
 OBSERVABLES: dict[str, Observable] = _Observables(
     (q, BY_NAME[q]) for q in ("lambda", "V", "rattlers", "max_overlap", "contacts", "PR",
-                              "lambda_all", "lambda_si"))
+                              "lambda_all", "lambda_si", "V_drum"))
 """Every per-step observable an ensemble can keep, by dataset name (``<name>_mean`` ...), from
 the declared list of :mod:`granchaos.observables`.  Files written before PR, lambda_all and
-lambda_si existed (the shipped reference chunks) hold the first five; they still read, resume,
-merge and verify: a merge keeps the union of the observables, an observable a file lacks
-contributing count 0 (its ``<q>_count`` counts only the runs that had it)."""
+lambda_si existed (the shipped reference chunks) hold the first five, files written before V_drum
+existed the first eight; they still read, resume, merge and verify: a merge keeps the union of
+the observables, an observable a file lacks contributing count 0 (its ``<q>_count`` counts only
+the runs that had it)."""
 
 STEP_OBSERVABLES = ("lambda", "V", "rattlers")
 """Observables of a per-step file (each costs 3 x 8 bytes per step: ~24 MB per pair record)."""
@@ -84,10 +86,11 @@ STEP_OBSERVABLES = ("lambda", "V", "rattlers")
 BIN_OBSERVABLES = tuple(OBSERVABLES)
 """Observables of a binned file (all of them: a few kB per record each)."""
 
-MISSING_ALLOWED = _MissingAllowed(("lambda", "PR", "lambda_all", "lambda_si"))
+MISSING_ALLOWED = _MissingAllowed(("lambda", "PR", "lambda_all", "lambda_si", "V_drum"))
 """Observables whose samples may be non-finite (missing data, with a count of their own:
-``lambda_count``, ``PR_count``, ``lambda_1_count``, ...); every other observable counts the runs
-merged (``count``)."""
+``lambda_count``, ``PR_count``, ``lambda_1_count``, ...), and the observables added after the
+first files were written (their count is that of the runs that had them: ``V_drum_count``);
+every other observable counts the runs merged (``count``)."""
 
 
 def held_observables(g) -> list[str]:
@@ -99,8 +102,23 @@ def held_observables(g) -> list[str]:
     return fixed + spectrum
 
 
-BLOCK_QUANTITIES = ("lambda", "V")
-"""Quantities whose per-run block averages are stored (``blocks/lambda``, ``blocks/V``)."""
+BLOCK_QUANTITIES = ("lambda", "V", "V_drum")
+"""Quantities whose per-run block averages are stored (``blocks/lambda``, ``blocks/V``,
+``blocks/V_drum``)."""
+
+OPTIONAL_BLOCK_QUANTITIES = ("V_drum",)
+"""Block quantities that files written before them lack: read as NaN rows (a run computed then
+has no value), and a file that gains runs with them gets the dataset, NaN in the older rows."""
+
+
+def block_rows(b, q: str) -> np.ndarray:
+    """The (runs, nblocks) block averages of quantity q in a ``blocks`` group b; NaN rows for an
+    optional quantity (:data:`OPTIONAL_BLOCK_QUANTITIES`) the file does not hold."""
+    if q in b:
+        return read_dataset(b[q])
+    if q not in OPTIONAL_BLOCK_QUANTITIES:
+        raise KeyError(q)
+    return np.full((b["run_index"].shape[0], b["t"].shape[0]), np.nan)
 
 ATTRIBUTE_UNITS = {"dt": "s", "t0": "s", "stop_time": "s", "bin_width": "s", "bin_origin": "s",
                    "bin_edges": "s", "model_dt": "s"}

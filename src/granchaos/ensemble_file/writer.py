@@ -57,9 +57,17 @@ def _write_record(g: h5py.Group, part: RecordPart) -> None:
     create_checked(b, "run_index", shape=(0,), maxshape=(None,), dtype="i8",
                      chunks=(_INDEX_CHUNK,)).attrs["units"] = "1"
     for q in BLOCK_QUANTITIES:
-        create_checked(b, q, shape=(0, nb), maxshape=(None, nb), dtype="f8",
-                         chunks=(_BLOCK_CHUNK_ROWS, max(nb, 1)), compression="gzip",
-                         compression_opts=4, shuffle=True).attrs["units"] = OBSERVABLES[q].unit
+        _create_blocks(b, q, nb)
+
+
+def _create_blocks(b: h5py.Group, q: str, nb: int, rows: int = 0) -> None:
+    """The extensible (rows, nb) dataset blocks/q [unit of q], NaN in its first rows."""
+    ds = create_checked(b, q, shape=(rows, nb), maxshape=(None, nb), dtype="f8",
+                        chunks=(_BLOCK_CHUNK_ROWS, max(nb, 1)), compression="gzip",
+                        compression_opts=4, shuffle=True)
+    ds.attrs["units"] = OBSERVABLES[q].unit
+    if rows:
+        ds[...] = np.nan
 
 
 def _ensure_statistics(g: h5py.Group, part: RecordPart) -> None:
@@ -108,6 +116,8 @@ def _update_record(g: h5py.Group, part: RecordPart) -> None:
         b["run_index"].resize((n0 + n1,))
         b["run_index"][n0:] = np.asarray(part.block_run_index, np.int64)
         for q in BLOCK_QUANTITIES:
+            if q not in b:  # an optional quantity the file's older runs lack: NaN rows for them
+                _create_blocks(b, q, b["t"].shape[0], rows=n0)
             b[q].resize((n0 + n1, b[q].shape[1]))
             b[q][n0:] = np.stack(part.blocks[q])
 

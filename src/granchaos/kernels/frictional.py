@@ -42,8 +42,8 @@ from numba import njit
 from .contact import U1, U2, _flat, pair_indices
 from .history import grown, remap_history
 from .integrate import (NEAR_MOVE, P_DT, P_G, P_GN, P_GT, P_KN, P_MU, P_NEAR, P_OVERLAP,
-                        P_RENORM, P_SKIN, STATUS_NAN, STATUS_OK, STATUS_OVERLAP, first_bad_disk,
-                        growth_rate, place_walls_rotated, scale_row)
+                        P_RENORM, P_SKIN, STATUS_NAN, STATUS_OK, STATUS_OVERLAP, drum_frame_speed,
+                        first_bad_disk, growth_rate, place_walls_rotated, scale_row)
 from .frictional_lanes import (accumulate_spring_jvp_lanes, accumulate_spring_lanes,
                                pair_radii, select_near_indices)
 from .neighbors import build_pairs
@@ -187,7 +187,7 @@ def run_steps_frictional(pos, vel, force, omg, torque, hist,
                          wall_radius, wall_phase, center, theta_start, omega, segment_step, prm,
                          pairs, npairs, pos_at_build, nsteps, tangent_on,
                          out_speed, out_contacts, out_lambda, out_rattlers, out_overlap,
-                         ncontact):
+                         ncontact, out_speed_drum):
     """As :func:`granchaos.kernels.integrate.run_steps`, for the spring and/or rotation model.
 
     Extra state: omg, torque (M,) angular velocity [rad per sqrt(d_s/g)] and z torque [m_s g d_s]
@@ -312,6 +312,7 @@ def run_steps_frictional(pos, vel, force, omg, torque, hist,
                     num += sq
                     den += before[i]
         out_speed[k] = math.sqrt(v2)
+        out_speed_drum[k] = drum_frame_speed(pos, vel, n_mobile, center, omega, v2)
         out_contacts[k] = contacts
         out_rattlers[k] = rattlers
         out_overlap[k] = worst

@@ -362,7 +362,7 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
               pairs, npairs, pos_at_build, nsteps, tangent_on,
               out_speed, out_contacts, out_lambda, out_rattlers, out_overlap, ncontact,
               metric, out_pr, out_lambda_all, out_lambda_si, growth, out_lambda_sel,
-              renorm_phase, out_local):
+              renorm_phase, out_local, out_speed_drum):
     """Advance state (and tangent when tangent_on) by nsteps; record per-step observables.
 
     Arrays (M = all disks): pos, vel, force, dpos, dvel, dforce (M, 2) float64, updated in place;
@@ -371,7 +371,8 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     theta_start + omega * dt * (segment_step + k + 1), with omega constant over the call.
     Outputs (nsteps,): global speed V = sqrt(sum |v_i|^2) over mobile disks, number of contacts,
     lambda (NaN when the tangent is off or no non-rattler carries perturbation), rattler count,
-    largest overlap -delta / min(d_i, d_j) of any pair;
+    largest overlap -delta / min(d_i, d_j) of any pair; out_speed_drum the global speed in the
+    drum's rotating frame (:func:`drum_frame_speed`);
     ncontact (M,) int64 holds the last step's per-disk contact counts.  The run stops early on a
     non-finite speed or an overlap beyond prm[P_OVERLAP] times the smaller diameter of a pair.
 
@@ -518,6 +519,7 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
         # the norm the vector is renormalised by: after the projection, its non-rattler part
         norm2 = project_out_rattlers(dp, dv, ff, ncontact, n_mobile) if project else total
         out_speed[k] = math.sqrt(v2)
+        out_speed_drum[k] = drum_frame_speed(pos, vel, n_mobile, center, omega, v2)
         out_contacts[k] = contacts
         out_rattlers[k] = rattlers
         out_overlap[k] = worst
@@ -548,6 +550,24 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
             return STATUS_OVERLAP, k, wi, wj, pairs, npairs, n_rebuilds, renorm_phase
     finish_tangent(fdf, force, dpos, dvel, dforce, n_mobile, scale, tangent_on)
     return STATUS_OK, nsteps, -1, -1, pairs, npairs, n_rebuilds, renorm_phase
+
+
+@njit(cache=True, error_model="numpy")
+def drum_frame_speed(pos, vel, n_mobile, center, omega, v2):
+    """V_drum = sqrt(sum_i |v_i - omega z x (r_i - c)|^2) over the mobile disks: the global speed
+    in the frame that turns with the drum (angular velocity omega about center c), reduced
+    units; pos, vel (M, 2).  With the drum at rest it is sqrt(v2), v2 = sum_i |v_i|^2 the
+    lab-frame sum of the same step, bit for bit V."""
+    if omega == 0.0:
+        return math.sqrt(v2)
+    cx = center[0]
+    cy = center[1]
+    s = 0.0
+    for i in range(n_mobile):
+        ux = vel[i, 0] + omega * (pos[i, 1] - cy)
+        uy = vel[i, 1] - omega * (pos[i, 0] - cx)
+        s += ux * ux + uy * uy
+    return math.sqrt(s)
 
 
 @njit(cache=True)

@@ -55,8 +55,8 @@ from numba import njit
 from .contact import (U1, U2, VISCOUS, frame_force, pair_frame, pair_indices,
                       tangent_force)
 from .integrate import (P_DT, P_G, P_GN, P_GT, P_KN, P_MU, P_NEAR, P_OVERLAP, P_SKIN,
-                        STATUS_NAN, STATUS_OK, STATUS_OVERLAP, first_bad_disk, growth_rate,
-                        participation_ratio, place_walls_rotated, refresh_lists,
+                        STATUS_NAN, STATUS_OK, STATUS_OVERLAP, drum_frame_speed, first_bad_disk,
+                        growth_rate, participation_ratio, place_walls_rotated, refresh_lists,
                         start_near_list, walls_moved)
 from .simd import lanes_token, vload, vstore
 
@@ -348,7 +348,7 @@ def run_steps_k(pos, vel, force, dpos, dvel, dforce, nvec, token, diam, is_wall,
                 wall_radius, wall_phase, center, theta_start, omega, segment_step, prm,
                 pairs, npairs, pos_at_build, nsteps, qr_every, qr_phase,
                 out_speed, out_contacts, out_lambda, out_rattlers, out_overlap, out_local,
-                ncontact, metric, out_pr, out_lambda_all, out_lambda_si):
+                ncontact, metric, out_pr, out_lambda_all, out_lambda_si, out_speed_drum):
     """Advance the state and nvec = K tangent vectors by nsteps; QR every qr_every steps.
 
     dpos, dvel, dforce: (M, 2, L) C-contiguous, L = :func:`lanes_per_row` (K), token =
@@ -500,6 +500,7 @@ def run_steps_k(pos, vel, force, dpos, dvel, dforce, nvec, token, diam, is_wall,
             if gram_now:
                 gram_update(gram, dp, dv, bx, by, nvec, nl, token)
         out_speed[k] = math.sqrt(v2)
+        out_speed_drum[k] = drum_frame_speed(pos, vel, n_mobile, center, omega, v2)
         out_contacts[k] = contacts
         out_rattlers[k] = rattlers
         out_overlap[k] = worst
