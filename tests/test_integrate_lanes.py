@@ -5,11 +5,14 @@ Odd and even disk counts (the Vec4 blocks and the Vec2 last disk), with and with
 renormalisation, tangent on and off."""
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
-from granchaos.kernels.integrate import (first_half_step, place_walls_lanes, place_walls_rotated,
-                                         second_half_step, wall_rotation_lanes, walls_moved)
+from granchaos.kernels.integrate import (drum_frame_speed, first_half_step, place_walls_lanes,
+                                         place_walls_rotated, second_half_step,
+                                         wall_rotation_lanes, walls_moved)
 from ieee import ieee_bits
 
 HALF, DT, G, W_R, W_V = 0.5e-3, 1e-3, 1.0, 2.5, 0.3
@@ -125,9 +128,10 @@ def test_first_half_step_near_list_test_is_a_sound_bound(n):
             assert not near_moved, limit_near
 
 
+@pytest.mark.parametrize("omega", [0.0, -0.0173])
 @pytest.mark.parametrize("n", [1, 2, 3, 8, 61])
 @pytest.mark.parametrize("tangent_on", [True, False])
-def test_second_half_step_sums_disk_by_disk(n, tangent_on):
+def test_second_half_step_sums_disk_by_disk(n, tangent_on, omega):
     a = arrays(n, 4, 100 + n)
     rng = np.random.default_rng(n)
     before = rng.random(n)
@@ -155,16 +159,27 @@ def test_second_half_step_sums_disk_by_disk(n, tangent_on):
                 den += before[i]
                 num_si += W_R * sr + W_V * sv
                 den_si += before_si[i]
+    center = np.array([0.4, -0.7])
+    pos = a["p"]
+    v2_drum = 0.0
+    for i in range(n):  # the drum-frame speed: disk by disk, after the kick
+        ux = v[i, 0] + omega * (pos[i, 1] - center[1])
+        uy = v[i, 1] - omega * (pos[i, 0] - center[0])
+        v2_drum += ux * ux + uy * uy
+    if omega == 0.0:
+        v2_drum = v2
     gv, gdv = a["v"].copy(), a["dv"].copy()
     fdf = np.hstack([f, df])
     got = second_half_step(gv.reshape(-1), f.reshape(-1), fdf.reshape(-1), dp.reshape(-1),
                            gdv.reshape(-1),
                            a["inv_mass"], nc, n, HALF, G, before, before_si, W_R, W_V,
-                           tangent_on)
-    want = (v2, rattlers, num, den, total, total2, den_all, num_si, den_si)
+                           tangent_on, np.ascontiguousarray(pos).reshape(-1), center, omega)
+    want = (v2, rattlers, num, den, total, total2, den_all, num_si, den_si, v2_drum)
     assert got[1] == rattlers
-    assert np.array_equal(bits([got[i] for i in (0, 2, 3, 4, 5, 6, 7, 8)]),
-                          bits([want[i] for i in (0, 2, 3, 4, 5, 6, 7, 8)]))
+    assert np.array_equal(bits([got[i] for i in (0, 2, 3, 4, 5, 6, 7, 8, 9)]),
+                          bits([want[i] for i in (0, 2, 3, 4, 5, 6, 7, 8, 9)]))
+    # the separate pass of the spectrum and frictional loops gives the same bits
+    assert math.sqrt(got[9]) == drum_frame_speed(pos, v, n, center, omega, v2)
     assert np.array_equal(bits(gv), bits(v)) and np.array_equal(bits(gdv), bits(dv))
 
 

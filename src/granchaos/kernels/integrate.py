@@ -304,12 +304,14 @@ def first_half_step(p, v, f, pb, pn, dp, dv, q, fdf, kick, n_mobile, half, g, dt
 
 @njit(cache=True, error_model="numpy")
 def second_half_step(v, f, fdf, dp, dv, inv_mass, ncontact, n_mobile, half, g, before,
-                     before_si, w_r, w_v, tangent_on):
+                     before_si, w_r, w_v, tangent_on, p, center, omega):
     """The second per-disk pass of :func:`run_steps`, on Vec2 (x, y) lanes: the half kick of v
     (and dv; flat (2M,) views, updated; dp read) and the reductions of the step, each summed disk
     by disk in disk order: returns (V^2, rattlers, num, den, total, total2, den_all, num_si,
-    den_si).  The forces come from f (flat (2M,)), with the tangent from the force records fdf
-    (flat (4M,) view of (M, 4) = (fx, fy, dfx, dfy), :func:`first_half_step`)."""
+    den_si, V_drum^2).  The forces come from f (flat (2M,)), with the tangent from the force
+    records fdf (flat (4M,) view of (M, 4) = (fx, fy, dfx, dfy), :func:`first_half_step`).
+    V_drum^2 = sum_i |v_i - omega z x (r_i - c)|^2 (p the flat positions, center c), bitwise
+    :func:`drum_frame_speed` squared; V^2 itself with the drum at rest (omega = 0)."""
     xy = (0.0, 0.0)
     half_g = vpair(0.0, half * g)
     v2 = 0.0
@@ -321,6 +323,10 @@ def second_half_step(v, f, fdf, dp, dv, inv_mass, ncontact, n_mobile, half, g, b
     den_all = 0.0
     num_si = 0.0
     den_si = 0.0
+    turning = omega != 0.0
+    cx = center[0]
+    cy = center[1]
+    v2_drum = 0.0
     for ii in range(n_mobile):
         i = np.uint64(ii)
         x = 2 * i
@@ -331,6 +337,10 @@ def second_half_step(v, f, fdf, dp, dv, inv_mass, ncontact, n_mobile, half, g, b
         vstore(v, x, vv)
         q = vv * vv
         v2 += vlane(q, 0) + vlane(q, 1)
+        if turning:
+            ux = vlane(vv, 0) + omega * (p[x + np.uint64(1)] - cy)
+            uy = vlane(vv, 1) - omega * (p[x] - cx)
+            v2_drum += ux * ux + uy * uy
         nc = ncontact[i]
         if nc <= 1:
             rattlers += 1
@@ -353,7 +363,9 @@ def second_half_step(v, f, fdf, dp, dv, inv_mass, ncontact, n_mobile, half, g, b
                 den += bi
                 num_si += w_r * sr + w_v * (b0 + b1)
                 den_si += before_si[i]
-    return v2, rattlers, num, den, total, total2, den_all, num_si, den_si
+    if not turning:
+        v2_drum = v2
+    return v2, rattlers, num, den, total, total2, den_all, num_si, den_si, v2_drum
 
 
 @njit(cache=True, error_model="numpy")
@@ -372,7 +384,7 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     Outputs (nsteps,): global speed V = sqrt(sum |v_i|^2) over mobile disks, number of contacts,
     lambda (NaN when the tangent is off or no non-rattler carries perturbation), rattler count,
     largest overlap -delta / min(d_i, d_j) of any pair; out_speed_drum the global speed in the
-    drum's rotating frame (:func:`drum_frame_speed`);
+    drum's rotating frame (:func:`drum_frame_speed`, summed in the second half kick's pass);
     ncontact (M,) int64 holds the last step's per-disk contact counts.  The run stops early on a
     non-finite speed or an overlap beyond prm[P_OVERLAP] times the smaller diameter of a pair.
 
@@ -507,9 +519,9 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
                                                  prm, fdf, ncontact, branch_count, tangent_on)
         if sel == SEL_NO_WALL_CONTACTS:
             count_wall_contacts(pos, cd, near, nnear, n_mobile, nwall)
-        (v2, rattlers, num, den, total, total2, den_all, num_si,
-         den_si) = second_half_step(v, f, ff, dp, dv, inv_mass, ncontact, n_mobile, half, g,
-                                    before, before_si, w_r, w_v, tangent_on)
+        (v2, rattlers, num, den, total, total2, den_all, num_si, den_si,
+         v2_drum) = second_half_step(v, f, ff, dp, dv, inv_mass, ncontact, n_mobile, half, g,
+                                     before, before_si, w_r, w_v, tangent_on, p, center, omega)
         if sel != SEL_OFF:
             num_sel, den_sel = selected_sums(dp, dv, ncontact, nwall, n_mobile, growth[1],
                                              growth[2], sel, before_sel)
@@ -519,7 +531,7 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
         # the norm the vector is renormalised by: after the projection, its non-rattler part
         norm2 = project_out_rattlers(dp, dv, ff, ncontact, n_mobile) if project else total
         out_speed[k] = math.sqrt(v2)
-        out_speed_drum[k] = drum_frame_speed(pos, vel, n_mobile, center, omega, v2)
+        out_speed_drum[k] = math.sqrt(v2_drum)
         out_contacts[k] = contacts
         out_rattlers[k] = rattlers
         out_overlap[k] = worst
