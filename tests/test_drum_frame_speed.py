@@ -139,6 +139,17 @@ def test_a_file_from_before_v_drum_merges_with_one_that_has_it(tmp_path, capsys)
     ens = read_ensemble(mixed)
     assert np.isnan(ens.records["onset"].block_V_drum[:2]).all()
     assert ens.records["onset"].extra["V_drum"]["count"].max() == 2
+    from granchaos.sweep_report import speed_scale
+    omega = reduce_model(cfg.model).omega  # reduced; only |omega| enters V_rigid, unused here
+    scale = speed_scale(ens, omega)
+    assert scale["V_drum_runs"] == 2
+    onset = ens.records["onset"]
+    early = (onset.t - onset.t[0]) < 0.5
+    assert scale["V_drum_start_m_per_s"] == pytest.approx(
+        np.nanmean(onset.extra["V_drum"]["mean"][early]), rel=1e-12)
+    # the pile turns nearly rigidly with the drum at the record's start: slow in the drum frame
+    assert scale["V_drum_start_m_per_s"] < 0.5 * scale["V_start_m_per_s"]
+    assert speed_scale(read_ensemble(old), omega)["V_drum_start_m_per_s"] is None
     for index in ("0", "3"):  # a run from before V_drum, and one with it: both verify
         assert cli_main(["ensemble", "verify", str(mixed), "--index", index]) == 0
     capsys.readouterr()

@@ -98,15 +98,24 @@ def speed_scale(ens, omega: float) -> dict:
     """How much of the paper's V (lab frame) is the drum's rigid rotation: V_rigid of the settled
     pile (:func:`rigid_rotation_speed`), V-bar over the first RECORD_START_S of the onset record
     and over its last 5 s [m/s], V_rigid / V-bar(start) and the avalanche's rise
-    V-bar(end) / V-bar(start) - 1."""
+    V-bar(end) / V-bar(start) - 1; and the same two averages of V_drum, the speed in the frame
+    turning with the drum [m/s], over the runs that recorded it (V_drum_runs; None if none)."""
     rec = ens.records["onset"]
     t = rec.t - rec.t[0]
     v_start = float(np.nanmean(rec.V_mean[t < RECORD_START_S]))
     v_end = float(np.nanmean(rec.V_mean[t > t[-1] - 5.0]))
     rigid = rigid_rotation_speed(ens.snapshots.get("settled"), omega)
-    return {"rigid_m_per_s": rigid, "V_start_m_per_s": v_start, "V_end_m_per_s": v_end,
-            "rigid_share": None if rigid is None else rigid / v_start,
-            "rise": v_end / v_start - 1.0}
+    out = {"rigid_m_per_s": rigid, "V_start_m_per_s": v_start, "V_end_m_per_s": v_end,
+           "rigid_share": None if rigid is None else rigid / v_start,
+           "rise": v_end / v_start - 1.0, "V_drum_runs": 0, "V_drum_start_m_per_s": None,
+           "V_drum_end_m_per_s": None}
+    drum = rec.extra.get("V_drum")
+    if drum is not None and np.max(drum["count"], initial=0) > 0:
+        mean = np.where(drum["count"] > 0, drum["mean"], np.nan)
+        out.update(V_drum_runs=int(np.max(drum["count"])),
+                   V_drum_start_m_per_s=float(np.nanmean(mean[t < RECORD_START_S])),
+                   V_drum_end_m_per_s=float(np.nanmean(mean[t > t[-1] - 5.0])))
+    return out
 
 
 def _value_row(spec: Spec, label: str, value, path: Path, files: list[Path], out_dir: Path,
@@ -398,19 +407,25 @@ def sweep_markdown(r: dict, md_path: Path) -> str:
         L.append("")
     L += [f"## What V measures at each {'speed' if r['parameter'] == 'model.period' else 'value'}", "",
           f"| {r['parameter']} | V_rigid [m/s] | V̄, first {RECORD_START_S:g} s [m/s] | V_rigid / V̄ | "
-          "V̄, last 5 s [m/s] | rise of V̄ |", "|---:|---:|---:|---:|---:|---:|"]
+          "V̄, last 5 s [m/s] | rise of V̄ | runs with V_drum | V̄_drum, first "
+          f"{RECORD_START_S:g} s [m/s] | V̄_drum, last 5 s [m/s] |",
+          "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for v in r["values"]:
         sc = v["speed_scale"]
         share = "—" if sc["rigid_share"] is None else f"{sc['rigid_share']:.2f}"
         rigid = "—" if sc["rigid_m_per_s"] is None else f"{sc['rigid_m_per_s']:.4f}"
+        drum = [("—" if sc.get(k) is None else f"{sc[k]:.4f}")
+                for k in ("V_drum_start_m_per_s", "V_drum_end_m_per_s")]
         L.append(f"| {v['label']} | {rigid} | {sc['V_start_m_per_s']:.4f} | {share} | "
-                 f"{sc['V_end_m_per_s']:.4f} | {100 * sc['rise']:+.0f} % |")
+                 f"{sc['V_end_m_per_s']:.4f} | {100 * sc['rise']:+.0f} % | "
+                 f"{sc.get('V_drum_runs', 0)} | {drum[0]} | {drum[1]} |")
     L += ["", "V_rigid = |ω| √(Σ_i |r_i − c|²), the paper's global speed V of the settled pile (one "
           "run's snapshot) if it turned rigidly with the drum. Where V_rigid / V̄ is close to 1 the "
           "paper's V (lab frame) is the drum's rotation plus a small avalanche part: its rise at the "
           "onset shrinks relative to V, so the V-parabola estimate of the avalanche onset (and every "
-          "lag measured from it) weakens with speed; the speed in the drum frame, "
-          "√(Σ_i |v_i − ω ẑ × (r_i − c)|²), would not.", ""]
+          "lag measured from it) weakens with speed. V_drum = √(Σ_i |v_i − ω ẑ × (r_i − c)|²), the "
+          "speed in the frame turning with the drum, is what flows; it is recorded by runs made "
+          "since it exists (the column says how many), and no estimate above uses it yet.", ""]
     L += ["## Verdicts", "",
           *_verdict_lines(r, runs), "",
           "## Figures", "",
