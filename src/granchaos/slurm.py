@@ -32,284 +32,26 @@ from __future__ import annotations
 import argparse
 import atexit
 import contextlib
-import dataclasses
-import getpass
-import ipaddress
 import logging
 import os
 import re
-import shlex
-import shutil
 import signal
-import socket
-import subprocess
 import threading
 import time
 import uuid
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
 
-from .argtypes import pos_float, pos_int
-from .config import read_toml
-from .errors import ConfigError, GranchaosError
+from .errors import GranchaosError
+# The Slurm commands (slurm_commands) and the options (slurm_options) live in their own modules;
+# their names stay importable from here.
+from .slurm_commands import (ALIVE_STATES, SLURM_COMMANDS, SlurmError, _default_partition,  # noqa: F401
+                             _first_line, _is_this_machine, _run, cancel_jobs, nodes_are_local,
+                             preflight, squeue_jobs)
+from .slurm_options import (SlurmOptions, _WALLTIME, add_slurm_arguments,  # noqa: F401
+                            load_cluster_table, options_from_args, walltime_seconds)
 
 log = logging.getLogger(__name__)
-
-#: squeue states (``%T``) of a job that is, or will be, a worker.
-ALIVE_STATES = frozenset({
-    "PENDING", "CONFIGURING", "RUNNING", "SUSPENDED", "REQUEUED", "REQUEUE_HOLD", "REQUEUE_FED",
-    "RESIZING", "SIGNALING", "STAGE_OUT",
-})
-SLURM_COMMANDS = ("sbatch", "squeue", "scancel", "sinfo")
-_WALLTIME = re.compile(r"^(?:(?P<d>\d+)-)?(?P<a>\d+)(?::(?P<b>\d+))?(?::(?P<c>\d+))?$")
-
-
-class SlurmError(GranchaosError, RuntimeError):
-    """Slurm cannot run the ensemble: no sbatch, no such partition, no worker started, ..."""
-
-
-@dataclass
-class SlurmOptions:
-    """What to ask Slurm for; the ``[cluster]`` table of the config uses the same keys.
-
-    partition: ``sbatch -p`` (None: the cluster's default partition).
-    jobs: worker jobs kept queued or running.
-    cores: cores per job = single-threaded Dask worker processes per job.
-    memory: memory per job, e.g. ``"4GB"`` (None: 1 GB per core).
-    walltime: ``sbatch -t`` of each worker job, ``[D-]HH:MM:SS``.  Workers retire themselves a
-        margin before it (``--lifetime``), so their jobs end cleanly and are replaced.
-    account: ``sbatch -A`` (None: the user's default account).
-    extra_directives: more ``#SBATCH`` lines, e.g. ``["--qos=normal", "--constraint=cpu"]``.
-    setup: shell lines run in each job before the worker starts (``module load ...``,
-        ``source venv/bin/activate``).  The job inherits the submitting shell's environment
-        (``sbatch --export=ALL``), so on a cluster with a shared file system none are needed.
-    timeout: seconds to wait for the first Dask worker to connect.
-    python: the Python the workers run (None: the one running granchaos).
-    interface: network interface of the scheduler and workers (e.g. ``"ib0"``).
-    host: address the scheduler listens on (None: 127.0.0.1 on a one-node Slurm on this machine,
-        else Dask's default).
-    log_directory: where the jobs' stdout/stderr go (None: ``./granchaos-slurm-logs``); must be
-        visible from the compute nodes.
-    local_directory: the workers' scratch directory (shell-expanded in the job).
-    poll: seconds between the watcher's ``squeue`` calls.
-    """
-
-    partition: str | None = None
-    jobs: int = 2
-    cores: int = 1
-    memory: str | None = None
-    walltime: str = "01:00:00"
-    account: str | None = None
-    extra_directives: list[str] = field(default_factory=list)
-    setup: list[str] = field(default_factory=list)
-    timeout: float = 300.0
-    python: str | None = None
-    interface: str | None = None
-    host: str | None = None
-    log_directory: str | None = None
-    local_directory: str = "${TMPDIR:-/tmp}"
-    poll: float = 5.0
-
-    def __post_init__(self):
-        self.validate()
-
-    def validate(self) -> None:
-        if isinstance(self.jobs, bool) or not isinstance(self.jobs, int) or self.jobs < 1:
-            raise ConfigError(f"cluster.jobs = {self.jobs!r} must be an integer >= 1")
-        if isinstance(self.cores, bool) or not isinstance(self.cores, int) or self.cores < 1:
-            raise ConfigError(f"cluster.cores = {self.cores!r} must be an integer >= 1")
-        if self.memory is not None:
-            try:
-                from dask.utils import parse_bytes
-
-                if parse_bytes(self.memory) < 2**20:
-                    raise ValueError
-            except (ValueError, TypeError):
-                raise ConfigError(f"cluster.memory = {self.memory!r} must be a size such as '4GB'"
-                                  ) from None
-        walltime_seconds(self.walltime)
-        for name in ("timeout", "poll"):
-            value = getattr(self, name)
-            if not isinstance(value, (int, float)) or isinstance(value, bool) or not value > 0:
-                raise ConfigError(f"cluster.{name} = {value!r} must be a number > 0")
-        for name in ("extra_directives", "setup"):
-            value = getattr(self, name)
-            if isinstance(value, str):
-                value = [value]
-            if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
-                raise ConfigError(f"cluster.{name} must be a list of strings")
-            setattr(self, name, list(value))
-        for name in ("partition", "account", "python", "interface", "host", "log_directory"):
-            value = getattr(self, name)
-            if value is not None and (not isinstance(value, str) or not value):
-                raise ConfigError(f"cluster.{name} = {value!r} must be a non-empty string")
-
-    @property
-    def job_memory(self) -> str:
-        return self.memory or f"{self.cores}GB"
-
-    @classmethod
-    def from_table(cls, table: dict[str, Any] | None) -> "SlurmOptions":
-        """From the ``[cluster]`` table of a parsed TOML config; unknown keys are errors."""
-        table = dict(table or {})
-        known = {f.name for f in dataclasses.fields(cls)}
-        for key in table:
-            if key not in known:
-                raise ConfigError(f"unknown field cluster.{key}; known: {', '.join(sorted(known))}")
-        if "timeout" in table and isinstance(table["timeout"], int):
-            table["timeout"] = float(table["timeout"])
-        return cls(**table)
-
-    def updated(self, **changes) -> "SlurmOptions":
-        """A copy with the non-None ``changes`` applied (command-line flags over the table)."""
-        return dataclasses.replace(self, **{k: v for k, v in changes.items() if v is not None})
-
-
-def walltime_seconds(text: str) -> int:
-    """Seconds in a Slurm time ``[D-]HH:MM:SS``, ``HH:MM:SS``, ``MM:SS`` or ``MM``."""
-    m = _WALLTIME.match(str(text).strip()) if isinstance(text, str) else None
-    if not m:
-        raise ConfigError(f"cluster.walltime = {text!r} must be a Slurm time such as '01:00:00' "
-                          "or '1-00:00:00'")
-    d = int(m["d"] or 0)
-    parts = [int(p) for p in (m["a"], m["b"], m["c"]) if p is not None]
-    if m["d"] is not None:  # D-HH[:MM[:SS]]
-        parts += [0] * (3 - len(parts))
-        h, mi, s = parts
-    elif len(parts) == 3:
-        h, mi, s = parts
-    elif len(parts) == 2:
-        h, mi, s = 0, parts[0], parts[1]
-    else:
-        h, mi, s = 0, parts[0], 0
-    total = ((d * 24 + h) * 60 + mi) * 60 + s
-    if total <= 0:
-        raise ConfigError(f"cluster.walltime = {text!r} must be > 0")
-    return total
-
-
-def load_cluster_table(config_path: str | Path | None) -> dict[str, Any]:
-    """The ``[cluster]`` table of a TOML config file ({} when there is none)."""
-    if config_path is None:
-        return {}
-    table = read_toml(config_path).get("cluster", {})
-    if not isinstance(table, dict):
-        raise ConfigError("[cluster] must be a table of key = value pairs")
-    return table
-
-
-# ----------------------------------------------------------------------------------- Slurm calls
-
-def _run(cmd: list[str], timeout: float = 30.0) -> subprocess.CompletedProcess:
-    try:
-        return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
-    except FileNotFoundError:
-        raise SlurmError(f"{cmd[0]} not found on PATH") from None
-    except subprocess.TimeoutExpired:
-        raise SlurmError(f"`{shlex.join(cmd)}` did not answer within {timeout:g} s "
-                         "(is slurmctld up?)") from None
-
-
-def _first_line(text: str) -> str:
-    lines = [ln.strip() for ln in (text or "").splitlines() if ln.strip()]
-    return lines[0] if lines else ""
-
-
-def preflight(opts: SlurmOptions) -> list[tuple[str, str]]:
-    """Check that Slurm can take the jobs; returns the partition's (node name, node address)
-    pairs.  Raises :class:`SlurmError` (one line, saying which check failed)."""
-    missing = [c for c in SLURM_COMMANDS if shutil.which(c) is None]
-    if missing:
-        raise SlurmError(
-            f"--slurm needs the Slurm commands {', '.join(SLURM_COMMANDS)}; not found on PATH: "
-            f"{', '.join(missing)} (run on a Slurm login node; for a one-node test Slurm: "
-            "scripts/slurm.sh install && scripts/slurm.sh start)")
-    res = _run(["sinfo", "-h", "-o", "%P"])
-    if res.returncode != 0:
-        raise SlurmError(f"sinfo failed (is slurmctld up?): {_first_line(res.stderr) or res.returncode}")
-    partitions = [p.strip() for p in res.stdout.split() if p.strip()]
-    names = [p.rstrip("*") for p in partitions]
-    if opts.partition is None:
-        if not any(p.endswith("*") for p in partitions):
-            raise SlurmError("no Slurm partition given (--slurm-partition or cluster.partition) "
-                             f"and the cluster has no default; partitions: {', '.join(names) or 'none'}")
-        part = next(p.rstrip("*") for p in partitions if p.endswith("*"))
-    else:
-        part = opts.partition
-        if part not in names:
-            raise SlurmError(f"Slurm partition {part!r} does not exist "
-                             f"(sinfo lists: {', '.join(names) or 'none'})")
-    res = _run(["sinfo", "-h", "-N", "-p", part, "-o", "%N %o"])
-    nodes = []
-    for line in res.stdout.splitlines():
-        bits = line.split()
-        if len(bits) == 2:
-            nodes.append((bits[0], bits[1]))
-    if not nodes:
-        raise SlurmError(f"Slurm partition {part!r} has no nodes")
-    return nodes
-
-
-def _is_this_machine(addr: str) -> bool:
-    names = {"localhost", socket.gethostname(), socket.gethostname().split(".")[0]}
-    with contextlib.suppress(OSError):
-        names.add(socket.getfqdn())
-    if addr in names:
-        return True
-    try:
-        infos = socket.getaddrinfo(addr, None)
-    except OSError:
-        return False
-    for info in infos:
-        with contextlib.suppress(ValueError):
-            if ipaddress.ip_address(info[4][0]).is_loopback:
-                return True
-    return False
-
-
-def nodes_are_local(nodes: list[tuple[str, str]]) -> bool:
-    """True when every node of the partition is this machine (a one-node test Slurm)."""
-    return bool(nodes) and all(_is_this_machine(addr) or _is_this_machine(name)
-                               for name, addr in nodes)
-
-
-def squeue_jobs(job_name: str) -> dict[str, tuple[str, str]] | None:
-    """{job id: (state, reason)} of this user's jobs called ``job_name``; None if squeue failed."""
-    try:
-        res = _run(["squeue", "-h", "-u", getpass.getuser(), "-n", job_name, "-o", "%i|%T|%r"],
-                   timeout=30)
-    except SlurmError:
-        return None
-    if res.returncode != 0:
-        return None
-    out = {}
-    for line in res.stdout.splitlines():
-        bits = line.strip().split("|")
-        if len(bits) == 3:
-            out[bits[0]] = (bits[1], bits[2])
-    return out
-
-
-def cancel_jobs(job_name: str, job_ids, tries: int = 3) -> bool:
-    """scancel the given ids and every job of this user called ``job_name`` (retried while
-    scancel fails, e.g. a busy slurmctld); True when scancel succeeded."""
-    ids = sorted({str(j) for j in job_ids if j})
-    cmds = ([["scancel", *ids]] if ids else []) + [["scancel", "-u", getpass.getuser(), "-n", job_name]]
-    ok = True
-    for cmd in cmds:
-        for attempt in range(tries):
-            try:
-                res = _run(cmd, timeout=30)
-            except SlurmError:
-                res = None
-            if res is not None and res.returncode == 0:
-                break
-            time.sleep(0.5 * (attempt + 1))
-        else:
-            ok = False
-            log.warning("Slurm: `%s` failed", shlex.join(cmd))
-    return ok
 
 
 # --------------------------------------------------------------------------------- the cluster
@@ -618,14 +360,6 @@ class SlurmSession:
                     ", ".join(sorted(left or {})), wait)
 
 
-def _default_partition() -> str | None:
-    res = _run(["sinfo", "-h", "-o", "%P"])
-    for p in res.stdout.split():
-        if p.endswith("*"):
-            return p.rstrip("*")
-    return None
-
-
 @contextlib.contextmanager
 def _signals_raise_interrupt():
     """SIGTERM/SIGHUP act like Ctrl-C inside the block (main thread only), so cleanup runs."""
@@ -698,56 +432,6 @@ def slurm_cluster(opts: SlurmOptions) -> Iterator[SlurmSession]:
 
 
 # --------------------------------------------------------------------------------- CLI helpers
-
-def add_slurm_arguments(parser: argparse.ArgumentParser) -> None:
-    """The ``--slurm`` flags of ``granchaos ensemble``; each overrides the config's [cluster]."""
-    g = parser.add_argument_group(
-        "Slurm", "run the workers as Slurm jobs (dask-jobqueue); flags override the config's "
-                 "[cluster] table; see docs/slurm.md")
-    g.add_argument("--slurm", action="store_true",
-                   help="submit Dask worker jobs with sbatch and run the ensemble on them")
-    g.add_argument("--slurm-partition", metavar="NAME", help="partition (sbatch -p)")
-    g.add_argument("--slurm-jobs", type=pos_int, metavar="N",
-                   help="worker jobs to keep queued or running (default 2)")
-    g.add_argument("--slurm-cores", type=pos_int, metavar="N",
-                   help="cores per job = single-threaded workers per job (default 1)")
-    g.add_argument("--slurm-memory", metavar="SIZE", help="memory per job, e.g. 4GB "
-                   "(default 1GB per core)")
-    g.add_argument("--slurm-walltime", metavar="TIME", help="walltime per job, [D-]HH:MM:SS "
-                   "(default 01:00:00)")
-    g.add_argument("--slurm-account", metavar="NAME", help="account (sbatch -A)")
-    g.add_argument("--slurm-directive", action="append", metavar="OPT", dest="slurm_directives",
-                   help="extra #SBATCH option, e.g. --slurm-directive=--qos=normal (repeatable)")
-    g.add_argument("--slurm-setup", action="append", metavar="LINE", dest="slurm_setup",
-                   help="shell line run in each job before the worker, e.g. "
-                        "'source ~/venv/bin/activate' (repeatable)")
-    g.add_argument("--slurm-timeout", type=pos_float, metavar="SECONDS",
-                   help="wait this long for the first worker to start (default 300)")
-    g.add_argument("--slurm-interface", metavar="IFACE",
-                   help="network interface of scheduler and workers, e.g. ib0")
-    g.add_argument("--slurm-log-dir", metavar="DIR",
-                   help="directory for the jobs' stdout/stderr (default ./granchaos-slurm-logs)")
-
-
-def options_from_args(args: argparse.Namespace, config_path: str | Path | None = None
-                      ) -> SlurmOptions:
-    """The config's [cluster] table with the ``--slurm-*`` flags applied."""
-    base = SlurmOptions.from_table(load_cluster_table(config_path))
-    extra = getattr(args, "slurm_directives", None)
-    setup = getattr(args, "slurm_setup", None)
-    return base.updated(
-        partition=getattr(args, "slurm_partition", None),
-        jobs=getattr(args, "slurm_jobs", None),
-        cores=getattr(args, "slurm_cores", None),
-        memory=getattr(args, "slurm_memory", None),
-        walltime=getattr(args, "slurm_walltime", None),
-        account=getattr(args, "slurm_account", None),
-        extra_directives=(base.extra_directives + extra) if extra else None,
-        setup=(base.setup + setup) if setup else None,
-        timeout=getattr(args, "slurm_timeout", None),
-        interface=getattr(args, "slurm_interface", None),
-        log_directory=getattr(args, "slurm_log_dir", None),
-    )
 
 
 @contextlib.contextmanager
