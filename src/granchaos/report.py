@@ -579,5 +579,3 @@ def _summary_head(ens, protocol, params: dict, version: str) -> dict:
                          "min_bootstrap_runs": MIN_BOOTSTRAP_RUNS, "monotonic_rho_min": MONOTONIC_RHO,
                          "noise_sigmas": NOISE_SIGMAS},
             "paper": {k: (v if k == "runs" else {"value": v[0], "err": v[1]}) for k, v in PAPER.items()}}
-
-
