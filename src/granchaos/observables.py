@@ -29,7 +29,14 @@ class Observable:
     for derived ones); kind: the :meth:`granchaos.units.UnitSystem.to_si` kind (None: a count or
     a pure number); unit, var_unit: SI units of the values and of their variance over runs;
     dtype: per-step storage type; missing: samples may be non-finite (NaN = no value at this
-    step); doc: one line for docs and dataset attributes."""
+    step); doc: one line for docs and dataset attributes.
+
+    Where ensemble files keep it (:mod:`granchaos.ensemble_file.schema` reads these flags):
+    step_file: also in per-step ensemble files (binned files keep every observable); blocks: the
+    per-run block averages are stored (``blocks/<name>``, what bootstraps over runs use); added:
+    declared after the first ensemble files were written (the shipped reference's first chunks),
+    so files without it must still merge: it has a count of its own (``<name>_count``, as the
+    observables that may be missing) and its blocks read as NaN rows where absent."""
 
     name: str
     attr: str
@@ -41,6 +48,9 @@ class Observable:
     missing: bool
     doc: str
     column: int | None = None
+    step_file: bool = False
+    blocks: bool = False
+    added: bool = False
 
     def values(self, rec) -> np.ndarray:
         """This observable's per-step series in a Recording (or any object with its attr)."""
@@ -49,35 +59,40 @@ class Observable:
 
 
 RUN_OBSERVABLES: tuple[Observable, ...] = (
-    Observable("V", "V", "m/s", "m^2/s^2", "f8", "speed", "velocity", False,
-               "global speed sqrt(sum_i |v_i|^2) over the mobile disks"),
     Observable("lambda", "lam", "1/s", "1/s^2", "f8", "lam", "rate", True,
-               "local Lyapunov exponent of Section II.3 (non-rattlers, reduced metric)"),
+               "local Lyapunov exponent of Section II.3 (non-rattlers, reduced metric)",
+               step_file=True, blocks=True),
+    Observable("V", "V", "m/s", "m^2/s^2", "f8", "speed", "velocity", False,
+               "global speed sqrt(sum_i |v_i|^2) over the mobile disks",
+               step_file=True, blocks=True),
     Observable("rattlers", "rattlers", "1", "1", "i8", "rattlers", None, False,
-               "mobile disks with 0 or 1 contacts"),
-    Observable("contacts", "contacts", "1", "1", "i8", "contacts", None, False,
-               "touching pairs"),
+               "mobile disks with 0 or 1 contacts", step_file=True),
     Observable("max_overlap", "max_overlap", "1", "1", "f8", "max_overlap", None, False,
                "largest overlap -delta/min(d_i, d_j) of any pair"),
+    Observable("contacts", "contacts", "1", "1", "i8", "contacts", None, False,
+               "touching pairs"),
     Observable("PR", "pr", "1", "1", "f8", "pr", None, True,
-               "participation ratio (sum w_i)^2/(N sum w_i^2) of the first tangent vector"),
+               "participation ratio (sum w_i)^2/(N sum w_i^2) of the first tangent vector",
+               added=True),
     Observable("lambda_all", "lam_all", "1/s", "1/s^2", "f8", "lam_all", "rate", True,
                "growth rate of the first tangent vector over all mobile disks (no rattler "
-               "exclusion)"),
+               "exclusion)", added=True),
     Observable("lambda_si", "lam_si", "1/s", "1/s^2", "f8", "lam_si", "rate", True,
-               "growth rate over the non-rattlers with the metric in SI units (m, m/s)"),
+               "growth rate over the non-rattlers with the metric in SI units (m, m/s)",
+               added=True),
     Observable("V_drum", "V_drum", "m/s", "m^2/s^2", "f8", "speed_drum", "velocity", False,
                "global speed sqrt(sum_i |v_i - omega z x (r_i - c)|^2) over the mobile disks in "
-               "the frame turning with the drum (= V with the drum at rest)"),
+               "the frame turning with the drum (= V with the drum at rest)",
+               blocks=True, added=True),
 )
 """The per-step observables of every run, in storage order (after the time axis t [s])."""
 
 BY_NAME: dict[str, Observable] = {ob.name: ob for ob in RUN_OBSERVABLES}
 
-LEGACY_NAMES = ("V", "lambda", "rattlers", "contacts", "max_overlap")
+LEGACY_NAMES = tuple(ob.name for ob in RUN_OBSERVABLES if not ob.added)
 """The observables of files written before PR, lambda_all and lambda_si existed (the shipped
-reference chunks); readers treat the others as absent there, never as an error (and V_drum,
-added after those three, as absent in files written before it)."""
+reference chunks): lambda, V, rattlers, max_overlap, contacts; readers treat the others (the
+``added`` ones) as absent there, never as an error."""
 
 
 def spectrum_observables(k: int) -> tuple[Observable, ...]:

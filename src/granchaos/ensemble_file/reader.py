@@ -14,7 +14,7 @@ import numpy as np
 
 from ..analysis import AnalysisError
 from ..integrity import damaged, read_dataset
-from ..observables import is_spectrum
+from ..observables import RUN_OBSERVABLES, is_spectrum
 from ..protocols import get_protocol
 from .schema import (FORMAT, OBSERVABLES, RECORDS_OF_KIND, UNAVAILABLE_ATTR, _one_line, as_str,
                      count_name, file_records, file_sampling, held_observables)
@@ -28,7 +28,8 @@ OPTIONAL_RECORD_DATASETS = ("rattlers_mean", "rattlers_var")
 
 BLOCK_UNITS = {"t": "s", "lambda": "1/s", "V": "m/s", "run_index": "1"}
 
-_EXTRA = ("PR", "lambda_all", "lambda_si", "V_drum")
+_EXTRA = tuple(ob.name for ob in RUN_OBSERVABLES if ob.added)
+"""The observables a Record carries in ``extra`` (those declared after the first files)."""
 
 SNAPSHOT_UNITS = {"positions": "m", "velocities": "m/s", "diameters": "m", "is_wall": "1"}
 

@@ -15,7 +15,7 @@ import numpy as np
 
 from ..errors import GranchaosError
 from ..integrity import read_dataset
-from ..observables import BY_NAME, Observable, is_spectrum, spectrum_observable
+from ..observables import RUN_OBSERVABLES, Observable, is_spectrum, spectrum_observable
 from ..protocols import protocol_names, record_names, records_of
 from ..stats import block_means
 
@@ -70,9 +70,7 @@ class _MissingAllowed(tuple):
         return tuple.__contains__(self, name) or (isinstance(name, str) and is_spectrum(name))
 
 
-OBSERVABLES: dict[str, Observable] = _Observables(
-    (q, BY_NAME[q]) for q in ("lambda", "V", "rattlers", "max_overlap", "contacts", "PR",
-                              "lambda_all", "lambda_si", "V_drum"))
+OBSERVABLES: dict[str, Observable] = _Observables((ob.name, ob) for ob in RUN_OBSERVABLES)
 """Every per-step observable an ensemble can keep, by dataset name (``<name>_mean`` ...), from
 the declared list of :mod:`granchaos.observables`.  Files written before PR, lambda_all and
 lambda_si existed (the shipped reference chunks) hold the first five, files written before V_drum
@@ -80,13 +78,13 @@ existed the first eight; they still read, resume, merge and verify: a merge keep
 the observables, an observable a file lacks contributing count 0 (its ``<q>_count`` counts only
 the runs that had it)."""
 
-STEP_OBSERVABLES = ("lambda", "V", "rattlers")
+STEP_OBSERVABLES = tuple(ob.name for ob in RUN_OBSERVABLES if ob.step_file)
 """Observables of a per-step file (each costs 3 x 8 bytes per step: ~24 MB per pair record)."""
 
 BIN_OBSERVABLES = tuple(OBSERVABLES)
 """Observables of a binned file (all of them: a few kB per record each)."""
 
-MISSING_ALLOWED = _MissingAllowed(("lambda", "PR", "lambda_all", "lambda_si", "V_drum"))
+MISSING_ALLOWED = _MissingAllowed(ob.name for ob in RUN_OBSERVABLES if ob.missing or ob.added)
 """Observables whose samples may be non-finite (missing data, with a count of their own:
 ``lambda_count``, ``PR_count``, ``lambda_1_count``, ...), and the observables added after the
 first files were written (their count is that of the runs that had them: ``V_drum_count``);
@@ -102,11 +100,11 @@ def held_observables(g) -> list[str]:
     return fixed + spectrum
 
 
-BLOCK_QUANTITIES = ("lambda", "V", "V_drum")
+BLOCK_QUANTITIES = tuple(ob.name for ob in RUN_OBSERVABLES if ob.blocks)
 """Quantities whose per-run block averages are stored (``blocks/lambda``, ``blocks/V``,
 ``blocks/V_drum``)."""
 
-OPTIONAL_BLOCK_QUANTITIES = ("V_drum",)
+OPTIONAL_BLOCK_QUANTITIES = tuple(ob.name for ob in RUN_OBSERVABLES if ob.blocks and ob.added)
 """Block quantities that files written before them lack: read as NaN rows (a run computed then
 has no value), and a file that gains runs with them gets the dataset, NaN in the older rows."""
 
