@@ -156,6 +156,7 @@ def inputs(scratch, tmp_path_factory) -> dict[str, str]:
     (d / "text.toml").write_text("[model]\nn_mobile = 60\nn_wall = 40\nperiod = 36.0\n")
     (d / "bad.toml").write_text("[model]\nn_mobile = -1\n")
     (d / "adir").mkdir()
+    (d / "afile").write_text("an existing file that no case reads\n")
     import h5py
 
     with h5py.File(d / "other.h5", "w") as f:  # HDF5, but not a granchaos file
@@ -169,11 +170,24 @@ def inputs(scratch, tmp_path_factory) -> dict[str, str]:
                                            "block": 0.01}})
     run_ensemble("pair", small, 3, 2, d / "ens.h5", scheduler="serial", progress=False)
     return {k: str(d / k) for k in ("empty.h5", "binary.h5", "text.toml", "bad.toml", "adir",
-                                     "other.h5", "ens.h5")} | {"missing": str(d / "missing.h5")}
+                                     "afile", "other.h5", "ens.h5")} | {"missing": str(d / "missing.h5")}
 
 
 INTS = ["1", "2", "3", "0", "-1", "1e3", "nan", "10" * 20, "0x10", ""]
 FLOATS = ["0.5", "0.01", "1", "0", "-1", "nan", "inf", "-inf", "1e308", "1e400", "1e-320", "x"]
+
+
+DPIS = ["9", "10", "2400", "2401", "1489", "1490"]
+FPSS = ["0.01", "0.009", "1000", "1001", "1e-300"]
+OUT_NAMES = ("o.h5", "o.png", "o.mp4", "new/o.h5", "o.data", "o.h5md", "o.gsd", "o.pdf", "o.md",
+             "o.webm", "o", "o.xyz", "new/deeper/o.png")
+
+
+def _odd_outputs(inputs: dict) -> list[str]:
+    """Output paths a user gets wrong: a directory, an existing file, a path below a file, an
+    empty path."""
+    return [inputs["adir"], inputs["afile"], inputs["afile"] + "/o.h5",
+            inputs["afile"] + "/sub/o.png", ""]
 
 
 def _junk(inputs: dict):
@@ -192,13 +206,17 @@ def _value_for(action, inputs: dict, out_dir: Path):
     name = action.dest
     if action.choices:
         aimed = st.sampled_from(sorted(map(str, action.choices)))
-    elif action.type in (argtypes.pos_int, argtypes.nonneg_int, int):
+    elif action.type is argtypes.dpi:
+        aimed = st.sampled_from(INTS + DPIS)
+    elif action.type is argtypes.fps:
+        aimed = st.sampled_from(FLOATS + FPSS)
+    elif action.type in (argtypes.pos_int, argtypes.nonneg_int, argtypes.run_count,
+                         argtypes.run_index, int):
         aimed = st.sampled_from(INTS)
     elif action.type in (argtypes.pos_float, argtypes.nonneg_float, float):
         aimed = st.sampled_from(FLOATS)
-    elif name in ("out", "trajectory", "lammps_data"):
-        aimed = st.sampled_from([str(out_dir / n) for n in ("o.h5", "o.png", "o.mp4", "new/o.h5",
-                                                            "o.data", "o.h5md")] + [inputs["adir"]])
+    elif name in ("out", "trajectory", "lammps_data", "markdown"):
+        aimed = st.sampled_from([str(out_dir / n) for n in OUT_NAMES] + _odd_outputs(inputs))
     elif name == "config":
         aimed = st.sampled_from([inputs[k] for k in ("text.toml", "bad.toml", "binary.h5",
                                                      "empty.h5", "adir", "missing")])
@@ -326,10 +344,12 @@ def test_fuzz_findings_are_one_line_errors(argv, inputs, tmp_path, capsys):
 
 
 def test_movie_to_a_format_ffmpeg_cannot_write_is_one_line(inputs, tmp_path, capsys):
-    """Fuzz finding: ffmpeg exiting at once (no format for .h5) broke the pipe: a traceback."""
+    """Fuzz finding: ffmpeg exiting at once (no format for .h5) broke the pipe: a traceback.
+    The suffix is now refused before any frame is drawn (tests/test_cli_user_errors.py)."""
     assert cli_main(["movie", inputs["ens.h5"], "--out", str(tmp_path / "o.h5")]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and err.startswith("error: ffmpeg failed writing"), err
+    assert err.count("\n") == 1 and err.startswith("error: --out") and "a movie needs" in err, err
+    assert not (tmp_path / "o.h5").exists()
 
 
 @pytest.mark.parametrize("argv", [

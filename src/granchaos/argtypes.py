@@ -66,3 +66,30 @@ def pos_float(text: str) -> float:
     if not value > 0:
         raise argparse.ArgumentTypeError(f"{text!r} must be > 0")
     return value
+
+
+MIN_DPI, MAX_DPI = 10, 2400
+"""Resolutions a figure may be drawn at: matplotlib's font code rejects a few dots per inch
+(--dpi 1: FT_Set_Char_Size fails), and beyond 2400 a figure is gigapixels."""
+
+
+def dpi(text: str) -> int:
+    """A figure resolution in dots per inch: an integer MIN_DPI..MAX_DPI."""
+    value = _number(text, int, "an integer")
+    if not MIN_DPI <= value <= MAX_DPI:
+        raise argparse.ArgumentTypeError(f"{text!r} must lie between {MIN_DPI} and {MAX_DPI} "
+                                         "dots per inch")
+    return value
+
+
+MIN_FPS, MAX_FPS = 0.01, 1000.0
+"""Frame rates of a movie: ffmpeg refuses rates it cannot write as a rational (1e-300, inf)."""
+
+
+def fps(text: str) -> float:
+    """A movie frame rate in frames per second: a number MIN_FPS..MAX_FPS."""
+    value = _number(text, float, "a number")
+    if not MIN_FPS <= value <= MAX_FPS:
+        raise argparse.ArgumentTypeError(f"{text!r} must lie between {MIN_FPS:g} and "
+                                         f"{MAX_FPS:g} frames per second")
+    return value

@@ -169,6 +169,8 @@ def read_lammps_data(path) -> LammpsData:
         text = Path(path).read_text()
     except OSError as exc:
         raise GranchaosError(f"cannot read LAMMPS data file {path}: {exc}") from None
+    except UnicodeDecodeError:  # e.g. an HDF5 file given for a data file
+        raise GranchaosError(f"cannot read LAMMPS data file {path}: not a text file") from None
     lines = text.splitlines()[1:]  # the title line is free text
     meta, n_atoms, k = {}, None, 0
     while k < len(lines):

@@ -115,6 +115,7 @@ def write_movie(run_file, out, colors=("speed",), fps: float = 10.0, dpi: int = 
             pass
         err = proc.stderr.read().decode(errors="replace")
         if proc.wait() != 0:
+            out.unlink(missing_ok=True)  # what ffmpeg began is no movie
             raise GranchaosError(f"ffmpeg failed writing {out}: {err.strip().splitlines()[-1:]}")
     finally:
         if proc.poll() is None:

@@ -6,8 +6,8 @@ import sys
 
 from ..argtypes import nonneg_int, pos_float, pos_int, run_count, run_index
 from ..errors import GranchaosError
-from .common import (_add_analysis_options, _analysis_options, _check_out, _print_summary,
-                     _study_params)
+from .common import (_add_analysis_options, _analysis_options, _check_markdown, _check_out,
+                     _check_out_dir, _print_summary, _study_params)
 
 
 REPRODUCE_RUNS = 20
@@ -19,6 +19,7 @@ def cmd_analyze(args) -> int:
     """``granchaos analyze``: Section III's analysis of an ensemble file (figures, summary); 0 on success."""
     from ..report import analyze_ensemble
 
+    _check_out_dir(args.out, "analyze")
     summary = analyze_ensemble(args.file, args.out, **_analysis_options(args))
     _print_summary(summary, args.out)
     return 0
@@ -30,6 +31,7 @@ def cmd_reproduce(args) -> int:
     from ..config import load_config
     from ..reproduce import reproduce, results_table
 
+    _check_out_dir(args.out, "reproduce")
     summary = reproduce(load_config(args.config), runs=args.runs, seed=args.seed, out_dir=args.out,
                         analysis=_analysis_options(args), fresh_only=args.fresh_only,
                         bin_s=args.bin, resume=args.resume, scheduler=args.scheduler,
@@ -60,6 +62,7 @@ def cmd_study_compare(args) -> int:
     files = dict(parse_labelled(f) for f in args.files)
     if len(files) != len(args.files):
         raise GranchaosError("each LABEL must be given once")
+    _check_markdown(args.markdown, _check_out_dir(args.out, "study compare"))
     params = _study_params(args)
     s = compare_ensembles(files, args.out, markdown=args.markdown, params=params, title=args.title,
                           command=getattr(args, "command_line", ""))
@@ -82,6 +85,7 @@ def cmd_study_reproduction(args) -> int:
     from ..study import StudyError, parse_variant
     from ..study_page import reproduction_study
 
+    _check_markdown(args.markdown, _check_out_dir(args.out, "study reproduction"))
     ref = args.reference or reference_ensemble()
     if ref is None:
         raise StudyError("no reference ensemble: granchaos ships none here; pass --reference FILE")
@@ -113,6 +117,11 @@ def cmd_finite(args) -> int:
             check_finite_options(args.epsilon, n)
     except ValueError as exc:
         raise GranchaosError(f"--epsilon/--every: {exc}") from None
+    onset_steps = round(config.protocol.onset_duration / config.model.dt)
+    for n in args.every:
+        if n > onset_steps:  # no renormalisation in the record (and past int64: an overflow)
+            raise GranchaosError(f"--every {n}: more steps than the onset record's {onset_steps} "
+                                 f"(protocol.onset_duration {config.protocol.onset_duration:g} s)")
     if config.lyapunov.vectors != 1:
         raise GranchaosError("lyapunov.vectors must be 1 for finite perturbations")
     seed = run_seed(args.ensemble_seed, args.index)

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from ..argtypes import nonneg_float, nonneg_int, pos_float, pos_int, run_count, run_index
 from ..errors import GranchaosError
-from .common import ensemble_kinds
+from .common import _check_out, _check_slurm_log_dir, ensemble_kinds
 
 
 def cmd_ensemble(args) -> int:
@@ -18,6 +19,7 @@ def cmd_ensemble(args) -> int:
     from ..slurm import options_from_args, scheduler_from_args
 
     config = load_config(args.config)
+    _check_slurm_log_dir(args, f"ensemble {args.kind}")
     if getattr(args, "slurm", False) and args.batch_size is None:
         # the ensemble sizes batches by the workers connected when it starts: under Slurm only
         # the first job's; size them for all the jobs asked for instead
@@ -115,6 +117,8 @@ def cmd_ensemble_checksum(args) -> int:
     """``ensemble checksum FILE --out NEW``: a copy with a Fletcher-32 checksum on every dataset."""
     from ..integrity import rewrite_with_checksums
 
+    if not Path(args.out).exists():  # an existing one: rewrite_with_checksums's own refusal
+        _check_out(args.out, False)
     res = rewrite_with_checksums(args.file, args.out)
     print(f"wrote {res['out']}: {res['datasets']} datasets, {res['checksummed']} with a checksum, "
           "every value and attribute bitwise the input's (compared)")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from ..argtypes import nonneg_float, nonneg_int, pos_float, pos_int, run_count
-from ..errors import GranchaosError
+from .common import _check_bootstrap, _check_out_dir
 
 
 def add_events_commands(subparsers) -> argparse.ArgumentParser:
@@ -59,8 +59,8 @@ def cmd_events_drum(args) -> int:
     from ..config import load_config
     from ..drum_events import DrumEventParams, run_drum_events, summary_lines
 
-    if args.bootstrap < 2:
-        raise GranchaosError(f"--bootstrap {args.bootstrap} must be at least 2")
+    _check_bootstrap(args.bootstrap)
+    _check_out_dir(args.out, "events drum")
     params = DrumEventParams(onset_rise=args.onset_rise, onset_half_width=args.onset_window,
                              burst_half_width=args.burst_window, burst_k=args.burst_k,
                              burst_baseline=args.burst_baseline,

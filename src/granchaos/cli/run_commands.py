@@ -5,9 +5,11 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from ..argtypes import nonneg_float, nonneg_int, pos_float, pos_int, run_index
+from ..argtypes import (MAX_DPI, MAX_FPS, MIN_DPI, MIN_FPS, dpi, fps, nonneg_float, nonneg_int,
+                        pos_float, pos_int, run_index)
 from ..errors import GranchaosError
-from .common import _StopOnSigint, _check_out, ensemble_kinds
+from .common import (_StopOnSigint, _check_distinct, _check_image_out, _check_movie_out,
+                     _check_out, ensemble_kinds)
 
 
 def _settled_simulation(args):
@@ -66,6 +68,17 @@ def _simulation_from_gsd(args):
     return sim
 
 
+def _inputs_of(args) -> dict:
+    """{option: path} of the files a run or settle reads (--config, --from-*): an output naming
+    one of them would replace it (or be read half-written)."""
+    from ..gsd_format import parse_frame_spec
+
+    gsd = getattr(args, "from_gsd", None)
+    return {"--config": args.config, "--from-state": getattr(args, "from_state", None),
+            "--from-lammps-data": getattr(args, "from_lammps_data", None),
+            "--from-gsd": parse_frame_spec(gsd)[0] if gsd else None}
+
+
 def _print_contact_time(sim) -> None:
     tau, ratio = sim.contact_time()
     print(f"contact time tau = {tau:.6g} s (two small disks), tau/dt = {ratio:.2f}")
@@ -78,7 +91,9 @@ def cmd_settle(args) -> int:
 
     if not (args.out or args.lammps_data):
         raise GranchaosError("give --out STATE.h5 and/or --lammps-data FILE")
-    outs = [_check_out(p, args.force) if p else None for p in (args.out, args.lammps_data)]
+    _check_distinct(**_inputs_of(args), **{"--out": args.out, "--lammps-data": args.lammps_data})
+    outs = [_check_out(p, args.force, option) if p else None
+            for p, option in ((args.out, "--out"), (args.lammps_data, "--lammps-data"))]
     sim = _settled_simulation(args)
     for out, write in zip(outs, (save_state, write_lammps_data)):
         if out:
@@ -99,12 +114,13 @@ def cmd_run(args) -> int:
     from ..ensemble_file import steps_per_bin
     from ..runstream import check_storable, stream_run
 
+    _check_distinct(**_inputs_of(args), **{"--out": args.out, "--trajectory": args.trajectory})
     out = _check_out(args.out, args.force)
     if args.ensemble_seed is not None or args.index is not None:
         return _run_ensemble_member(args, out)
     if args.every is not None and not args.trajectory:
         raise GranchaosError("--every needs --trajectory FILE")
-    traj_out = _check_out(args.trajectory, args.force) if args.trajectory else None
+    traj_out = _check_out(args.trajectory, args.force, "--trajectory") if args.trajectory else None
     # Everything that can refuse the request is checked before the pile is filled and settled.
     if args.from_state:
         from ..io import load_state
@@ -198,6 +214,7 @@ def cmd_export(args) -> int:
     """``granchaos export``: convert a GSD or H5MD trajectory to another format; 0 on success."""
     from ..formats import export_trajectory
 
+    _check_distinct(FILE=args.file, **{"--out": args.out})
     out = _check_out(args.out, args.force)
     n = export_trajectory(args.file, args.format, out)
     print(f"wrote {out}: {n} frames ({args.format})")
@@ -245,33 +262,19 @@ def _colors(text: str) -> tuple[str, ...]:
     return keys
 
 
-def _check_image_format(path: str) -> None:
-    """GranchaosError (one line) when `path`'s suffix is not an image format matplotlib writes
-    (no suffix: PNG)."""
-    from matplotlib.figure import Figure
-
-    formats = Figure().canvas.get_supported_filetypes()
-    ext = Path(path).suffix[1:].lower()
-    if ext and ext not in formats:
-        raise GranchaosError(f"--out {path}: '.{ext}' is not an image format "
-                             f"({', '.join(sorted(formats))})")
-
-
 def cmd_snapshot(args) -> int:
     """``granchaos snapshot``: draw one snapshot of a run file to PNG/PDF; 0 on success."""
     from ..analysis import disk_speeds
     from ..io import read_snapshots
     from ..plots import plot_snapshot, plot_snapshot_panels
 
-    _check_image_format(args.out)
-    if not 10 <= args.dpi <= 2400:
-        raise GranchaosError(f"--dpi {args.dpi} must lie between 10 and 2400")
+    out = _check_image_out(args.out)
+    colors = _colors(args.color)
     snaps = read_snapshots(args.file)
     if not -len(snaps) <= args.index < len(snaps):
         raise GranchaosError(f"--index {args.index}: {args.file} has {len(snaps)} snapshots")
     snap = snaps[args.index]
     title = f"t = {snap['time']:.2f} s, drum angle {snap['angle_deg']:.2f} deg"
-    colors = _colors(args.color)
     if "lyapunov" in colors and "weights" not in snap:
         raise GranchaosError(f"--color lyapunov: snapshot {args.index} of {args.file} carries no "
                              "Lyapunov weights (a run without perturbation, or an older file)")
@@ -281,8 +284,6 @@ def cmd_snapshot(args) -> int:
                             title=title)
     else:
         fig = plot_snapshot_panels(snap, colors, title=title)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=args.dpi)
     print(f"wrote {out}")
     return 0
@@ -292,8 +293,9 @@ def cmd_movie(args) -> int:
     """``granchaos movie``: render a run file's snapshots as a movie; 0 on success."""
     from ..movie import write_movie
 
-    out = _check_out(args.out, args.force)
-    res = write_movie(args.file, out, _colors(args.color), fps=args.fps, dpi=args.dpi,
+    colors = _colors(args.color)
+    out = _check_movie_out(args.out, args.force, len(colors), args.dpi)
+    res = write_movie(args.file, out, colors, fps=args.fps, dpi=args.dpi,
                       codec=args.codec)
     print(f"wrote {out}: {res['frames']} frames of {res['width']}x{res['height']} at "
           f"{res['fps']:g} fps ({res['duration']:.3g} s)")
@@ -358,7 +360,8 @@ def _add_snapshot_parser(sub) -> None:
     s.add_argument("file", help="run file written by `granchaos run`")
     s.add_argument("--out", required=True, help="PNG (or PDF) to write")
     s.add_argument("--index", type=int, default=-1, help="which snapshot (default: the last)")
-    s.add_argument("--dpi", type=int, default=150)
+    s.add_argument("--dpi", type=dpi, default=150,
+                   help=f"resolution in dots per inch, {MIN_DPI}..{MAX_DPI} (default 150)")
     s.add_argument("--color", default="speed", metavar="KEYS",
                    help="comma-separated panels: speed, lyapunov (w_i, log scale); default speed")
     s.set_defaults(func=cmd_snapshot)
@@ -371,8 +374,11 @@ def _add_movie_parser(sub) -> None:
     mv.add_argument("--out", required=True, help="movie to write (e.g. avalanche.mp4)")
     mv.add_argument("--color", default="speed", metavar="KEYS",
                     help="comma-separated panels: speed, lyapunov (default speed)")
-    mv.add_argument("--fps", type=pos_float, default=10.0, help="frames per second (default 10)")
-    mv.add_argument("--dpi", type=pos_int, default=100, help="frame resolution (default 100)")
+    mv.add_argument("--fps", type=fps, default=10.0,
+                    help=f"frames per second, {MIN_FPS:g}..{MAX_FPS:g} (default 10)")
+    mv.add_argument("--dpi", type=dpi, default=100,
+                    help="frame resolution in dots per inch (default 100; at most what keeps a "
+                         "frame within H.264's 16384 pixels)")
     mv.add_argument("--codec", choices=("h264", "lossless"), default="h264",
                     help="h264 (yuv420p, default) or lossless (libx264rgb, qp 0)")
     mv.add_argument("--force", action="store_true", help="overwrite an existing output")

@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 from ..argtypes import pos_int
+from .common import _check_markdown, _check_out_dir, _check_slurm_log_dir
 
 
 def cmd_sweep_run(args) -> int:
@@ -16,6 +17,7 @@ def cmd_sweep_run(args) -> int:
 
     specs = [load_spec(p) for p in args.specs]
     check_specs(specs)  # every refusal before any work
+    _check_slurm_log_dir(args, f"sweep {args.sweep}")
     with scheduler_from_args(args, None) as address:
         for spec in specs:
             prog = run_sweep(spec, labels=args.value, max_chunks=args.chunks, scheduler=address,
@@ -56,6 +58,7 @@ def cmd_sweep_report(args) -> int:
     from ..sweep import load_spec
     from ..sweep_report import sweep_report
 
+    _check_markdown(args.markdown, _check_out_dir(args.out, "sweep report"))
     spec = load_spec(args.spec)
     r = sweep_report(spec, args.out, markdown=args.markdown, command=getattr(args, "command_line", ""))
     for v in r["values"]:
