@@ -211,8 +211,8 @@ def _value_for(action, inputs: dict, out_dir: Path):
     elif action.type is argtypes.fps:
         aimed = st.sampled_from(FLOATS + FPSS)
     elif action.type in (argtypes.pos_int, argtypes.nonneg_int, argtypes.run_count,
-                         argtypes.run_index, int):
-        aimed = st.sampled_from(INTS)
+                         argtypes.run_index, argtypes.worker_count, int):
+        aimed = st.sampled_from(INTS + ["1024", "1025"])
     elif action.type in (argtypes.pos_float, argtypes.nonneg_float, float):
         aimed = st.sampled_from(FLOATS)
     elif name in ("out", "trajectory", "lammps_data", "markdown"):

@@ -93,3 +93,17 @@ def fps(text: str) -> float:
         raise argparse.ArgumentTypeError(f"{text!r} must lie between {MIN_FPS:g} and "
                                          f"{MAX_FPS:g} frames per second")
     return value
+
+
+MAX_WORKERS = 1024
+"""Most worker processes of a local Dask cluster one command may start (each is a Python process
+with numba; more than this on one machine is a typo, and would exhaust it)."""
+
+
+def worker_count(text: str) -> int:
+    """Worker processes of a local cluster: an integer 1..MAX_WORKERS."""
+    value = pos_int(text)
+    if value > MAX_WORKERS:
+        raise argparse.ArgumentTypeError(f"{text!r} worker processes is more than the "
+                                         f"{MAX_WORKERS} one machine can start")
+    return value

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 
-from ..argtypes import nonneg_int, pos_float, pos_int, run_count, run_index
+from ..argtypes import nonneg_int, pos_float, pos_int, run_count, run_index, worker_count
 from ..errors import GranchaosError
 from .common import (_add_analysis_options, _analysis_options, _check_markdown, _check_out,
                      _check_out_dir, _print_summary, _study_params)
@@ -86,6 +86,7 @@ def cmd_study_reproduction(args) -> int:
     from ..study_page import reproduction_study
 
     _check_markdown(args.markdown, _check_out_dir(args.out, "study reproduction"))
+    _check_vbar_bins(args.vbar_bin, args.vbar_until)
     ref = args.reference or reference_ensemble()
     if ref is None:
         raise StudyError("no reference ensemble: granchaos ships none here; pass --reference FILE")
@@ -101,6 +102,26 @@ def cmd_study_reproduction(args) -> int:
         print(f"{r['quantity'][:60]:60s} {ours:>20s}  {r['verdict']}")
     print(f"wrote {summary['markdown']} and its figures in {args.out} (N = {summary['reference']['runs']} runs)")
     return 0
+
+
+MAX_VBAR_BINS = 10_000
+"""Most bins of the V-bar(t) table of `study reproduction` (the default is 20)."""
+
+
+def _check_vbar_bins(bin_s: float, until_s: float) -> None:
+    """--vbar-bin and --vbar-until: finite, a bin no wider than the range, at most MAX_VBAR_BINS
+    bins (inf or 1e-300 made numpy's arange fail after the whole study)."""
+    import math
+
+    for option, value in (("--vbar-bin", bin_s), ("--vbar-until", until_s)):
+        if not math.isfinite(value):
+            raise GranchaosError(f"{option} {value} must be a finite number of seconds")
+    if bin_s > until_s:
+        raise GranchaosError(f"--vbar-bin {bin_s:g} s is wider than --vbar-until {until_s:g} s: "
+                             "the V-bar table would have no bin")
+    if until_s / bin_s > MAX_VBAR_BINS:
+        raise GranchaosError(f"--vbar-until {until_s:g} s in bins of --vbar-bin {bin_s:g} s is "
+                             f"more than {MAX_VBAR_BINS:,} bins")
 
 
 def cmd_finite(args) -> int:
@@ -214,7 +235,7 @@ def _add_reproduce_parser(sub) -> None:
                     help="bin width of the fresh runs in s (default: the shipped ensemble's, else 0.01)")
     rp.add_argument("--scheduler", default=None, metavar="ADDRESS",
                     help="address of a running Dask scheduler (default: a local cluster)")
-    rp.add_argument("--workers", type=int, default=None,
+    rp.add_argument("--workers", type=worker_count, default=None,
                     help="worker processes of the local cluster (default: one per core)")
     rp.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_analysis_options(rp)

@@ -6,7 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from ..argtypes import nonneg_float, nonneg_int, pos_float, pos_int, run_count, run_index
+from ..argtypes import (nonneg_float, nonneg_int, pos_float, pos_int, run_count, run_index,
+                        worker_count)
 from ..errors import GranchaosError
 from .common import _check_out, _check_slurm_log_dir, ensemble_kinds
 
@@ -204,7 +205,7 @@ def _add_ensemble_run_options(e: argparse.ArgumentParser) -> None:
     e.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="address of a running Dask scheduler (e.g. tcp://host:8786), or 'serial' to "
                         "run in this process; default: a LocalCluster with one worker per core")
-    e.add_argument("--workers", type=pos_int, default=None,
+    e.add_argument("--workers", type=worker_count, default=None,
                    help="worker processes of the default LocalCluster (default: os.cpu_count())")
     e.add_argument("--batch-size", type=pos_int, default=None,
                    help=f"runs per Dask task (default: ~{BATCHES_PER_THREAD} batches per worker, "

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ..argtypes import nonneg_float, nonneg_int, pos_float, pos_int, run_count
+from ..argtypes import nonneg_float, nonneg_int, pos_float, pos_int, run_count, worker_count
 from .common import _check_bootstrap, _check_out_dir
 
 
@@ -27,7 +27,7 @@ def add_events_commands(subparsers) -> argparse.ArgumentParser:
     d.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="a running Dask scheduler, or 'serial' for this process (default: a "
                         "local cluster of --workers)")
-    d.add_argument("--workers", type=pos_int, default=1,
+    d.add_argument("--workers", type=worker_count, default=1,
                    help="worker processes of the local cluster (default 1)")
     d.add_argument("--onset-window", type=pos_float, default=20.0, metavar="T",
                    help="half-width T of the onset-triggered average (default 20 s)")

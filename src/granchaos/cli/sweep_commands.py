@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from ..argtypes import pos_int
+from ..argtypes import pos_int, worker_count
 from .common import _check_markdown, _check_out_dir, _check_slurm_log_dir
 
 
@@ -90,7 +90,7 @@ def add_sweep_commands(subparsers) -> None:
                        help="stop after finishing K chunk files (default: all)")
         r.add_argument("--scheduler", default=None, metavar="ADDRESS",
                        help="address of a running Dask scheduler, or 'serial'; default: a LocalCluster")
-        r.add_argument("--workers", type=pos_int, default=None,
+        r.add_argument("--workers", type=worker_count, default=None,
                        help="worker processes of the default LocalCluster (default: os.cpu_count())")
         r.add_argument("--batch-size", type=pos_int, default=None, help="runs per Dask task")
         r.add_argument("--quiet", action="store_true", help="no progress bar")
