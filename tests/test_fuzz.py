@@ -213,7 +213,7 @@ def _value_for(action, inputs: dict, out_dir: Path):
     elif action.type in (argtypes.pos_int, argtypes.nonneg_int, argtypes.run_count,
                          argtypes.run_index, argtypes.worker_count, int):
         aimed = st.sampled_from(INTS + ["1024", "1025"])
-    elif action.type in (argtypes.pos_float, argtypes.nonneg_float, float):
+    elif action.type in (argtypes.pos_float, argtypes.nonneg_float, argtypes.bin_width, float):
         aimed = st.sampled_from(FLOATS)
     elif name in ("out", "trajectory", "lammps_data", "markdown"):
         aimed = st.sampled_from([str(out_dir / n) for n in OUT_NAMES] + _odd_outputs(inputs))

@@ -107,3 +107,18 @@ def worker_count(text: str) -> int:
         raise argparse.ArgumentTypeError(f"{text!r} worker processes is more than the "
                                          f"{MAX_WORKERS} one machine can start")
     return value
+
+
+MAX_BIN_S = 1e6
+"""Widest bin of stored statistics [s] (11.6 days: wider than any record); beyond it the count of
+time steps per bin overflows (--bin 1e308: an OverflowError in steps_per_bin)."""
+
+
+def bin_width(text: str) -> float:
+    """A bin width in s: a number > 0 and <= MAX_BIN_S (whether it is a whole number of
+    model.dt is checked against the config)."""
+    value = pos_float(text)
+    if not value <= MAX_BIN_S:
+        raise argparse.ArgumentTypeError(f"{text!r} s is wider than the {MAX_BIN_S:g} s a bin "
+                                         "may be")
+    return value

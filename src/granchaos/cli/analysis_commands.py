@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import sys
 
-from ..argtypes import nonneg_int, pos_float, pos_int, run_count, run_index, worker_count
+from ..argtypes import (bin_width, nonneg_int, pos_float, pos_int, run_count, run_index,
+                        worker_count)
 from ..errors import GranchaosError
 from .common import (_add_analysis_options, _analysis_options, _check_markdown, _check_out,
                      _check_out_dir, _print_summary, _study_params)
@@ -231,7 +232,7 @@ def _add_reproduce_parser(sub) -> None:
     rp.add_argument("--resume", action="store_true", help="continue an interrupted reproduce")
     rp.add_argument("--fresh-only", action="store_true",
                     help="do not build on the shipped reference ensemble: analyse the fresh runs alone")
-    rp.add_argument("--bin", type=pos_float, default=None, metavar="SECONDS",
+    rp.add_argument("--bin", type=bin_width, default=None, metavar="SECONDS",
                     help="bin width of the fresh runs in s (default: the shipped ensemble's, else 0.01)")
     rp.add_argument("--scheduler", default=None, metavar="ADDRESS",
                     help="address of a running Dask scheduler (default: a local cluster)")

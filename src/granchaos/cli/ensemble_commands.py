@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from ..argtypes import (nonneg_float, nonneg_int, pos_float, pos_int, run_count, run_index,
+from ..argtypes import (bin_width, nonneg_float, nonneg_int, pos_int, run_count, run_index,
                         worker_count)
 from ..errors import GranchaosError
 from .common import _check_out, _check_slurm_log_dir, ensemble_kinds
@@ -192,7 +192,7 @@ def _add_ensemble_run_options(e: argparse.ArgumentParser) -> None:
     e.add_argument("--first", type=run_index, default=0, metavar="I",
                    help="index of the first run (default 0); run i is child i of the ensemble "
                         "seed, so files of disjoint ranges merge into one ensemble")
-    e.add_argument("--bin", type=pos_float, default=None, metavar="SECONDS",
+    e.add_argument("--bin", type=bin_width, default=None, metavar="SECONDS",
                    help="store the statistics over runs of each run's bin averages over bins of "
                         "SECONDS (a whole number of model.dt, e.g. 0.01) instead of every step: "
                         "a 400-run pair file is ~3.5 MB instead of ~100 MB")
@@ -257,7 +257,7 @@ def add_ensemble_commands(subparsers) -> argparse.ArgumentParser:
                                    "and the blocks bit for bit; the variances over runs of bin "
                                    "averages cannot be recovered and are NaN (marked).")
     b.add_argument("file", help="per-step ensemble file")
-    b.add_argument("--bin", type=pos_float, required=True, metavar="SECONDS",
+    b.add_argument("--bin", type=bin_width, required=True, metavar="SECONDS",
                    help="bin width in s (a whole number of model.dt, e.g. 0.01)")
     b.add_argument("--out", required=True, help="binned file to write (must not exist)")
     b.set_defaults(func=cmd_ensemble_bin)

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from ..argtypes import nonneg_float, nonneg_int, pos_float, pos_int, run_count, worker_count
+from ..argtypes import (bin_width, nonneg_float, nonneg_int, pos_float, pos_int, run_count,
+                        worker_count)
 from .common import _check_bootstrap, _check_out_dir
 
 
@@ -22,7 +23,7 @@ def add_events_commands(subparsers) -> argparse.ArgumentParser:
     d.add_argument("--out", required=True, help="directory: records.h5 (resumed), events.h5, "
                    "events.png")
     d.add_argument("--config", help="TOML file of SI overrides of Table 1 (default: Table 1)")
-    d.add_argument("--bin", type=pos_float, default=0.01, metavar="SECONDS",
+    d.add_argument("--bin", type=bin_width, default=0.01, metavar="SECONDS",
                    help="bin width of the per-run records (default 0.01 s)")
     d.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="a running Dask scheduler, or 'serial' for this process (default: a "

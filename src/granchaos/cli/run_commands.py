@@ -5,8 +5,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from ..argtypes import (MAX_DPI, MAX_FPS, MIN_DPI, MIN_FPS, dpi, fps, nonneg_float, nonneg_int,
-                        pos_float, pos_int, run_index)
+from ..argtypes import (MAX_DPI, MAX_FPS, MIN_DPI, MIN_FPS, bin_width, dpi, fps, nonneg_float,
+                        nonneg_int, pos_float, pos_int, run_index)
 from ..errors import GranchaosError
 from .common import (_StopOnSigint, _check_distinct, _check_image_out, _check_movie_out,
                      _check_out, ensemble_kinds)
@@ -309,7 +309,7 @@ def _add_run_parser(sub) -> None:
     r.add_argument("--seed", type=nonneg_int, default=0, help="run seed (SeedSequence entropy)")
     r.add_argument("--duration", type=nonneg_float, default=2.0,
                    help="seconds of rotation to record after settling (default 2)")
-    r.add_argument("--bin", type=pos_float, default=None, metavar="SECONDS",
+    r.add_argument("--bin", type=bin_width, default=None, metavar="SECONDS",
                    help="store bin averages over bins of SECONDS (a whole number of model.dt) "
                         "instead of every step")
     r.add_argument("--snapshot-every", type=nonneg_float, default=None,
