@@ -147,7 +147,7 @@ bootstrap = 50
 
 
 def write_spec(path: Path, *, name="tiny", parameter="model.period", values="[36, 18]", runs=2,
-               chunk=2, seed=11, out="chunks", tables=TINY_TABLES, extra="") -> Path:
+               chunk=2, seed=11, out="chunks", tables=TINY_TABLES, extra="", bin=0.01) -> Path:
     path.write_text(f"""[sweep]
 name = "{name}"
 parameter = "{parameter}"
@@ -155,7 +155,7 @@ values = {values}
 runs = {runs}
 chunk = {chunk}
 seed = {seed}
-bin = 0.01
+bin = {bin}
 out = "{out}"
 {extra}{TINY_ANALYSIS}{tables}""")
     return path
@@ -170,6 +170,7 @@ out = "{out}"
     ({"values": "[]"}, r"sweep.values = \[\] must be a non-empty list"),
     ({"parameter": "protocol.onset_duration", "values": "[0.1]"}, r"set by the sweep's window rule"),
     ({"extra": "colour = 'red'\n"}, r"unknown key sweep.colour"),
+    ({"bin": "1e308"}, r"sweep.bin with sweep.values\[0\] = 36: --bin 1e\+308 s is inf time steps"),
     ({"extra": "[sweep.reuse]\n\"18\" = \"missing.h5\"\n"}, r"sweep.reuse.18: .*missing.h5 does not exist"),
 ])
 def test_refused_specs_are_one_line_errors_and_write_nothing(tmp_path, capsys, changes, message):

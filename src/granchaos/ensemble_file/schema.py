@@ -144,7 +144,11 @@ def steps_per_bin(bin_s: float, dt: float) -> int:
     positive whole multiple of dt (to BIN_TOLERANCE)."""
     if not (isinstance(bin_s, (int, float)) and math.isfinite(bin_s) and bin_s > 0):
         raise GranchaosError(f"--bin {bin_s!r} must be a positive number of seconds")
-    steps = int(round(bin_s / dt))
+    ratio = bin_s / dt
+    if not ratio < 2.0 ** 53:  # int(round(inf)) overflows; beyond 2^53 steps no bin is exact
+        raise GranchaosError(f"--bin {bin_s:g} s is {ratio:g} time steps of model.dt = {dt:g} s: "
+                             "far longer than any record")
+    steps = int(round(ratio))
     if steps < 1 or abs(steps * dt - bin_s) > BIN_TOLERANCE * bin_s:
         raise GranchaosError(f"--bin {bin_s:g} s is not a whole number of time steps of "
                              f"model.dt = {dt:g} s (e.g. {max(steps, 1) * dt:g} s)")
