@@ -4,8 +4,8 @@
   round-off; with the drum at rest V_drum is V bit for bit.
 * Every run loop (Eq. (1) with and without tangent, the k = 2 spectrum, the spring + rotation
   model) records V_drum[k] = sqrt(sum_i |v_i - omega z x (r_i - c)|^2) of its step: checked at the
-  last step against NumPy from the final state (rel 1e-12: the same ~60 terms summed in the same
-  order, differing only by the kernel's one fused multiply or not).  Recording V_drum changes no
+  last step against NumPy from the final state (rel 1e-12: NumPy sums the ~60 terms pairwise),
+  and bit for bit against kernels/integrate.drum_frame_speed, the one definition.  Recording V_drum changes no
   other output (the trajectory and V of the same run without it are those of main's
   benchmarks/bitwise_check.py, which is run separately).
 * Ensemble files: a file written before V_drum existed (its V_drum datasets removed) merges with
@@ -85,6 +85,11 @@ def test_every_loop_records_the_drum_frame_speed(settled, name):
     rec = sim.run(steps=STEPS)
     assert rec.V_drum.shape == rec.V.shape and np.isfinite(rec.V_drum).all()
     assert rec.V_drum[-1] == pytest.approx(_drum_frame_speed_si(sim), rel=1e-12)
+    # each loop's fused sum is the kernels' one definition, bit for bit
+    st = sim.state
+    v2 = float((st.vel[:st.n_mobile] ** 2).sum())
+    exact = drum_frame_speed(st.pos, st.vel, st.n_mobile, st.center, sim.model.omega, v2)
+    assert rec.V_drum[-1] == sim.model.units.to_si(exact, "velocity")
     # the pile is nearly at rest in the drum frame, not in the lab frame
     assert rec.V_drum[-1] < rec.V[-1]
     rest = sim.run(steps=20, rotating=False)

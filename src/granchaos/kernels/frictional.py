@@ -42,7 +42,7 @@ from numba import njit
 from .contact import U1, U2, _flat, pair_indices
 from .history import grown, remap_history
 from .integrate import (NEAR_MOVE, P_DT, P_G, P_GN, P_GT, P_KN, P_MU, P_NEAR, P_OVERLAP,
-                        P_RENORM, P_SKIN, STATUS_NAN, STATUS_OK, STATUS_OVERLAP, drum_frame_speed,
+                        P_RENORM, P_SKIN, STATUS_NAN, STATUS_OK, STATUS_OVERLAP, drum_frame_term,
                         first_bad_disk, growth_rate, place_walls_rotated, scale_row)
 from .frictional_lanes import (accumulate_spring_jvp_lanes, accumulate_spring_lanes,
                                pair_radii, select_near_indices)
@@ -206,6 +206,7 @@ def run_steps_frictional(pos, vel, force, omg, torque, hist,
     Returns (status, steps_done, bad_disk, other_disk, pairs, npairs, n_rebuilds, hist, dhist).
     """
     dt = prm[P_DT]
+    turning = omega != 0.0  # V_drum differs from V only while the drum turns
     g = prm[P_G]
     skin = prm[P_SKIN]
     rotation = prm[P_ROT] != 0.0
@@ -287,6 +288,7 @@ def run_steps_frictional(pos, vel, force, omg, torque, hist,
                 pos, vel, omg, dpos, dvel, domg, diam, pairs, npairs, hist, dhist, prm, force,
                 torque, dforce, dtorque, ncontact, branch_count, True, tangent_on)
         v2 = 0.0
+        v2_drum = 0.0
         rattlers = 0
         num = 0.0
         den = 0.0
@@ -298,6 +300,9 @@ def run_steps_frictional(pos, vel, force, omg, torque, hist,
             if rotation:
                 omg[i] += half * inv_inertia[i] * torque[i]
             v2 += vel[i, 0] ** 2 + vel[i, 1] ** 2
+            if turning:
+                v2_drum += drum_frame_term(vel[i, 0], vel[i, 1], pos[i, 0], pos[i, 1], omega,
+                                           center[0], center[1])
             if ncontact[i] <= 1:
                 rattlers += 1
             if tangent_on:
@@ -312,7 +317,7 @@ def run_steps_frictional(pos, vel, force, omg, torque, hist,
                     num += sq
                     den += before[i]
         out_speed[k] = math.sqrt(v2)
-        out_speed_drum[k] = drum_frame_speed(pos, vel, n_mobile, center, omega, v2)
+        out_speed_drum[k] = math.sqrt(v2_drum if turning else v2)
         out_contacts[k] = contacts
         out_rattlers[k] = rattlers
         out_overlap[k] = worst

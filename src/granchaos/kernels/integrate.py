@@ -338,9 +338,8 @@ def second_half_step(v, f, fdf, dp, dv, inv_mass, ncontact, n_mobile, half, g, b
         q = vv * vv
         v2 += vlane(q, 0) + vlane(q, 1)
         if turning:
-            ux = vlane(vv, 0) + omega * (p[x + np.uint64(1)] - cy)
-            uy = vlane(vv, 1) - omega * (p[x] - cx)
-            v2_drum += ux * ux + uy * uy
+            v2_drum += drum_frame_term(vlane(vv, 0), vlane(vv, 1), p[x], p[x + np.uint64(1)],
+                                       omega, cx, cy)
         nc = ncontact[i]
         if nc <= 1:
             rattlers += 1
@@ -564,21 +563,29 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     return STATUS_OK, nsteps, -1, -1, pairs, npairs, n_rebuilds, renorm_phase
 
 
+@njit(cache=True, inline="always")
+def drum_frame_term(vx, vy, x, y, omega, cx, cy):
+    """|v - omega z x (r - c)|^2 of one disk at r = (x, y) with velocity v = (vx, vy): its
+    squared speed in the frame turning with the drum (angular velocity omega about c), the one
+    definition every loop sums disk by disk in disk order."""
+    ux = vx + omega * (y - cy)
+    uy = vy - omega * (x - cx)
+    return ux * ux + uy * uy
+
+
 @njit(cache=True, error_model="numpy")
 def drum_frame_speed(pos, vel, n_mobile, center, omega, v2):
     """V_drum = sqrt(sum_i |v_i - omega z x (r_i - c)|^2) over the mobile disks: the global speed
     in the frame that turns with the drum (angular velocity omega about center c), reduced
     units; pos, vel (M, 2).  With the drum at rest it is sqrt(v2), v2 = sum_i |v_i|^2 the
-    lab-frame sum of the same step, bit for bit V."""
+    lab-frame sum of the same step, bit for bit V.  The run loops sum :func:`drum_frame_term`
+    in their last per-disk pass; this is the same sum, for tests and analysis."""
     if omega == 0.0:
         return math.sqrt(v2)
-    cx = center[0]
-    cy = center[1]
     s = 0.0
     for i in range(n_mobile):
-        ux = vel[i, 0] + omega * (pos[i, 1] - cy)
-        uy = vel[i, 1] - omega * (pos[i, 0] - cx)
-        s += ux * ux + uy * uy
+        s += drum_frame_term(vel[i, 0], vel[i, 1], pos[i, 0], pos[i, 1], omega, center[0],
+                             center[1])
     return math.sqrt(s)
 
 

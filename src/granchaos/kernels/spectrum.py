@@ -55,7 +55,7 @@ from numba import njit
 from .contact import (U1, U2, VISCOUS, frame_force, pair_frame, pair_indices,
                       tangent_force)
 from .integrate import (P_DT, P_G, P_GN, P_GT, P_KN, P_MU, P_NEAR, P_OVERLAP, P_SKIN,
-                        STATUS_NAN, STATUS_OK, STATUS_OVERLAP, drum_frame_speed, first_bad_disk,
+                        STATUS_NAN, STATUS_OK, STATUS_OVERLAP, drum_frame_term, first_bad_disk,
                         growth_rate, participation_ratio, place_walls_rotated, refresh_lists,
                         start_near_list, walls_moved)
 from .simd import lanes_token, vload, vstore
@@ -377,6 +377,7 @@ def run_steps_k(pos, vel, force, dpos, dvel, dforce, nvec, token, diam, is_wall,
     Returns (status, steps_done, bad_disk, other_disk, pairs, npairs, n_rebuilds, qr_phase).
     """
     dt = prm[P_DT]
+    turning = omega != 0.0  # V_drum differs from V only while the drum turns
     g = prm[P_G]
     skin = prm[P_SKIN]
     limit = 0.25 * skin * skin
@@ -465,6 +466,7 @@ def run_steps_k(pos, vel, force, dpos, dvel, dforce, nvec, token, diam, is_wall,
         if gram_now:
             gram[:] = 0.0
         v2 = 0.0
+        v2_drum = 0.0
         rattlers = 0
         num = 0.0
         den = 0.0
@@ -480,6 +482,9 @@ def run_steps_k(pos, vel, force, dpos, dvel, dforce, nvec, token, diam, is_wall,
             v[x] += w * f[x]
             v[x + U1] += w * f[x + U1] - half * g
             v2 += v[x] ** 2 + v[x + U1] ** 2
+            if turning:
+                v2_drum += drum_frame_term(v[x], v[x + U1], pos[ii, 0], pos[ii, 1], omega,
+                                           center[0], center[1])
             if ncontact[i] <= 1:
                 rattlers += 1
             bx = x * nl
@@ -500,7 +505,7 @@ def run_steps_k(pos, vel, force, dpos, dvel, dforce, nvec, token, diam, is_wall,
             if gram_now:
                 gram_update(gram, dp, dv, bx, by, nvec, nl, token)
         out_speed[k] = math.sqrt(v2)
-        out_speed_drum[k] = drum_frame_speed(pos, vel, n_mobile, center, omega, v2)
+        out_speed_drum[k] = math.sqrt(v2_drum if turning else v2)
         out_contacts[k] = contacts
         out_rattlers[k] = rattlers
         out_overlap[k] = worst
