@@ -59,18 +59,18 @@ class Observable:
 
 
 RUN_OBSERVABLES: tuple[Observable, ...] = (
-    Observable("lambda", "lam", "1/s", "1/s^2", "f8", "lam", "rate", True,
-               "local Lyapunov exponent of Section II.3 (non-rattlers, reduced metric)",
-               step_file=True, blocks=True),
     Observable("V", "V", "m/s", "m^2/s^2", "f8", "speed", "velocity", False,
                "global speed sqrt(sum_i |v_i|^2) over the mobile disks",
                step_file=True, blocks=True),
+    Observable("lambda", "lam", "1/s", "1/s^2", "f8", "lam", "rate", True,
+               "local Lyapunov exponent of Section II.3 (non-rattlers, reduced metric)",
+               step_file=True, blocks=True),
     Observable("rattlers", "rattlers", "1", "1", "i8", "rattlers", None, False,
                "mobile disks with 0 or 1 contacts", step_file=True),
-    Observable("max_overlap", "max_overlap", "1", "1", "f8", "max_overlap", None, False,
-               "largest overlap -delta/min(d_i, d_j) of any pair"),
     Observable("contacts", "contacts", "1", "1", "i8", "contacts", None, False,
                "touching pairs"),
+    Observable("max_overlap", "max_overlap", "1", "1", "f8", "max_overlap", None, False,
+               "largest overlap -delta/min(d_i, d_j) of any pair"),
     Observable("PR", "pr", "1", "1", "f8", "pr", None, True,
                "participation ratio (sum w_i)^2/(N sum w_i^2) of the first tangent vector",
                added=True),
@@ -91,7 +91,7 @@ BY_NAME: dict[str, Observable] = {ob.name: ob for ob in RUN_OBSERVABLES}
 
 LEGACY_NAMES = tuple(ob.name for ob in RUN_OBSERVABLES if not ob.added)
 """The observables of files written before PR, lambda_all and lambda_si existed (the shipped
-reference chunks): lambda, V, rattlers, max_overlap, contacts; readers treat the others (the
+reference chunks): V, lambda, rattlers, contacts, max_overlap; readers treat the others (the
 ``added`` ones) as absent there, never as an error."""
 
 
