@@ -102,8 +102,11 @@ def speed_scale(ens, omega: float) -> dict:
     turning with the drum [m/s], over the runs that recorded it (V_drum_runs; None if none)."""
     rec = ens.records["onset"]
     t = rec.t - rec.t[0]
-    v_start = float(np.nanmean(rec.V_mean[t < RECORD_START_S]))
-    v_end = float(np.nanmean(rec.V_mean[t > t[-1] - 5.0]))
+
+    def start_and_end(mean):  # its averages over the first RECORD_START_S and the last 5 s
+        return float(np.nanmean(mean[t < RECORD_START_S])), float(np.nanmean(mean[t > t[-1] - 5.0]))
+
+    v_start, v_end = start_and_end(rec.V_mean)
     rigid = rigid_rotation_speed(ens.snapshots.get("settled"), omega)
     out = {"rigid_m_per_s": rigid, "V_start_m_per_s": v_start, "V_end_m_per_s": v_end,
            "rigid_share": None if rigid is None else rigid / v_start,
@@ -111,10 +114,9 @@ def speed_scale(ens, omega: float) -> dict:
            "V_drum_end_m_per_s": None}
     drum = rec.extra.get("V_drum")
     if drum is not None and np.max(drum["count"], initial=0) > 0:
-        mean = np.where(drum["count"] > 0, drum["mean"], np.nan)
-        out.update(V_drum_runs=int(np.max(drum["count"])),
-                   V_drum_start_m_per_s=float(np.nanmean(mean[t < RECORD_START_S])),
-                   V_drum_end_m_per_s=float(np.nanmean(mean[t > t[-1] - 5.0])))
+        d_start, d_end = start_and_end(np.where(drum["count"] > 0, drum["mean"], np.nan))
+        out.update(V_drum_runs=int(np.max(drum["count"])), V_drum_start_m_per_s=d_start,
+                   V_drum_end_m_per_s=d_end)
     return out
 
 
