@@ -18,7 +18,8 @@ from granchaos import analysis as A
 from granchaos.cli import main as cli_main
 from granchaos.config import Config
 from granchaos.study import root_in_window
-from granchaos.sweep import (SweepError, WindowRule, check_specs, load_spec, run_sweep,
+from granchaos.io import provenance
+from granchaos.sweep import (SweepError, WindowRule, check_specs, fold_sweep, load_spec, run_sweep,
                              sweep_status, value_config)
 from granchaos.sweep_report import first_robust_upcrossing, sweep_report
 
@@ -186,7 +187,7 @@ def test_refused_specs_are_one_line_errors_and_write_nothing(tmp_path, capsys, c
 def test_two_specs_writing_the_same_files_are_refused(tmp_path, capsys):
     a = write_spec(tmp_path / "a.toml")
     b = write_spec(tmp_path / "b.toml", values="[18, 9]")
-    with pytest.raises(SweepError, match=r"both write .*period-18-seed11-runs00000-00001.h5"):
+    with pytest.raises(SweepError, match=r"both write .*/period-18-seed11.h5: two specs"):
         check_specs([load_spec(a), load_spec(b)])
     assert cli_main(["sweep", "run", str(a), str(b), "--scheduler", "serial", "--quiet"]) == 2
     err = capsys.readouterr().err
@@ -395,3 +396,34 @@ def test_status_counts_failed_runs_as_final(tmp_path, capsys):
     capsys.readouterr()
     assert cli_main(["sweep", "status", str(spec.path)]) == 0
     assert "0 of 2 runs (2 failed)" in capsys.readouterr().out
+
+
+def test_folded_chunks_are_one_file_with_the_same_statistics(tiny, capsys):
+    """A value's finished chunks fold into one file (one copy of each datum); the sweep then
+    computes only the runs after it, and the folded file holds the statistics of the same runs
+    computed in one file (tiny's, to 1e-12 relative)."""
+    d = tiny["dir"]
+    spec = load_spec(write_spec(d / "fold.toml", chunk=1, out="fold"))
+    run_sweep(spec, labels=["36"], scheduler="serial", progress=False)
+    run_sweep(spec, labels=["18"], max_chunks=1, scheduler="serial", progress=False)
+    assert cli_main(["sweep", "fold", str(spec.path)]) == 0
+    out = capsys.readouterr().out
+    assert "model.period = 36: runs 0-1 in" in out and "model.period = 18: runs 0-0 in" in out
+    assert sorted(p.name for p in spec.out.iterdir()) == ["period-18-seed11.h5", "period-36-seed11.h5"]
+    assert [(c.label, c.first) for c in spec.chunks()] == [("18", 1)]  # only the runs not folded
+    rows = sweep_status(spec)
+    assert [r["runs_done"] for r in rows] == [2, 1] and [r["complete"] for r in rows] == [True, False]
+    assert [c["state"] for c in rows[1]["chunks"]] == ["folded", "missing"]
+    assert cli_main(["sweep", "status", str(spec.path)]) == 1
+    assert "0-0 folded, 1-1 missing" in capsys.readouterr().out
+    run_sweep(spec, scheduler="serial", progress=False)
+    assert fold_sweep(spec, prov=provenance(), command="test") == [
+        f"model.period = 18: runs 0-1 in {spec.out / 'period-18-seed11.h5'}"]
+    assert fold_sweep(spec, prov=provenance(), command="test") == []  # nothing left to fold
+    assert sorted(p.name for p in spec.out.iterdir()) == ["period-18-seed11.h5", "period-36-seed11.h5"]
+    assert cli_main(["sweep", "status", str(spec.path)]) == 0
+    for label in ("36", "18"):
+        _same_statistics(spec.folded_path(label), tiny["spec"].out / f"period-{label}-seed11-runs00000-00001.h5")
+        assert spec.files_of(label) == [spec.folded_path(label)]
+    with pytest.raises(SweepError, match=r"--value 7 is not one of sweep.values \(36, 18\)"):
+        fold_sweep(spec, labels=[spec.label_of(7)], prov=provenance())

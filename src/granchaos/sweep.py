@@ -45,12 +45,10 @@ from typing import Any, Callable
 
 from .config import Config, read_toml
 from .errors import ConfigError, GranchaosError
+from .sweep_windows import PAPER_PERIOD_S, WindowRule  # noqa: F401  (re-exported)
 
 SWEEP_FORMAT = "granchaos-sweep/1"
 """Value of `format` in the report's sweep.json."""
-
-PAPER_PERIOD_S = 900.0
-"""Rotation period [s] at which the paper states its windows and record durations (Table 1)."""
 
 KIND = "pair"
 """Every sweep ensemble is a pair ensemble: onset and decay from one trajectory per run."""
@@ -67,63 +65,6 @@ HOLD_POSITIVE_S = 1.0
 
 class SweepError(GranchaosError):
     """A spec that cannot be run or reported (one line naming the key)."""
-
-
-# ------------------------------------------------------------------------------ window rule
-
-@dataclass(frozen=True)
-class WindowRule:
-    """The analysis windows and record durations at every rotation period T, from the paper's at
-    the reference period T_ref (900 s).
-
-    With s = T / T_ref and S = max(1, s):
-
-    * while the drum turns, time is drum angle: the onset lambda fit window W_on * s, the V
-      parabola window W_V * s (the paper's 10-20 s and 1-4 s at T_ref are 4-8 deg and
-      0.4-1.6 deg of rotation after t = 0); the equilibration is a fixed angle
-      (protocol.equilibration_angle, 1 deg), not changed here;
-    * records are fixed seconds, and only stretched with the angle for T > T_ref: onset record
-      D_on * S, rotating part of the decay record D_rot * S, then the part after the drum stop
-      D_tot - D_rot unchanged; a lag that does not shrink with T must remain visible in the data,
-      so the records never presuppose the answer;
-    * after the drum stop the drum is at rest and the pile relaxes on its own clock: the decay
-      lambda fit window is the paper's offset from the stop, stop + (W_dec - D_rot), in seconds.
-
-    At T = T_ref every factor is 1: the paper's windows (10-20 s, 1-4 s, 7-9 s) and records
-    (25 s, 5 s + 10 s) exactly.  Times in s; windows as (t0, t1).
-    """
-
-    reference_period_s: float = PAPER_PERIOD_S
-    onset_fit: tuple[float, float] = (10.0, 20.0)
-    onset_V_fit: tuple[float, float] = (1.0, 4.0)
-    decay_fit: tuple[float, float] = (7.0, 9.0)
-    window_s: float = 0.5
-    narrow_window_s: float = 0.1
-
-    def angle_factor(self, period_s: float) -> float:
-        """s = T / T_ref [1]."""
-        return float(period_s) / self.reference_period_s
-
-    def record_factor(self, period_s: float) -> float:
-        """S = max(1, T / T_ref) [1]."""
-        return max(1.0, self.angle_factor(period_s))
-
-    def records(self, base: Config, period_s: float) -> dict[str, float]:
-        """protocol.onset_duration, decay_rotating, decay_total [s] at period T from the base
-        config's durations (at T_ref)."""
-        p, S = base.protocol, self.record_factor(period_s)
-        rotating = p.decay_rotating * S
-        return {"onset_duration": p.onset_duration * S, "decay_rotating": rotating,
-                "decay_total": rotating + (p.decay_total - p.decay_rotating)}
-
-    def windows(self, base: Config, period_s: float) -> dict[str, tuple[float, float]]:
-        """The analysis windows (t0, t1) [s] at period T: onset_fit, onset_V_fit, decay_fit."""
-        s = self.angle_factor(period_s)
-        stop = self.records(base, period_s)["decay_rotating"]
-        shift = stop - base.protocol.decay_rotating  # how much later than at T_ref the drum stops
-        return {"onset_fit": (self.onset_fit[0] * s, self.onset_fit[1] * s),
-                "onset_V_fit": (self.onset_V_fit[0] * s, self.onset_V_fit[1] * s),
-                "decay_fit": (shift + self.decay_fit[0], shift + self.decay_fit[1])}
 
 
 # ------------------------------------------------------------------------------ spec
@@ -172,28 +113,58 @@ class Spec:
     def windows_of(self, label: str) -> dict[str, tuple[float, float]]:
         return self.rule.windows(self.base, self.configs[label].model.period)
 
+    def label_of(self, value) -> str:
+        """The label of a value given on the command line (``--value 112.5``); SweepError
+        unless it is one of sweep.values."""
+        label = value_label(_parse_value(str(value)))
+        if label not in self.labels:
+            raise SweepError(f"--value {value} is not one of sweep.values ({', '.join(self.labels)})")
+        return label
+
+    def folded_path(self, label: str) -> Path:
+        """The value's folded file ``OUT/<field>-<v>-seed<S>.h5``: runs 0 .. M-1, its finished
+        chunks merged into one file by :func:`fold_sweep` (the data policy: one copy of each
+        datum)."""
+        return self.out / f"{self.field_name}-{label}-seed{self.seed}.h5"
+
+    def folded_runs(self, label: str) -> int:
+        """M, the number of runs (0 .. M-1, each done or failed) in the value's folded file; 0
+        when it has none.  SweepError when the file is not such a prefix of the value's runs."""
+        path = self.folded_path(label)
+        if not path.is_file():
+            return 0
+        from .ensemble_file import describe_file
+
+        d = describe_file(path)
+        ident = _file_identity(path)
+        if not d["complete"] or ident["first"] != 0:
+            raise SweepError(f"{path} is not a folded file of runs 0 .. M-1 (first run "
+                             f"{ident['first']}, {d['runs_done']} of {d['runs_requested']} done): "
+                             "move it away")
+        return int(d["runs_requested"])
+
     def chunks(self, labels=None) -> list[Chunk]:
-        """The chunk files to compute, round-robin: chunk 0 of every value, chunk 1, ...
-        (values whose ensemble is reused have none)."""
-        labels = [x for x in self.labels if labels is None or x in labels]
+        """The chunk files to compute, in order of their first run (chunk 0 of every value, chunk
+        1, ...: every value grows evenly); a value's chunks start after its folded runs, and a
+        reused value has none."""
+        labels = [x for x in self.labels if (labels is None or x in labels) and x not in self.reuse]
         out = []
-        for first in range(0, self.runs, self.chunk):
-            n = min(self.chunk, self.runs - first)
-            for label in labels:
-                if label in self.reuse:
-                    continue
-                value = self.values[self.labels.index(label)]
+        for label in labels:
+            value = self.values[self.labels.index(label)]
+            for first in range(self.folded_runs(label), self.runs, self.chunk):
+                n = min(self.chunk, self.runs - first)
                 name = (f"{self.field_name}-{label}-seed{self.seed}-"
                         f"runs{first:05d}-{first + n - 1:05d}.h5")
                 out.append(Chunk(label, value, first, n, self.out / name))
-        return out
+        return sorted(out, key=lambda c: c.first)  # stable: values in spec order at each first
 
     def files_of(self, label: str) -> list[Path]:
-        """The ensemble files that hold the value's runs now: the reused file, or the chunk files
-        that exist."""
+        """The ensemble files that hold the value's runs now: the reused file, or the folded file
+        and the chunk files that exist."""
         if label in self.reuse:
             return [self.reuse[label]]
-        return [c.path for c in self.chunks([label]) if c.path.is_file()]
+        folded = [self.folded_path(label)] if self.folded_path(label).is_file() else []
+        return folded + [c.path for c in self.chunks([label]) if c.path.is_file()]
 
 
 def value_label(value) -> str:
@@ -470,7 +441,8 @@ def check_specs(specs: list[Spec]) -> None:
     exist holding another ensemble (kind, seed, config, bin or first run); reads attributes only."""
     owner: dict[Path, str] = {}
     for spec in specs:
-        for c in spec.chunks():
+        folded = [Chunk(x, None, 0, 0, spec.folded_path(x)) for x in spec.labels if x not in spec.reuse]
+        for c in folded + spec.chunks():
             key = c.path.resolve()
             if key in owner:
                 raise SweepError(f"{spec.path} and {owner[key]} both write {c.path}: two specs cannot "
@@ -503,7 +475,8 @@ def chunk_state(c: Chunk) -> dict:
 
 def sweep_status(spec: Spec) -> list[dict]:
     """Per value: {"label", "value", "runs_done", "runs_failed", "runs", "reused", "complete",
-    "chunks": [chunk_state]}; complete: every chunk done (runs done or failed), or reused."""
+    "chunks": [chunk_state]} (the folded file first, state "folded"); complete: every chunk done
+    (runs done or failed) or folded, or the value reused."""
     from .ensemble_file import describe_file
 
     rows = []
@@ -515,10 +488,14 @@ def sweep_status(spec: Spec) -> list[dict]:
                          "reused": str(spec.reuse[label]), "complete": True, "chunks": []})
             continue
         chunks = [chunk_state(c) for c in spec.chunks([label])]
+        if spec.folded_runs(label):
+            chunks.insert(0, dict(chunk_state(Chunk(label, value, 0, spec.folded_runs(label),
+                                                    spec.folded_path(label))), state="folded"))
         rows.append({"label": label, "value": value, "runs": spec.runs, "reused": None,
                      "runs_done": sum(c["runs_done"] for c in chunks),
                      "runs_failed": sum(c["runs_failed"] for c in chunks),
-                     "complete": all(c["state"] == "done" for c in chunks), "chunks": chunks})
+                     "complete": all(c["state"] in ("done", "folded") for c in chunks),
+                     "chunks": chunks})
     return rows
 
 
@@ -547,10 +524,7 @@ def run_sweep(spec: Spec, *, labels=None, max_chunks: int | None = None,
     from .ensemble import run_ensemble
 
     if labels:
-        bad = [x for x in labels if value_label(_parse_value(str(x))) not in spec.labels]
-        if bad:
-            raise SweepError(f"--value {bad[0]} is not one of sweep.values ({', '.join(spec.labels)})")
-        labels = [value_label(_parse_value(str(x))) for x in labels]
+        labels = [spec.label_of(x) for x in labels]
     check_specs([spec])
     prog = SweepProgress()
     for c in spec.chunks(labels):
@@ -576,3 +550,32 @@ def run_sweep(spec: Spec, *, labels=None, max_chunks: int | None = None,
 
 
 # ------------------------------------------------------------------------------ report
+
+
+# ------------------------------------------------------------------------------ fold
+
+def fold_sweep(spec: Spec, *, labels=None, prov: dict, command: str = "") -> list[str]:
+    """Fold each value's finished chunks into its folded file (:meth:`Spec.folded_path`): the
+    leading run of finished chunks after the folded runs is merged into it exactly
+    (:func:`granchaos.ensemble_file.fold_into`; the first chunk of a value with no folded file
+    becomes it, renamed) and deleted; an unfinished chunk and those after it stay, to be resumed.
+    Returns one line per value that changed."""
+    from .ensemble_file import describe_file, fold_into
+
+    check_specs([spec])
+    lines = []
+    for label in [x for x in spec.labels if (labels is None or x in labels) and x not in spec.reuse]:
+        ready = []
+        for c in spec.chunks([label]):
+            if not c.path.is_file() or not describe_file(c.path)["complete"]:
+                break
+            ready.append(c.path)
+        if not ready:
+            continue
+        target = spec.folded_path(label)
+        if not target.is_file():
+            os.replace(ready.pop(0), target)
+        if ready:
+            fold_into(target, ready, prov=prov, command=command)
+        lines.append(f"{spec.parameter} = {label}: runs 0-{spec.folded_runs(label) - 1} in {target}")
+    return lines

@@ -1,4 +1,4 @@
-"""``granchaos sweep run | resume | status | report``: parameter sweeps (docs/sweep.md).
+"""``granchaos sweep run | resume | status | fold | report``: parameter sweeps (docs/sweep.md).
 """
 from __future__ import annotations
 
@@ -52,6 +52,22 @@ def cmd_sweep_status(args) -> int:
     return 0 if complete else 1
 
 
+def cmd_sweep_fold(args) -> int:
+    """``granchaos sweep fold SPEC...``: every value's finished chunks folded into its one file
+    (docs/data.md); 0 on success, also when there was nothing to fold."""
+    from ..io import provenance
+    from ..sweep import fold_sweep, load_spec
+
+    specs = [load_spec(p) for p in args.specs]
+    for spec in specs:
+        labels = None if args.value is None else [spec.label_of(v) for v in args.value]
+        lines = fold_sweep(spec, labels=labels, prov=provenance(),
+                           command=getattr(args, "command_line", ""))
+        for line in lines or [f"sweep {spec.name}: no finished chunk to fold"]:
+            print(line)
+    return 0
+
+
 def cmd_sweep_report(args) -> int:
     """``granchaos sweep report SPEC --out DIR``: every value's chunks merged and analysed, the
     summary table (markdown, JSON) and figures; 0 on success."""
@@ -75,12 +91,12 @@ def cmd_sweep_report(args) -> int:
 
 
 def add_sweep_commands(subparsers) -> None:
-    """``sweep run|resume|status|report`` on an argparse subparsers object (docs/sweep.md)."""
+    """``sweep run|resume|status|fold|report`` on an argparse subparsers object (docs/sweep.md)."""
     from ..slurm import add_slurm_arguments
 
     sw = subparsers.add_parser("sweep", help="one pair ensemble per value of a config field, analysed "
                                "alike -> table and figures (docs/sweep.md)")
-    sub = sw.add_subparsers(dest="sweep", required=True, metavar="run|resume|status|report")
+    sub = sw.add_subparsers(dest="sweep", required=True, metavar="run|resume|status|fold|report")
     for name, text in (("run", "compute the missing chunks of the sweep (round-robin over the values)"),
                        ("resume", "the same as run: finished chunks are skipped, unfinished ones resumed")):
         r = sub.add_parser(name, help=text, description=text)
@@ -99,6 +115,11 @@ def add_sweep_commands(subparsers) -> None:
     s = sub.add_parser("status", help="runs done per value and chunk; exit status 1 while incomplete")
     s.add_argument("specs", nargs="+", metavar="SPEC", help="sweep spec TOML file(s)")
     s.set_defaults(func=cmd_sweep_status)
+    f = sub.add_parser("fold", help="merge each value's finished chunks into its one file "
+                       "OUT/<field>-<v>-seed<S>.h5 and delete them (docs/data.md)")
+    f.add_argument("specs", nargs="+", metavar="SPEC", help="sweep spec TOML file(s)")
+    f.add_argument("--value", nargs="+", default=None, metavar="V", help="only these values")
+    f.set_defaults(func=cmd_sweep_fold)
     rp = sub.add_parser("report", help="analyse every value with runs -> OUT/sweep.json, summary.md, "
                         "figures and the markdown OUT.md")
     rp.add_argument("spec", metavar="SPEC", help="sweep spec TOML file")
