@@ -279,6 +279,8 @@ def test_report_rows_windows_and_figures(tiny):
         s = json.loads(Path(v["summary"]).read_text())
         assert s["analysis"]["onset_fit_s"] == v["windows_s"]["onset_fit"]  # analysed at its windows
         assert s["source"]["runs_done"] == 2
+        drum = v["drum_frame"]["levels"]["0.5"]  # both runs recorded V_drum; 0.1 s < the 1 deg hold
+        assert drum["runs"] == 2 and drum["runs_without_V_drum"] == 0 and drum["onset"]["value"] is None
     # two runs: no bootstrap, no resolved lag trend
     assert r["trend"]["onset"]["verdict"] == "not resolved at this N"
     table = (d / "report" / "summary.md").read_text().splitlines()

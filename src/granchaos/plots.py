@@ -514,3 +514,42 @@ def plot_sweep_fig5(values: list, parameter: str) -> Figure:
         axes[0, col].set_title(f"avalanche {name}")
     axes[0, 0].legend(fontsize=7)
     return fig
+
+
+ANGLE_SHOWN_DEG = 40.0
+"""Drum angle [deg] shown by :func:`plot_drum_frame_ratio`: the rise of R and its plateau."""
+
+
+def plot_drum_frame_ratio(values: list, level: float) -> Figure:
+    """The drum-frame onset rule at every value of a period sweep (docs/rotation-speed.md): left,
+    R = <V_drum> / <V> [1] against the drum angle omega t [deg] (log scale) with the level R*;
+    right, lambda-bar [1/s] against the same angle; the estimated onset t_a and sign change t_l
+    marked on each curve.
+
+    values: [(label, runs, omega [rad/s], t (B,) [s], ratio (B,) [1], lambda_bar (B,) [1/s],
+    t_a [s] or None, t_l [s] or None)]."""
+    fig = Figure(figsize=(10.0, 4.2), layout="constrained")
+    FigureCanvasAgg(fig)
+    left, right = fig.subplots(1, 2)
+    for i, (label, runs, omega, t, ratio, lam, t_a, t_l) in enumerate(values):
+        deg = np.degrees(abs(omega)) * np.asarray(t, float)
+        ratio = np.where(np.asarray(ratio, float) > 0, ratio, np.nan)
+        left.plot(deg, ratio, "-", color=f"C{i}", lw=1.0, label=f"T = {label} s ({runs} runs)")
+        right.plot(deg, lam, "-", color=f"C{i}", lw=1.0)
+        for ax, at, y in ((left, t_a, level), (right, t_l, 0.0)):
+            if at is not None:
+                ax.plot([np.degrees(abs(omega)) * at], [y], "o", color=f"C{i}", ms=5)
+    left.axhline(level, color="k", lw=0.6, ls="--")
+    right.axhline(0.0, color="k", lw=0.6)
+    left.set_yscale("log")
+    left.set_ylabel(r"$\langle V_{drum}\rangle / \langle V\rangle$ [1]")
+    right.set_ylabel(r"$\bar\lambda$ [1/s]")
+    for ax in (left, right):
+        ax.set_xlabel("drum angle ωt [deg]")
+        ax.grid(alpha=0.3)
+    for ax in (left, right):
+        ax.set_xlim(0.0, ANGLE_SHOWN_DEG)
+    left.legend(fontsize=7)
+    left.set_title(f"avalanche onset: R crosses R* = {level:g} (dots)")
+    right.set_title("sign change of λ̄ (dots)")
+    return fig

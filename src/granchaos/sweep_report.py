@@ -23,13 +23,11 @@ from .text_format import difference_cell, estimate_cell, root_cell, spearman_cel
 def first_robust_upcrossing(t, lam_bar, t_from: float, hold_s: float = HOLD_POSITIVE_S) -> float | None:
     """The first time t >= t_from [s] at which lambda-bar [1/s] turns from negative to >= 0 and
     then stays >= 0 for hold_s [s] (within the record; NaN samples end a stretch); None if none."""
+    from .avalanche_onset import robust_upcrossing
+
     t, y = np.asarray(t, float), np.asarray(lam_bar, float)
-    ok = np.isfinite(y) & (t >= t_from)
-    for i in np.flatnonzero(ok[1:] & ok[:-1] & (y[:-1] < 0) & (y[1:] >= 0)) + 1:
-        stretch = (t >= t[i]) & (t <= t[i] + hold_s)
-        if t[-1] >= t[i] + hold_s and np.all(np.isfinite(y[stretch]) & (y[stretch] >= 0)):
-            return float(t[i - 1] - y[i - 1] * (t[i] - t[i - 1]) / (y[i] - y[i - 1]))
-    return None
+    after = t >= t_from
+    return robust_upcrossing(t[after], y[after], 0.0, hold_s)
 
 
 def _ensemble_of(spec: Spec, label: str, tmp: Path) -> tuple[Path | None, list[Path]]:
@@ -151,8 +149,9 @@ def _value_row(spec: Spec, label: str, value, path: Path, files: list[Path], out
            "equilibration_deg": cfg.protocol.equilibration_angle,
            "speed_scale": speed_scale(ens, omega),
            "summary": str(keep / "summary.json"), **_cost(files)}
-    seeds = seed.spawn(2)
-    curves = {}
+    seeds = seed.spawn(3)
+    row["drum_frame"], drum_curve = drum_frame_row(ens.records["onset"], omega, spec, seeds[2])
+    curves = {"drum_frame": drum_curve}
     for i, name in enumerate(("onset", "decay")):
         br = summ[name]
         rec = ens.records[name]
@@ -177,6 +176,43 @@ def _value_row(spec: Spec, label: str, value, path: Path, files: list[Path], out
         curves[name] = {"t": c["t"], "lambda_bar": c["lambda_bar"], "V_bar": c["V_bar"],
                         "branch": branch}
     return row, curves
+
+
+def drum_frame_row(rec, omega: float, spec: Spec, seed) -> tuple[dict | None, dict | None]:
+    """The drum-frame onset estimates of a value's onset record `rec` (an ensemble Record) at
+    every level of :data:`granchaos.avalanche_onset.SENSITIVITY_LEVELS` ({"levels": {R*: estimates},
+    "level": R*}), and its curve for the figure ({"t" [s], "ratio" [1], "lambda_bar" [1/s]});
+    (None, None) when no run recorded V_drum."""
+    from .avalanche_onset import RATIO_LEVEL, SENSITIVITY_LEVELS, drum_frame_onset, smooth
+
+    v_drum = rec.block_V_drum
+    if v_drum is None or not np.isfinite(v_drum).all(axis=1).any():
+        return None, None
+    rows = np.isfinite(v_drum).all(axis=1)
+    args = (rec.block_t, v_drum, rec.block_V, rec.block_lambda, omega)
+    levels = {f"{lev:g}": drum_frame_onset(*args, level=lev, window_s=spec.rule.window_s,
+                                           n_boot=spec.n_boot, seed=child)
+              for lev, child in zip(SENSITIVITY_LEVELS, seed.spawn(len(SENSITIVITY_LEVELS)))}
+    dt = float(rec.block_t[1] - rec.block_t[0])
+    curve = {"t": rec.block_t, "ratio": v_drum[rows].mean(axis=0) / rec.block_V[rows].mean(axis=0),
+             "lambda_bar": smooth(rec.block_lambda[rows].mean(axis=0),
+                                  max(1, int(round(spec.rule.window_s / dt)) | 1))}
+    return {"level": f"{RATIO_LEVEL:g}", "levels": levels}, curve
+
+
+def drum_frame_trend(rows: list[dict], angle: bool = False) -> dict:
+    """The trend of the drum-frame lag t_l - t_a at R* against omega (:func:`lag_trend`), in
+    seconds, or as a drum angle [deg] (angle=True), over the values whose lag has a bootstrap
+    error."""
+    use = []
+    for r in rows:
+        d = r.get("drum_frame")
+        lag = None if d is None else d["levels"][d["level"]]["lag"]
+        if lag is not None and lag["value"] is not None and lag["err"]:
+            lag = {"value": lag["deg"], "err": lag["err_deg"]} if angle else lag
+            use.append({"label": r["label"], "omega_rad_per_s": r["omega_rad_per_s"],
+                        "drum": {"root_in_fit_window": True, "lag": lag}})
+    return lag_trend(use, "drum")
 
 
 def _weighted_slope(x, y, err) -> dict:
@@ -224,7 +260,9 @@ def _trend_of(rows: list[dict], spec) -> dict:
     """The onset and decay lag trends of a sweep: against omega for model.period, else against
     the swept value."""
     if spec.parameter == "model.period":
-        return {b: lag_trend(rows, b) for b in ("onset", "decay")}
+        return {**{b: lag_trend(rows, b) for b in ("onset", "decay")},
+                "drum_frame": drum_frame_trend(rows),
+                "drum_frame_angle": drum_frame_trend(rows, angle=True)}
     return {b: lag_trend(rows, b, against="value", name=spec.field_name) for b in ("onset", "decay")}
 
 
@@ -277,6 +315,15 @@ def sweep_report(spec: Spec, out_dir, *, markdown=None, command: str = "") -> di
                                            r["solid_body_speed_m_per_s"]) for r in rows], spec.parameter),
                "curves": P.plot_model_comparison(
                    [(f"{spec.field_name} = {r['label']}", r["runs"], curves[r["label"]]) for r in rows])}
+    drum = [r for r in rows if r.get("drum_frame")]
+    if drum:
+        figures["drum_frame"] = P.plot_drum_frame_ratio(
+            [(r["label"], r["drum_frame"]["levels"][r["drum_frame"]["level"]]["runs"], r["omega_rad_per_s"],
+              curves[r["label"]]["drum_frame"]["t"], curves[r["label"]]["drum_frame"]["ratio"],
+              curves[r["label"]]["drum_frame"]["lambda_bar"],
+              r["drum_frame"]["levels"][r["drum_frame"]["level"]]["onset"]["value"],
+              r["drum_frame"]["levels"][r["drum_frame"]["level"]]["sign_change"]["value"]) for r in drum],
+            float(drum[0]["drum_frame"]["level"]))
     paths = {}
     for name, fig in figures.items():
         paths[name] = str(out_dir / f"{name}.png")
@@ -353,6 +400,55 @@ def _verdict_lines(r: dict, runs: dict) -> list[str]:
             _trend_line(r["trend"]["decay"], f"Decay lag against {p}", runs, p, u)]
 
 
+def _angle_cell(e: dict | None) -> str:
+    """An estimate [s] with its angle [deg]: 'v ± e s (a ± b°)', '—' when not found."""
+    if e is None or e["value"] is None:
+        return "—"
+    deg = f"{e['deg']:.3g}°" if e["err_deg"] is None else f"{value_err(e['deg'], e['err_deg'], 2)}°"
+    return f"{estimate_cell(e)} ({deg})"
+
+
+def drum_frame_lines(r: dict, rel) -> list[str]:
+    """The page's section on the drum-frame onset (granchaos.avalanche_onset); [] when no value
+    recorded V_drum."""
+    from .avalanche_onset import HOLD_DEG, RATIO_LEVEL, SENSITIVITY_LEVELS
+
+    rows = [v for v in r["values"] if v.get("drum_frame")]
+    if not rows:
+        return []
+    main = f"{RATIO_LEVEL:g}"
+    others = [f"{x:g}" for x in SENSITIVITY_LEVELS if f"{x:g}" != main]
+    L = ["## The avalanche onset in the drum's frame", "",
+         "R(t) = ⟨V_drum⟩ / ⟨V⟩ (means over the runs that recorded V_drum, of their 0.1 s block "
+         "averages) rises at every speed from about 0.1, the pile carried round with the drum, to "
+         "about 1, the continuous avalanche. Avalanche onset t_a: the first up-crossing of "
+         f"R* = {main} that holds for {HOLD_DEG:g}° of rotation; sign change t_l: the first "
+         f"up-crossing of λ̄ = 0 (Eq. (2) window {r['rule']['window_s']:g} s) that holds as long; "
+         "lag t_l − t_a, in seconds and as a drum angle. No fit window; errors: bootstrap over "
+         "runs (the same replicates for t_a and t_l). The onset at "
+         f"R* = {' and '.join(others)} shows how much of the lag is the choice of level "
+         "(granchaos.avalanche_onset).", "",
+         f"| {r['parameter']} | runs with V_drum | t_a at R* = {main} | t_l | lag t_l − t_a | "
+         + " | ".join(f"t_a at R* = {x}" for x in others) + " | lag at R* = " + " / ".join(others) + " |",
+         "|---:|---:|---:|---:|---:|" + "---:|" * (len(others) + 1)]
+    for v in rows:
+        lv = v["drum_frame"]["levels"]
+        m = lv[main]
+        L.append(f"| {v['label']} | {m['runs']} | {_angle_cell(m['onset'])} | {_angle_cell(m['sign_change'])} | "
+                 f"{_angle_cell(m['lag'])} | " + " | ".join(_angle_cell(lv[x]["onset"]) for x in others)
+                 + " | " + " / ".join(_angle_cell(lv[x]["lag"]) for x in others) + " |")
+    t, ta = r["trend"].get("drum_frame"), r["trend"].get("drum_frame_angle")
+    runs = {v["label"]: v["drum_frame"]["levels"][main]["runs"] for v in rows}
+    if t is not None:
+        L += ["", _trend_line(t, f"Drum-frame lag (R* = {main}) against rotation speed", runs)]
+    if ta is not None and ta["slope"] is not None:
+        L.append(f"- The same lag as a drum angle: d(lag)/dω = {value_err(ta['slope'], ta['err'], 3)} "
+                 f"deg·s/rad over {ta['n']} values — **{ta['verdict'].replace('lag', 'angle lag')}**.")
+    if "drum_frame" in r["figures"]:
+        L += ["", f"![R and λ̄ against the drum angle]({rel(r['figures']['drum_frame'])})"]
+    return L + [""]
+
+
 def _failed_lines(r: dict) -> list[str]:
     """One line per value with failed runs: their indices and reasons (kept out of N)."""
     out = []
@@ -427,7 +523,8 @@ def sweep_markdown(r: dict, md_path: Path) -> str:
           "onset shrinks relative to V, so the V-parabola estimate of the avalanche onset (and every "
           "lag measured from it) weakens with speed. V_drum = √(Σ_i |v_i − ω ẑ × (r_i − c)|²), the "
           "speed in the frame turning with the drum, is what flows; it is recorded by runs made "
-          "since it exists (the column says how many), and no estimate above uses it yet.", ""]
+          "since it exists (the column says how many); the next section dates the avalanche by it.", ""]
+    L += drum_frame_lines(r, rel)
     L += ["## Verdicts", "",
           *_verdict_lines(r, runs), "",
           "## Figures", "",
