@@ -281,6 +281,9 @@ def test_report_rows_windows_and_figures(tiny):
         assert s["source"]["runs_done"] == 2
         drum = v["drum_frame"]["levels"]["0.5"]  # both runs recorded V_drum; 0.1 s < the 1 deg hold
         assert drum["runs"] == 2 and drum["runs_without_V_drum"] == 0 and drum["onset"]["value"] is None
+    c = r["collapse"]  # two runs per value: offsets, no bootstrap verdict
+    assert c["V_drum"]["runs"] == [2, 2] and c["V_drum"]["collapses"] is None
+    assert abs(sum(c["V_drum"]["offsets"])) < 1e-9  # offsets are about their mean
     # two runs: no bootstrap, no resolved lag trend
     assert r["trend"]["onset"]["verdict"] == "not resolved at this N"
     table = (d / "report" / "summary.md").read_text().splitlines()

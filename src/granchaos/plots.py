@@ -527,11 +527,13 @@ def plot_drum_frame_ratio(values: list, level: float) -> Figure:
     marked on each curve.
 
     values: [(label, runs, omega [rad/s], t (B,) [s], ratio (B,) [1], lambda_bar (B,) [1/s],
-    t_a [s] or None, t_l [s] or None)]."""
-    fig = Figure(figsize=(10.0, 4.2), layout="constrained")
+    V_drum (B,) [m/s], t_a [s] or None, t_l [s] or None)].  A third panel: lambda-bar against
+    V_drum (log scale), the collapse of Fig. 5 in the drum's frame."""
+    fig = Figure(figsize=(14.0, 4.2), layout="constrained")
     FigureCanvasAgg(fig)
-    left, right = fig.subplots(1, 2)
-    for i, (label, runs, omega, t, ratio, lam, t_a, t_l) in enumerate(values):
+    left, right, third = fig.subplots(1, 3)
+    for i, (label, runs, omega, t, ratio, lam, v_drum, t_a, t_l) in enumerate(values):
+        third.plot(np.where(np.asarray(v_drum, float) > 0, v_drum, np.nan), lam, "-", color=f"C{i}", lw=1.0)
         deg = np.degrees(abs(omega)) * np.asarray(t, float)
         ratio = np.where(np.asarray(ratio, float) > 0, ratio, np.nan)
         left.plot(deg, ratio, "-", color=f"C{i}", lw=1.0, label=f"T = {label} s ({runs} runs)")
@@ -549,6 +551,12 @@ def plot_drum_frame_ratio(values: list, level: float) -> Figure:
         ax.grid(alpha=0.3)
     for ax in (left, right):
         ax.set_xlim(0.0, ANGLE_SHOWN_DEG)
+    third.axhline(0.0, color="k", lw=0.6)
+    third.set_xscale("log")
+    third.set_xlabel(r"$\langle V_{drum}\rangle$ [m/s]")
+    third.set_ylabel(r"$\bar\lambda$ [1/s]")
+    third.grid(alpha=0.3)
+    third.set_title("Fig. 5 in the drum's frame")
     left.legend(fontsize=7)
     left.set_title(f"avalanche onset: R crosses R* = {level:g} (dots)")
     right.set_title("sign change of λ̄ (dots)")

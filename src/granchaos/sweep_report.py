@@ -195,9 +195,28 @@ def drum_frame_row(rec, omega: float, spec: Spec, seed) -> tuple[dict | None, di
               for lev, child in zip(SENSITIVITY_LEVELS, seed.spawn(len(SENSITIVITY_LEVELS)))}
     dt = float(rec.block_t[1] - rec.block_t[0])
     curve = {"t": rec.block_t, "ratio": v_drum[rows].mean(axis=0) / rec.block_V[rows].mean(axis=0),
+             "V_drum": v_drum[rows].mean(axis=0),
              "lambda_bar": smooth(rec.block_lambda[rows].mean(axis=0),
-                                  max(1, int(round(spec.rule.window_s / dt)) | 1))}
+                                  max(1, int(round(spec.rule.window_s / dt)) | 1)),
+             "blocks": {"omega": omega, "t": rec.block_t, "V": rec.block_V[rows],
+                        "V_drum": v_drum[rows], "lambda": rec.block_lambda[rows]}}
     return {"level": f"{RATIO_LEVEL:g}", "levels": levels}, curve
+
+
+def speed_collapse(rows: list[dict], curves: dict, spec: Spec) -> dict | None:
+    """Does lambda-bar against V, and against V_drum, collapse over the values of a period sweep
+    (:func:`granchaos.collapse.collapse`, on the same runs: those with V_drum)?  {"V", "V_drum"},
+    or None for another sweep or fewer than 2 values with V_drum."""
+    from .collapse import collapse
+
+    drum = [r for r in rows if r.get("drum_frame")]
+    if spec.parameter != "model.period" or len(drum) < 2:
+        return None
+    blocks = [(r["label"], curves[r["label"]]["drum_frame"]["blocks"]) for r in drum]
+    seeds = np.random.SeedSequence(spec.bootstrap_seed).spawn(2)
+    return {speed: collapse([(label, b["omega"], b["t"], b[speed], b["lambda"]) for label, b in blocks],
+                            n_boot=spec.n_boot, seed=child)
+            for speed, child in zip(("V", "V_drum"), seeds)}
 
 
 def drum_frame_trend(rows: list[dict], angle: bool = False) -> dict:
@@ -320,7 +339,7 @@ def sweep_report(spec: Spec, out_dir, *, markdown=None, command: str = "") -> di
         figures["drum_frame"] = P.plot_drum_frame_ratio(
             [(r["label"], r["drum_frame"]["levels"][r["drum_frame"]["level"]]["runs"], r["omega_rad_per_s"],
               curves[r["label"]]["drum_frame"]["t"], curves[r["label"]]["drum_frame"]["ratio"],
-              curves[r["label"]]["drum_frame"]["lambda_bar"],
+              curves[r["label"]]["drum_frame"]["lambda_bar"], curves[r["label"]]["drum_frame"]["V_drum"],
               r["drum_frame"]["levels"][r["drum_frame"]["level"]]["onset"]["value"],
               r["drum_frame"]["levels"][r["drum_frame"]["level"]]["sign_change"]["value"]) for r in drum],
             float(drum[0]["drum_frame"]["level"]))
@@ -339,6 +358,7 @@ def sweep_report(spec: Spec, out_dir, *, markdown=None, command: str = "") -> di
                          for s in status.values()],
               "values": rows, "trend": _trend_of(rows, spec),
               "differences": lag_differences(rows),
+              "collapse": speed_collapse(rows, curves, spec),
               "figures": paths, "markdown": str(md_path)}
     report = _jsonable(report)
     (out_dir / "sweep.json").write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")
@@ -444,9 +464,33 @@ def drum_frame_lines(r: dict, rel) -> list[str]:
     if ta is not None and ta["slope"] is not None:
         L.append(f"- The same lag as a drum angle: d(lag)/dω = {value_err(ta['slope'], ta['err'], 3)} "
                  f"deg·s/rad over {ta['n']} values — **{ta['verdict'].replace('lag', 'angle lag')}**.")
+    L += _collapse_lines(r.get("collapse"))
     if "drum_frame" in r["figures"]:
-        L += ["", f"![R and λ̄ against the drum angle]({rel(r['figures']['drum_frame'])})"]
+        L += ["", f"![R and λ̄ against the drum angle, λ̄ against V̄_drum]({rel(r['figures']['drum_frame'])})"]
     return L + [""]
+
+
+def _collapse_lines(c: dict | None) -> list[str]:
+    """Does λ̄(V) collapse over the speeds (granchaos.collapse)?  [] without the test."""
+    if not c or c["V"] is None or c["V_drum"] is None:
+        return []
+    def offsets(x):
+        errs = x["offset_errs"] or [None] * len(x["offsets"])
+        return ", ".join(f"{lab}: {value_err(o, e, 2)}" for lab, o, e in zip(x["labels"], x["offsets"], errs))
+
+    def verdict(x):
+        return {True: "collapses within errors", False: "does not collapse within errors",
+                None: "not bootstrapped"}[x["collapses"]]
+    v, d = c["V"], c["V_drum"]
+    return ["", "**Does λ̄ against the speed collapse onto one curve?** One shape λ̄ = a_s + b u + c u² "
+            "(u = log₁₀ of the speed) fitted to every speed at once with an intercept a_s per speed, on "
+            "the runs with V_drum, samples after 1° of rotation (granchaos.collapse); the curves "
+            "collapse when the offsets a_s − ā vanish within their bootstrap errors (3σ).", "",
+            f"- against the paper's V̄: spread of the offsets {value_err(v['spread'], v['spread_err'], 2)} s⁻¹ "
+            f"(offsets {offsets(v)}) — **{verdict(v)}**;",
+            f"- against V̄_drum: spread {value_err(d['spread'], d['spread_err'], 2)} s⁻¹ "
+            f"(offsets {offsets(d)}) — **{verdict(d)}**;",
+            f"- the range of λ̄ the curves cover: {v['lambda_range']:.3g} s⁻¹."]
 
 
 def _failed_lines(r: dict) -> list[str]:
