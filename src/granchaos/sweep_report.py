@@ -413,8 +413,17 @@ def _verdict_lines(r: dict, runs: dict) -> list[str]:
     """The sweep's verdicts: the paper's statement for a period sweep, else the lags' trends
     against the swept parameter."""
     if r["parameter"] == "model.period":
-        return [_trend_line(r["trend"]["onset"], "\"Higher rotation speeds decrease the onset lag\"", runs),
-                _trend_line(r["trend"]["decay"], "Decay lag against rotation speed", runs)]
+        out = [_trend_line(r["trend"]["onset"], "\"Higher rotation speeds decrease the onset lag\" "
+                           "(onset from the paper's V parabola)", runs)]
+        drum, angle = r["trend"].get("drum_frame"), r["trend"].get("drum_frame_angle")
+        if drum is not None and _drum_runs(r):
+            out.append(_trend_line(drum, "The same with the drum-frame onset (lag in s; N = runs with V_drum)",
+                                   _drum_runs(r)))
+        if angle is not None and angle["slope"] is not None:
+            out.append(f"- The same with the drum-frame onset, lag as a drum angle: d(lag)/dω = "
+                       f"{value_err(angle['slope'], angle['err'], 3)} deg·s/rad over {angle['n']} values "
+                       f"— **{angle['verdict'].replace('lag', 'angle lag')}**.")
+        return out + [_trend_line(r["trend"]["decay"], "Decay lag against rotation speed", runs)]
     p, u = r["parameter"], r["unit"]
     return [_trend_line(r["trend"]["onset"], f"Onset lag against {p}", runs, p, u),
             _trend_line(r["trend"]["decay"], f"Decay lag against {p}", runs, p, u)]
@@ -457,17 +466,17 @@ def drum_frame_lines(r: dict, rel) -> list[str]:
         L.append(f"| {v['label']} | {m['runs']} | {_angle_cell(m['onset'])} | {_angle_cell(m['sign_change'])} | "
                  f"{_angle_cell(m['lag'])} | " + " | ".join(_angle_cell(lv[x]["onset"]) for x in others)
                  + " | " + " / ".join(_angle_cell(lv[x]["lag"]) for x in others) + " |")
-    t, ta = r["trend"].get("drum_frame"), r["trend"].get("drum_frame_angle")
-    runs = {v["label"]: v["drum_frame"]["levels"][main]["runs"] for v in rows}
-    if t is not None:
-        L += ["", _trend_line(t, f"Drum-frame lag (R* = {main}) against rotation speed", runs)]
-    if ta is not None and ta["slope"] is not None:
-        L.append(f"- The same lag as a drum angle: d(lag)/dω = {value_err(ta['slope'], ta['err'], 3)} "
-                 f"deg·s/rad over {ta['n']} values — **{ta['verdict'].replace('lag', 'angle lag')}**.")
+    L += ["", "Its verdicts on the paper's statement are under Verdicts below."]
     L += _collapse_lines(r.get("collapse"))
     if "drum_frame" in r["figures"]:
         L += ["", f"![R and λ̄ against the drum angle, λ̄ against V̄_drum]({rel(r['figures']['drum_frame'])})"]
     return L + [""]
+
+
+def _drum_runs(r: dict) -> dict:
+    """{label: runs with V_drum} of the values with a drum-frame estimate."""
+    return {v["label"]: v["drum_frame"]["levels"][v["drum_frame"]["level"]]["runs"]
+            for v in r["values"] if v.get("drum_frame")}
 
 
 def _collapse_lines(c: dict | None) -> list[str]:
