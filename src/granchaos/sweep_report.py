@@ -133,8 +133,10 @@ def _value_row(spec: Spec, label: str, value, path: Path, files: list[Path], out
                                 n_boot=spec.n_boot, seed=spec.bootstrap_seed)
         keep = out_dir / "values" / f"{spec.field_name}-{label}"
         keep.mkdir(parents=True, exist_ok=True)
-        for name in ("summary.json", "summary.md"):
-            shutil.copyfile(Path(tmp) / name, keep / name)
+        shutil.copyfile(Path(tmp) / "summary.md", keep / "summary.md")
+        kept = json.loads((Path(tmp) / "summary.json").read_text())
+        kept["figures"] = {}  # drawn in the temporary folder, not kept: the sweep draws its own
+        (keep / "summary.json").write_text(json.dumps(kept, indent=2) + "\n")
     ens = read_ensemble(path)
     omega = 2.0 * math.pi / cfg.model.period
     row = {"label": label, "value": value, "runs": int(ens.runs_done.size),
@@ -576,7 +578,8 @@ def sweep_markdown(r: dict, md_path: Path) -> str:
           "onset shrinks relative to V, so the V-parabola estimate of the avalanche onset (and every "
           "lag measured from it) weakens with speed. V_drum = √(Σ_i |v_i − ω ẑ × (r_i − c)|²), the "
           "speed in the frame turning with the drum, is what flows; it is recorded by runs made "
-          "since it exists (the column says how many); the next section dates the avalanche by it.", ""]
+          "since it exists (the column says how many)" + ("; the next section dates the avalanche by it."
+          if any(v.get("drum_frame") for v in r["values"]) else "."), ""]
     L += drum_frame_lines(r, rel)
     L += ["## Verdicts", "",
           *_verdict_lines(r, runs), "",
