@@ -142,7 +142,14 @@ def test_a_file_from_before_v_drum_merges_with_one_that_has_it(tmp_path, capsys)
         rows = a[f"{name}/blocks/V_drum"]
         assert np.isnan(rows[:2]).all() and np.array_equal(rows[2:], b[f"{name}/blocks/V_drum"][2:])
     ens = read_ensemble(mixed)
-    assert np.isnan(ens.records["onset"].block_V_drum[:2]).all()
+    assert np.isnan(ens.records["onset"].blocks["V_drum"][:2]).all()
+    assert np.array_equal(ens.records["onset"].blocks["V_drum"][2:], b["onset/blocks/V_drum"][2:])
+    stripped = read_ensemble(old).records["onset"]  # no blocks/V_drum: NaN rows of the blocks' shape
+    assert stripped.blocks["V_drum"].shape == stripped.block_V.shape
+    assert np.isnan(stripped.blocks["V_drum"]).all()
+    from granchaos.ensemble_file import stored_block_rows
+    assert "V_drum" not in stored_block_rows(old)[0]["onset"]      # runs from before V_drum
+    assert np.array_equal(stored_block_rows(new)[2]["onset"]["V_drum"], n["onset/blocks/V_drum"][0])
     assert ens.records["onset"].extra["V_drum"]["count"].max() == 2
     from granchaos.sweep_report import speed_scale
     omega = reduce_model(cfg.model).omega  # reduced; only |omega| enters V_rigid, unused here

@@ -13,9 +13,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-import h5py
-
-from .ensemble_file import Accumulated, Meta, checkpoint, load, remove_stale_temps
+from .ensemble_file import Accumulated, Meta, checkpoint, describe_file, load, remove_stale_temps
 from .ensemble_progress import EnsembleProgress
 from .errors import GranchaosError
 
@@ -101,5 +99,5 @@ def _update_session(session: dict, prog: EnsembleProgress) -> None:
 
 
 def _stored_runs(out: Path) -> int:
-    with h5py.File(out, "r") as f:
-        return int(f.attrs["n_runs_requested"])
+    """The number of runs the ensemble file `out` was requested for (n_runs_requested)."""
+    return describe_file(out)["runs_requested"]

@@ -98,19 +98,23 @@ def _datasets(f: h5py.File) -> list[h5py.Dataset]:
     return found
 
 
-def open_hdf5(path, mode: str = "r") -> h5py.File:
-    """h5py.File(path, mode), or a one-line GranchaosError (missing, a directory, not HDF5)."""
+def open_hdf5(path, mode: str = "r", *, expected: str | None = None,
+              error: type[GranchaosError] = GranchaosError) -> h5py.File:
+    """h5py.File(path, mode), or a one-line `error` (a GranchaosError subclass) naming the path:
+    missing, a directory, not HDF5 (with "(expected `expected`)" when given), or unopenable.
+    The opener of the integrity checks and of every ensemble-file reader (which pass
+    ``error=EnsembleFileError``)."""
     path = Path(path)
     if not path.exists():
-        raise GranchaosError(f"{path}: no such file")
+        raise error(f"{path}: no such file")
     if not path.is_file():
-        raise GranchaosError(f"{path}: not a file")
+        raise error(f"{path}: not a file")
     if not h5py.is_hdf5(path):
-        raise GranchaosError(f"{path}: not an HDF5 file")
+        raise error(f"{path}: not an HDF5 file" + (f" (expected {expected})" if expected else ""))
     try:
         return h5py.File(path, mode)
     except OSError as exc:
-        raise GranchaosError(f"{path}: cannot open as HDF5 ({' '.join(str(exc).split())})") from None
+        raise error(f"{path}: cannot open as HDF5 ({' '.join(str(exc).split())})") from None
 
 
 def check_file(path) -> IntegrityReport:

@@ -40,7 +40,7 @@ from .ensemble_file import session_cost
 from .errors import GranchaosError
 # The block estimates (study_blocks) and the verdicts (study_verdicts) live in their own modules;
 # their names stay importable from here.
-from .study_blocks import (_aligned, _block_means, _read_blocks, _spearman_of_blocks,  # noqa: F401
+from .study_blocks import (_aligned, _block_means, _spearman_of_blocks,  # noqa: F401
                            _subset, block_estimates, block_spearman, paired_difference,
                            speed_bins)
 from .study_verdicts import (AGREE_SIGMAS, LAG_SIGMAS, OUTSIDE_WINDOW,  # noqa: F401
@@ -258,11 +258,10 @@ def _observable_pairs(files: list[tuple[str, Path, object]], p: StudyParams) -> 
         out[obs] = {"description": what, "present": False,
                     "reason": f"no file given has onset/blocks/{obs}"}
         for label, path, ens in files:
-            got = _read_blocks(path, "onset", obs) if "onset" in ens.records else None
-            if got is None:
+            rec = ens.records.get("onset")
+            if rec is None or obs not in rec.blocks:  # onset/blocks/<obs> not stored
                 continue
-            idx, other = got
-            rec = ens.records["onset"]
+            idx, other = rec.block_run_index, rec.blocks[obs]
             common, base, oth = _aligned(rec.block_run_index, rec.block_lambda, idx, other)
             res = paired_difference(rec.block_t, base, oth, onset_windows(ens), p.onset_fit,
                                     p.n_boot, p.seed)

@@ -5,15 +5,15 @@ Owns the subsets of runs (`_subset`: the N lowest run indices), the run-averaged
 (`_block_means`), the sign change, V minimum and lag of the block means (`block_estimates`, [s]),
 Spearman's rho of their Eq. (2) moving averages (`block_spearman`), V-bar(t) [m/s] in bins
 (`speed_bins`), and the paired differences of two observables or files in the same runs
-(`_read_blocks`, `_aligned`, `paired_difference`).  The bootstrap is
-`granchaos.report.bootstrap_record` / `bootstrap_spread`.
+(`_aligned`, `paired_difference`; the blocks are those of the Record read by
+`granchaos.ensemble_file`).  The bootstrap is `granchaos.report.bootstrap_record` /
+`bootstrap_spread`.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import replace
 
-import h5py
 import numpy as np
 
 from . import analysis as A
@@ -21,10 +21,10 @@ from .analysis import MIN_BOOTSTRAP_RUNS, AnalysisError
 
 
 def _subset(rec, n: int):
-    """The record's blocks restricted to its n lowest run indices (the bin statistics are those
-    of all runs and are not used on a subset)."""
+    """The record's blocks (every quantity) restricted to its n lowest run indices (the bin
+    statistics are those of all runs and are not used on a subset)."""
     order = np.argsort(rec.block_run_index, kind="stable")[:n]
-    return replace(rec, block_lambda=rec.block_lambda[order], block_V=rec.block_V[order],
+    return replace(rec, blocks={q: rows[order] for q, rows in rec.blocks.items()},
                    block_run_index=rec.block_run_index[order])
 
 
@@ -142,17 +142,6 @@ def speed_bins(rec, bin_s: float, until_s: float) -> dict:
         out["err"].append(float(per_run.std(ddof=1) / math.sqrt(per_run.size)) if per_run.size > 1 else None)
         out["runs"].append(int(per_run.size))
     return out
-
-
-def _read_blocks(path, record: str, name: str):
-    """(run_index, blocks) of /<record>/blocks/<name> of an ensemble file, or None if absent.
-    (The layout is docs/ensemble-format.md's; extra per-step observables such as lambda_all are
-    stored beside blocks/lambda.)"""
-    with h5py.File(path, "r") as f:
-        g = f.get(f"{record}/blocks")
-        if g is None or name not in g:
-            return None
-        return np.asarray(g["run_index"][...], np.int64), np.asarray(g[name][...], float)
 
 
 def _aligned(idx_a, a, idx_b, b):

@@ -129,12 +129,10 @@ def cmd_ensemble_checksum(args) -> int:
 def _toolchain_note(path) -> str:
     """'; the file was made with numba ... (a different compiler can change the bits)' when the
     toolchain recorded in the ensemble file differs from the one running, else ''."""
-    import h5py
-
+    from ..ensemble_file import read_attributes
     from ..io import toolchain_differences
 
-    with h5py.File(path, "r") as f:
-        diffs = toolchain_differences(f.attrs)
+    diffs = toolchain_differences(read_attributes(path))
     if not diffs:
         return ""
     return (f"; the toolchain differs: {', '.join(diffs)} -- another numba or llvmlite can emit "

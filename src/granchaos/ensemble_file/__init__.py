@@ -16,7 +16,11 @@ module per task, their public names re-exported here:
 * :mod:`.records`: the in-memory form of a record (:class:`RecordPart`) and of a whole file
   (:class:`Accumulated`);
 * :mod:`.writer`: :func:`checkpoint` (atomic: temporary sibling + ``os.replace``);
-* :mod:`.reader`: :func:`read_ensemble` (for the analysis, every name, shape and unit checked);
+* :mod:`.reader`: the one opener of an ensemble file (:func:`open_ensemble`: one-line
+  :class:`EnsembleFileError`), :func:`read_ensemble` (for the analysis, every name, shape and
+  unit checked; each record's per-run blocks in one mapping, ``Record.blocks``), and the cheap
+  readers of root attributes (:func:`read_identity`, :func:`read_attributes`,
+  :func:`describe_file`, :func:`session_cost`);
 * :mod:`.resume`: :func:`load` (for ``--resume``);
 * :mod:`.merge`: :func:`read_stored` / :func:`write_stored` (whole files), merging
   (:func:`merge_files`, :func:`fold_into`), binning a per-step file (:func:`bin_file`), and the
@@ -33,6 +37,7 @@ from .schema import (  # noqa: F401
     FORMAT,
     MISSING_ALLOWED,
     OBSERVABLES,
+    OPTIONAL_BLOCK_QUANTITIES,
     RECORDS_OF_KIND,
     STEP_OBSERVABLES,
     UNAVAILABLE_ATTR,
@@ -46,8 +51,10 @@ from .schema import (  # noqa: F401
     as_str,
     bin_edges,
     bin_times,
+    block_rows,
     canonical_config,
     count_name,
+    decoded_attrs,
     file_records,
     file_sampling,
     fixed,
@@ -93,7 +100,10 @@ from .reader import (  # noqa: F401
     _ranges,
     _unit_ok,
     describe_file,
+    open_ensemble,
+    read_attributes,
     read_ensemble,
+    read_identity,
     session_cost,
 )
 from .resume import (  # noqa: F401

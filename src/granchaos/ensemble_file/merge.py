@@ -17,11 +17,12 @@ from ..errors import GranchaosError
 from ..filelock import holding_output_lock
 from ..integrity import read_dataset
 from ..stats import RunningStats
-from .reader import describe_file, read_ensemble
+from .reader import describe_file, open_ensemble, read_ensemble
 from .records import RecordPart
 from .resume import config_diff, read_record_part
-from .schema import (BLOCK_QUANTITIES, OBSERVABLES, UNAVAILABLE_ATTR, as_str, bin_times, block_rows,
-                     canonical_config, file_records, fixed, steps_per_bin)
+from .schema import (BLOCK_QUANTITIES, OBSERVABLES, OPTIONAL_BLOCK_QUANTITIES, UNAVAILABLE_ATTR,
+                     as_str, bin_times, block_rows, canonical_config, decoded_attrs, file_records,
+                     fixed, steps_per_bin)
 from .writer import (_update_record, _write_record, fsync, new_file, tmp_path, write_bookkeeping,
                      write_snapshots)
 
@@ -70,9 +71,8 @@ def read_stored(path) -> StoredEnsemble:
     path = Path(path)
     read_ensemble(path)  # raises a one-line EnsembleFileError naming file and field
     try:
-        with h5py.File(path, "r") as f:
-            attrs = {k: (as_str(v) if isinstance(v, (bytes, str, np.bytes_)) else v)
-                     for k, v in f.attrs.items()}
+        with open_ensemble(path) as f:
+            attrs = decoded_attrs(f.attrs)
             attrs["runs_done"] = [int(i) for i in np.atleast_1d(
                 f.attrs["runs_done"] if "runs_done" in f.attrs else read_dataset(f["runs_done"]))]
             attrs.setdefault("sampling", "step")
@@ -395,9 +395,11 @@ def bin_file(inp, out, bin_s: float, *, prov: dict, command: str = "") -> dict:
 
 
 def stored_block_rows(path, indices=None) -> dict[int, dict[str, dict[str, np.ndarray]]]:
-    """Block rows of the runs `indices` (default: all) of a file: {index: {record: {"lambda": (B,),
-    "V": (B,), "V_drum": (B,)}}} (V_drum only for runs that have it: files and runs from before
-    it existed do not); GranchaosError for an index the file does not hold."""
+    """Block rows of the runs `indices` (default: all) of a file: {index: {record: {q: (B,) for q
+    in BLOCK_QUANTITIES, "t": (B,) block centres [s]}}}, each q in the unit of OBSERVABLES[q]
+    ("lambda" [1/s], "V", "V_drum" [m/s]); an optional quantity (OPTIONAL_BLOCK_QUANTITIES) only
+    for runs that have it (files and runs from before it existed do not); GranchaosError for an
+    index the file does not hold."""
     ens = read_ensemble(path)
     wanted = sorted(int(i) for i in ens.runs_done) if indices is None else [int(i) for i in indices]
     out = {}
@@ -407,11 +409,10 @@ def stored_block_rows(path, indices=None) -> dict[int, dict[str, dict[str, np.nd
             rows = np.nonzero(rec.block_run_index == i)[0]
             if rows.size != 1:
                 raise _fail(path, f"run {i} is not in {name}/blocks/run_index")
-            out[i][name] = {"lambda": rec.block_lambda[rows[0]], "V": rec.block_V[rows[0]],
-                            "t": rec.block_t}
-            drum = rec.block_V_drum[rows[0]]
-            if not np.isnan(drum).all():
-                out[i][name]["V_drum"] = drum
+            out[i][name] = {q: rec.blocks[q][rows[0]] for q in BLOCK_QUANTITIES
+                            if q not in OPTIONAL_BLOCK_QUANTITIES
+                            or not np.isnan(rec.blocks[q][rows[0]]).all()}
+            out[i][name]["t"] = rec.block_t
     return out
 
 

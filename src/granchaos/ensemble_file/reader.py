@@ -13,11 +13,13 @@ import h5py
 import numpy as np
 
 from ..analysis import AnalysisError
-from ..integrity import damaged, read_dataset
+from ..integrity import damaged, open_hdf5, read_dataset
 from ..observables import RUN_OBSERVABLES, is_spectrum
 from ..protocols import get_protocol
-from .schema import (FORMAT, OBSERVABLES, RECORDS_OF_KIND, UNAVAILABLE_ATTR, _one_line, as_str,
-                     count_name, file_records, file_sampling, held_observables)
+from .schema import (BLOCK_QUANTITIES, FORMAT, OBSERVABLES, OPTIONAL_BLOCK_QUANTITIES,
+                     RECORDS_OF_KIND, UNAVAILABLE_ATTR, _one_line, as_str, block_rows,
+                     canonical_config, count_name, decoded_attrs, file_records, file_sampling,
+                     held_observables)
 
 
 RECORD_UNITS = {"t": "s", "lambda_mean": "1/s", "lambda_var": "1/s^2", "lambda_count": "1",
@@ -26,7 +28,10 @@ RECORD_UNITS = {"t": "s", "lambda_mean": "1/s", "lambda_var": "1/s^2", "lambda_c
 
 OPTIONAL_RECORD_DATASETS = ("rattlers_mean", "rattlers_var")
 
-BLOCK_UNITS = {"t": "s", "lambda": "1/s", "V": "m/s", "run_index": "1"}
+BLOCK_UNITS = {"t": "s", **{q: OBSERVABLES[q].unit for q in BLOCK_QUANTITIES
+                             if q not in OPTIONAL_BLOCK_QUANTITIES}, "run_index": "1"}
+"""Units of the datasets every ``blocks`` group holds (block centres, the block quantities every
+file has, run indices)."""
 
 _EXTRA = tuple(ob.name for ob in RUN_OBSERVABLES if ob.added)
 """The observables a Record carries in ``extra`` (those declared after the first files)."""
@@ -48,10 +53,13 @@ class Record:
     Per-step series, all (K,): t [s] record time; lambda_mean [1/s], lambda_var [1/s^2]
     (population variance over runs), lambda_count (runs with finite lambda); V_mean [m/s],
     V_var [m^2/s^2]; rattlers_mean, rattlers_var [1] (None if absent); count (runs merged).
-    Blocks: block_t (B,) [s] centres, block_lambda (R, B) [1/s], block_V (R, B) [m/s],
-    block_V_drum (R, B) [m/s] (NaN rows for runs computed before V_drum existed),
-    block_run_index (R,).  dt [s] sampling interval, t0 [s] attribute, stop_time [s] of the
-    drum stop (decay) or None (onset).
+    Blocks: block_t (B,) [s] centres, block_run_index (R,), and ``blocks``: {quantity: (R, B)
+    float64 per-run block averages in the unit of :data:`OBSERVABLES` [quantity]}, row r the
+    run block_run_index[r] -- every one of :data:`BLOCK_QUANTITIES` (``lambda`` [1/s], ``V``,
+    ``V_drum`` [m/s]; an optional one the file lacks as NaN rows, :func:`block_rows`), plus any
+    other declared observable the file stores blocks of (e.g. ``lambda_all`` written by hand).
+    ``block_lambda`` and ``block_V`` are blocks["lambda"] and blocks["V"].  dt [s] sampling
+    interval, t0 [s] attribute, stop_time [s] of the drum stop (decay) or None (onset).
     """
 
     name: str
@@ -68,8 +76,7 @@ class Record:
     rattlers_mean: np.ndarray | None
     rattlers_var: np.ndarray | None
     block_t: np.ndarray
-    block_lambda: np.ndarray
-    block_V: np.ndarray
+    blocks: dict[str, np.ndarray]
     block_run_index: np.ndarray
     sampling: str = "step"
     bin_width: float | None = None
@@ -78,7 +85,16 @@ class Record:
     """Observables beyond the paper's when the file holds them:
     name -> {"mean", "var", "count"} arrays (K,) in the units of granchaos.observables (PR [1],
     lambda_all and lambda_si [1/s], V_drum [m/s])."""
-    block_V_drum: np.ndarray | None = None
+
+    @property
+    def block_lambda(self) -> np.ndarray:
+        """(R, B) per-run block averages of lambda [1/s] (blocks["lambda"])."""
+        return self.blocks["lambda"]
+
+    @property
+    def block_V(self) -> np.ndarray:
+        """(R, B) per-run block averages of V [m/s] (blocks["V"])."""
+        return self.blocks["V"]
 
     @property
     def n_runs(self) -> int:
@@ -137,12 +153,36 @@ def _unit_ok(found: str, expected: str) -> bool:
     return norm == expected.lower() or norm in _UNIT_ALIASES.get(expected, ())
 
 
+def open_ensemble(path) -> h5py.File:
+    """The HDF5 file `path` open for reading (:func:`granchaos.integrity.open_hdf5`), or a
+    one-line EnsembleFileError naming it: missing, not a file, not HDF5, cannot be opened.  Its
+    content (format, names) is checked by the reader functions, not here."""
+    return open_hdf5(path, expected=f"a {FORMAT} ensemble file", error=EnsembleFileError)
+
+
 class _Reader:
     def __init__(self, path: Path, h5):
         self.path, self.h5 = path, h5
 
     def fail(self, message):
         raise EnsembleFileError(f"{self.path}: {_one_line(message)}")
+
+    def format(self) -> str:
+        """The root attribute format, which must be FORMAT."""
+        fmt = as_str(self.h5.attrs.get("format"))
+        if fmt != FORMAT:
+            self.fail(f"not a granchaos ensemble file (root attribute format = {fmt!r}, expected {FORMAT!r})")
+        return fmt
+
+    def identity(self) -> dict:
+        """The identity attributes of the open file (see :func:`read_identity`), checked."""
+        h5 = self.h5
+        self.format()
+        sampling = as_str(h5.attrs.get("sampling")) or "step"
+        return {"kind": as_str(self.attr(h5, "kind")), "seed": self.integer(h5, "seed"),
+                "config": canonical_config(self.attr(h5, "config")),
+                "first_run": self.integer(h5, "first_run", required=False) or 0,
+                "steps_per_bin": self.integer(h5, "steps_per_bin") if sampling == "bin" else None}
 
     def attr(self, obj, name, required=True):
         if name not in obj.attrs:
@@ -198,6 +238,10 @@ class _Reader:
             self.fail(f"dataset {where} must hold numbers, got {getattr(data, 'dtype', type(data))}")
         return data
 
+    def observable_dataset(self, group, q: str):
+        """Dataset `q` of `group`, checked, in the unit of observable q."""
+        return self.dataset(group, q, OBSERVABLES[q].unit)
+
     def record(self, name: str, stops: bool = False) -> Record:
         """Record `name`, checked; `stops`: the walls stop inside it, so it must carry the
         attribute stop_time [s]."""
@@ -225,19 +269,7 @@ class _Reader:
                       f"(steps range over [{steps.min():.6g}, {steps.max():.6g}] s)")
         if "blocks" not in group:
             self.fail(f"group /{name}/blocks is missing (see docs/ensemble-format.md)")
-        blocks = group["blocks"]
-        b = {key: self.dataset(blocks, key, unit) for key, unit in BLOCK_UNITS.items()}
-        block_t = np.asarray(b["t"], dtype=float)
-        if block_t.ndim != 1 or block_t.size == 0:
-            self.fail(f"/{name}/blocks/t must be a non-empty 1-D array, got shape {block_t.shape}")
-        run_index = np.asarray(b["run_index"])
-        if run_index.ndim != 1:
-            self.fail(f"/{name}/blocks/run_index must be 1-D, got shape {run_index.shape}")
-        runs = run_index.size
-        for key in ("lambda", "V"):
-            if b[key].shape != (runs, block_t.size):
-                self.fail(f"/{name}/blocks/{key} has shape {b[key].shape}, expected "
-                          f"(runs, blocks) = {(runs, block_t.size)}")
+        block_t, run_index, block_data = self.blocks(group["blocks"], name)
         counts = {k: np.asarray(data[k]) for k in ("lambda_count", "count")}
         for key, value in counts.items():
             if value.dtype.kind not in "iu" and not np.array_equal(value, np.round(value)):
@@ -252,22 +284,32 @@ class _Reader:
             count=counts["count"].astype(np.int64),
             rattlers_mean=None if data["rattlers_mean"] is None else np.asarray(data["rattlers_mean"], float),
             rattlers_var=None if data["rattlers_var"] is None else np.asarray(data["rattlers_var"], float),
-            block_t=block_t, block_lambda=np.asarray(b["lambda"], dtype=float),
-            block_V=np.asarray(b["V"], dtype=float), block_run_index=run_index.astype(np.int64),
-            block_V_drum=self.optional_blocks(blocks, "V_drum", (runs, block_t.size)),
+            block_t=block_t, blocks=block_data, block_run_index=run_index.astype(np.int64),
             sampling=as_str(group.attrs.get("sampling")) or "step",
             bin_width=(float(group.attrs["bin_width"]) if "bin_width" in group.attrs else None),
             unavailable=tuple(json.loads(as_str(group.attrs.get(UNAVAILABLE_ATTR)) or "[]")),
             extra=self.extra_observables(group, t.shape))
 
-    def optional_blocks(self, blocks, q: str, shape) -> np.ndarray:
-        """blocks/q [unit of q] of the given (runs, blocks) shape; all NaN if the file lacks it."""
-        if q not in blocks:
-            return np.full(shape, np.nan)
-        rows = np.asarray(self.dataset(blocks, q, OBSERVABLES[q].unit), dtype=float)
-        if rows.shape != shape:
-            self.fail(f"/{blocks.name}/{q} has shape {rows.shape}, expected (runs, blocks) = {shape}")
-        return rows
+    def blocks(self, group, name: str) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+        """(t (B,) [s], run_index (R,), {quantity: (R, B) float64}) of the blocks group of record
+        `name`, checked: every BLOCK_QUANTITIES entry (schema.block_rows: NaN rows for an
+        optional one the file lacks), then any other declared observable stored there."""
+        block_t = np.asarray(self.dataset(group, "t", BLOCK_UNITS["t"]), dtype=float)
+        if block_t.ndim != 1 or block_t.size == 0:
+            self.fail(f"/{name}/blocks/t must be a non-empty 1-D array, got shape {block_t.shape}")
+        run_index = np.asarray(self.dataset(group, "run_index", BLOCK_UNITS["run_index"]))
+        if run_index.ndim != 1:
+            self.fail(f"/{name}/blocks/run_index must be 1-D, got shape {run_index.shape}")
+        shape = (run_index.size, block_t.size)
+        stored = [q for q in group if q not in BLOCK_QUANTITIES and q in OBSERVABLES]
+        out = {}
+        for q in (*BLOCK_QUANTITIES, *stored):
+            rows = np.asarray(block_rows(group, q, read=self.observable_dataset), dtype=float)
+            if rows.shape != shape:
+                self.fail(f"/{name}/blocks/{q} has shape {rows.shape}, "
+                          f"expected (runs, blocks) = {shape}")
+            out[q] = rows
+        return block_t, run_index, out
 
     def extra_observables(self, group, shape) -> dict:
         """{name: {"mean", "var", "count"}} of PR, lambda_all, lambda_si, V_drum and the
@@ -312,21 +354,9 @@ def read_ensemble(path) -> EnsembleFile:
     a file with neither is an error.
     """
     path = Path(path)
-    if not path.exists():
-        raise EnsembleFileError(f"{path}: no such file")
-    if not path.is_file():
-        raise EnsembleFileError(f"{path}: not a file")
-    if not h5py.is_hdf5(path):
-        raise EnsembleFileError(f"{path}: not an HDF5 file (expected a {FORMAT} ensemble file)")
-    try:
-        h5 = h5py.File(path, "r")
-    except OSError as err:
-        raise EnsembleFileError(f"{path}: cannot open as HDF5 ({_one_line(err)})") from None
-    with h5:
+    with open_ensemble(path) as h5:
         r = _Reader(path, h5)
-        fmt = as_str(h5.attrs.get("format"))
-        if fmt != FORMAT:
-            r.fail(f"not a granchaos ensemble file (root attribute format = {fmt!r}, expected {FORMAT!r})")
+        fmt = r.format()
         kind = as_str(r.attr(h5, "kind"))
         if kind not in RECORDS_OF_KIND:
             r.fail(f"root attribute kind = {kind!r} is not a registered protocol "
@@ -369,7 +399,7 @@ def session_cost(path) -> dict:
     core-hours per 100 runs, summed over the sessions that computed runs (merges compute none),
     and the same for the latest of them alone (``latest``: its start time, git commit, runs,
     core_s_per_run; None without one), i.e. what the code of that commit costs."""
-    with h5py.File(path, "r") as f:
+    with open_ensemble(path) as f:
         raw = f.attrs.get("sessions")
     out = {"sessions": 0, "runs": 0, "compute_s": 0.0, "core_s_per_run": None,
            "core_hours_per_100_runs": None, "engines": [], "source": "sessions attribute",
@@ -414,6 +444,29 @@ def _ranges(indices) -> str:
     return ", ".join(parts) if parts else "none"
 
 
+def read_identity(path) -> dict:
+    """What makes the ensemble file `path` a piece of one ensemble, from its root attributes
+    alone (cheap for any size): {"kind": protocol name (str), "seed": ensemble seed (int, of any
+    size), "config": the canonical JSON of its config (str, :func:`canonical_config`: comparable
+    with ``Config.to_json()``), "first_run": the lowest run index it was made for (int; 0 where
+    not recorded), "steps_per_bin": time steps per bin (int), None for a per-step file}.
+
+    Raises EnsembleFileError (a GranchaosError; one line naming the file) if the file is missing,
+    is not HDF5, is not a granchaos ensemble file, or lacks (or mis-types) one of these."""
+    path = Path(path)
+    with open_ensemble(path) as h5:
+        return _Reader(path, h5).identity()
+
+
+def read_attributes(path) -> dict:
+    """Every root attribute of the HDF5 file `path` as {name: value}, strings decoded to str
+    (:func:`decoded_attrs`), numbers and arrays as stored; EnsembleFileError (one line) if it
+    cannot be opened.  For provenance such as the recorded toolchain versions
+    (:func:`granchaos.io.toolchain_differences`); the format is not checked."""
+    with open_ensemble(path) as h5:
+        return decoded_attrs(h5.attrs)
+
+
 def describe_file(path) -> dict:
     """What an ensemble file holds, from its root attributes only (cheap for any size): kind,
     seed, sampling (bin width in s), runs done / requested / failed (and whether the ensemble is
@@ -423,15 +476,9 @@ def describe_file(path) -> dict:
     from ..config import Config, config_changes
 
     path = Path(path)
-    if not path.is_file():
-        raise EnsembleFileError(f"{path}: no such file")
-    if not h5py.is_hdf5(path):
-        raise EnsembleFileError(f"{path}: not an HDF5 file (expected a {FORMAT} ensemble file)")
-    with h5py.File(path, "r") as h5:
+    with open_ensemble(path) as h5:
         r = _Reader(path, h5)
-        fmt = as_str(h5.attrs.get("format"))
-        if fmt != FORMAT:
-            r.fail(f"not a granchaos ensemble file (root attribute format = {fmt!r}, expected {FORMAT!r})")
+        r.format()
         config = json.loads(as_str(r.attr(h5, "config")))
         done = np.atleast_1d(np.asarray(r.attr(h5, "runs_done"))).astype(np.int64)
         failed = json.loads(as_str(h5.attrs.get("runs_failed")) or "{}")

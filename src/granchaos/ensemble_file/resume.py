@@ -13,8 +13,8 @@ from ..errors import GranchaosError
 from ..integrity import check_file, read_dataset
 from ..stats import RunningStats
 from .records import Accumulated, Meta, RecordPart
-from .schema import (BLOCK_QUANTITIES, FORMAT, RECORDS_OF_KIND, as_str, canonical_config,
-                     count_name, file_sampling, held_observables)
+from .reader import _Reader
+from .schema import BLOCK_QUANTITIES, FORMAT, RECORDS_OF_KIND, as_str, count_name, held_observables
 from .writer import _hold_open
 
 
@@ -63,21 +63,20 @@ def load(out: Path, meta: Meta) -> tuple[Accumulated, list[dict]]:
         if as_str(f.attrs.get("format")) != FORMAT:
             raise GranchaosError(f"{out} is not a granchaos ensemble file; cannot resume it")
         _refuse_damaged(out)
-        kind = as_str(f.attrs["kind"])
-        seed = int(as_str(f.attrs["seed"]) if isinstance(f.attrs["seed"], (str, bytes)) else f.attrs["seed"])
-        config = as_str(f.attrs["config"])
+        ident = _Reader(out, f).identity()
+        kind, seed, config = ident["kind"], ident["seed"], as_str(f.attrs["config"])
         if kind != meta.kind:
             raise GranchaosError(f"cannot resume {out}: it holds a {kind} ensemble, not {meta.kind}")
         if seed != meta.seed:
             raise GranchaosError(f"cannot resume {out}: it was made with --seed {seed}, not {meta.seed}")
-        if canonical_config(config) != meta.config.to_json():
+        if ident["config"] != meta.config.to_json():
             diff = config_diff(json.loads(config), meta.config.to_dict())
             raise GranchaosError(f"cannot resume {out}: its config differs ({diff})")
-        first = int(f.attrs.get("first_run", 0))
+        first = ident["first_run"]
         if first != meta.first:
             raise GranchaosError(f"cannot resume {out}: it was made with --first {first}, "
                                  f"not {meta.first}")
-        _, steps = file_sampling(f)
+        steps = ident["steps_per_bin"]
         if steps != meta.bin_steps:
             dt = meta.config.model.dt
             raise GranchaosError(f"cannot resume {out}: it holds {_sampling_text(steps, dt)}, "

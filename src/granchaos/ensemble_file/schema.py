@@ -109,13 +109,15 @@ OPTIONAL_BLOCK_QUANTITIES = tuple(ob.name for ob in RUN_OBSERVABLES if ob.blocks
 has no value), and a file that gains runs with them gets the dataset, NaN in the older rows."""
 
 
-def block_rows(b, q: str) -> np.ndarray:
-    """The (runs, nblocks) block averages of quantity q in a ``blocks`` group b; NaN rows for an
-    optional quantity (:data:`OPTIONAL_BLOCK_QUANTITIES`) the file does not hold."""
-    if q in b:
-        return read_dataset(b[q])
-    if q not in OPTIONAL_BLOCK_QUANTITIES:
-        raise KeyError(q)
+def block_rows(b, q: str, read=None) -> np.ndarray:
+    """The (runs, nblocks) block averages of quantity q [unit of OBSERVABLES[q]] in a ``blocks``
+    group b, as read(b, q) returns them (default: :func:`granchaos.integrity.read_dataset` of
+    b[q]); for an optional quantity (:data:`OPTIONAL_BLOCK_QUANTITIES`) the file does not hold,
+    NaN rows of shape (len(b["run_index"]), len(b["t"])) (the runs computed before it existed have
+    no value).  The one definition of that rule (the analysis reader and the merge use it); any
+    other missing q is read(b, q)'s to refuse (default: KeyError)."""
+    if q in b or q not in OPTIONAL_BLOCK_QUANTITIES:
+        return read_dataset(b[q]) if read is None else read(b, q)
     return np.full((b["run_index"].shape[0], b["t"].shape[0]), np.nan)
 
 ATTRIBUTE_UNITS = {"dt": "s", "t0": "s", "stop_time": "s", "bin_width": "s", "bin_origin": "s",
@@ -214,6 +216,12 @@ def as_str(value) -> str | None:
     if isinstance(value, np.ndarray) and value.shape == ():
         return as_str(value[()])
     return str(value)
+
+
+def decoded_attrs(attrs) -> dict:
+    """{name: value} of an HDF5 attribute set, string values (str, bytes, np.bytes_) as str."""
+    return {k: (as_str(v) if isinstance(v, (bytes, str, np.bytes_)) else v)
+            for k, v in attrs.items()}
 
 
 def file_sampling(f: h5py.File) -> tuple[str, int | None]:
