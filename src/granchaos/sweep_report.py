@@ -187,8 +187,8 @@ def drum_frame_row(rec, omega: float, spec: Spec, seed) -> tuple[dict | None, di
     (None, None) when no run recorded V_drum."""
     from .avalanche_onset import RATIO_LEVEL, SENSITIVITY_LEVELS, drum_frame_onset, smooth
 
-    v_drum = rec.block_V_drum
-    if v_drum is None or not np.isfinite(v_drum).all(axis=1).any():
+    v_drum = rec.blocks["V_drum"]  # NaN rows for runs (and files) from before V_drum
+    if not np.isfinite(v_drum).all(axis=1).any():
         return None, None
     rows = np.isfinite(v_drum).all(axis=1)
     args = (rec.block_t, v_drum, rec.block_V, rec.block_lambda, omega)
