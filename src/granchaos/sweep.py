@@ -44,6 +44,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from .config import Config, read_toml
+from .ensemble_file import read_identity
 from .errors import ConfigError, GranchaosError
 from .sweep_windows import PAPER_PERIOD_S, WindowRule  # noqa: F401  (re-exported)
 
@@ -136,10 +137,10 @@ class Spec:
         from .ensemble_file import describe_file
 
         d = describe_file(path)
-        ident = _file_identity(path)
-        if not d["complete"] or ident["first"] != 0:
+        ident = read_identity(path)
+        if not d["complete"] or ident["first_run"] != 0:
             raise SweepError(f"{path} is not a folded file of runs 0 .. M-1 (first run "
-                             f"{ident['first']}, {d['runs_done']} of {d['runs_requested']} done): "
+                             f"{ident['first_run']}, {d['runs_done']} of {d['runs_requested']} done): "
                              "move it away")
         return int(d["runs_requested"])
 
@@ -391,25 +392,6 @@ def _check_windows(spec: Spec, label: str) -> None:
                              f"{spec.parameter} = {label}")
 
 
-def _file_identity(path: Path) -> dict:
-    import h5py
-
-    from .ensemble_file import FORMAT, as_str, canonical_config, file_sampling
-
-    try:
-        with h5py.File(path, "r") as f:
-            if as_str(f.attrs.get("format")) != FORMAT:
-                raise SweepError(f"{path} is not a granchaos ensemble file")
-            seed = f.attrs["seed"]
-            return {"kind": as_str(f.attrs["kind"]),
-                    "seed": int(as_str(seed) if isinstance(seed, (str, bytes)) else seed),
-                    "config": canonical_config(as_str(f.attrs["config"])),
-                    "first": int(f.attrs.get("first_run", 0)),
-                    "steps": file_sampling(f)[1]}
-    except OSError as exc:
-        raise SweepError(f"cannot read {path}: {' '.join(str(exc).split())}") from None
-
-
 def _identity_mismatch(spec: Spec, label: str, ident: dict, first: int | None) -> str | None:
     from .ensemble_file import config_diff, steps_per_bin
 
@@ -420,10 +402,10 @@ def _identity_mismatch(spec: Spec, label: str, ident: dict, first: int | None) -
         return f"it was made with seed {ident['seed']}, not {spec.seed}"
     if ident["config"] != cfg.to_json():
         return f"its config differs ({config_diff(json.loads(ident['config']), cfg.to_dict())})"
-    if ident["steps"] != steps_per_bin(spec.bin_s, cfg.model.dt):
+    if ident["steps_per_bin"] != steps_per_bin(spec.bin_s, cfg.model.dt):
         return f"it is not binned at {spec.bin_s:g} s"
-    if first is not None and ident["first"] != first:
-        return f"it starts at run {ident['first']}, not {first}"
+    if first is not None and ident["first_run"] != first:
+        return f"it starts at run {ident['first_run']}, not {first}"
     return None
 
 
@@ -431,7 +413,7 @@ def _check_reused(spec: Spec, label: str) -> None:
     path = spec.reuse[label]
     if not path.is_file():
         raise SweepError(f"sweep.reuse.{label}: {path} does not exist")
-    why = _identity_mismatch(spec, label, _file_identity(path), None)
+    why = _identity_mismatch(spec, label, read_identity(path), None)
     if why:
         raise SweepError(f"sweep.reuse.{label}: {path} cannot stand for {spec.parameter} = {label}: {why}")
 
@@ -449,7 +431,7 @@ def check_specs(specs: list[Spec]) -> None:
                                  "write the same files (change sweep.out or sweep.seed)")
             owner[key] = f"{spec.path}"
             if c.path.is_file():
-                why = _identity_mismatch(spec, c.label, _file_identity(c.path), c.first)
+                why = _identity_mismatch(spec, c.label, read_identity(c.path), c.first)
                 if why:
                     raise SweepError(f"{c.path} exists and belongs to another ensemble ({why}); "
                                      f"{spec.path} cannot write it (change sweep.out)")
