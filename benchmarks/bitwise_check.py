@@ -27,7 +27,7 @@ import numpy as np
 
 from granchaos import Config, Simulation
 from granchaos.config import LyapunovParams, ModelParams, SettleParams
-from granchaos.integrate import advance, advance_k, refresh_forces
+from granchaos.stepping import advance, advance_k, refresh_forces
 
 STATE_FIELDS = ("pos", "vel", "force", "spin", "torque", "history", "pairs", "ncontact",
                 "pos_at_build")

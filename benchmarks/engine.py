@@ -31,7 +31,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(ROOT, "tests"))
 
 from granchaos import Config, Simulation  # noqa: E402
-from granchaos.integrate import advance  # noqa: E402
+from granchaos.stepping import advance  # noqa: E402
 
 from peers import lammps as lmp  # noqa: E402
 

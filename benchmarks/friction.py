@@ -28,7 +28,7 @@ sys.path.insert(0, os.path.join(ROOT, "tests"))
 
 from granchaos import Config, Simulation  # noqa: E402
 from granchaos.config import ModelParams  # noqa: E402
-from granchaos.integrate import advance, refresh_forces  # noqa: E402
+from granchaos.stepping import advance, refresh_forces  # noqa: E402
 
 from peers import lammps as lmp  # noqa: E402
 

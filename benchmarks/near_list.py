@@ -20,7 +20,7 @@ import time
 import numpy as np
 
 from granchaos import Config, Simulation
-from granchaos.integrate import advance, advance_k
+from granchaos.stepping import advance, advance_k
 from granchaos.lyapunov import random_tangent_set
 
 REACHES = (1.0, 0.05)

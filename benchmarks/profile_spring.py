@@ -22,7 +22,7 @@ import numpy as np
 from numba import njit
 
 from granchaos import Config, Simulation
-from granchaos.integrate import advance, frictional_params
+from granchaos.stepping import advance, frictional_params
 from granchaos.kernels import frictional as fr
 from granchaos.kernels.contact import PAIR_TOKEN, accumulate_forces_jvp_packed, \
     accumulate_forces_w, pack_disks

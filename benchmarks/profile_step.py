@@ -3,7 +3,7 @@
     python3 benchmarks/profile_step.py [--seed 0] [--calls 2000] [--repeats 5]
 
 Settles a Table 1 drum, rotates it 3 s, then times the whole state step and state + tangent step
-(:func:`granchaos.integrate.advance`), the pair loops alone (with and without the JVP; the JVP
+(:func:`granchaos.stepping.advance`), the pair loops alone (with and without the JVP; the JVP
 loop on the packed records run_steps keeps, prepared once outside the timing, where the kernels
 have them), the
 Verlet-list displacement test, one list rebuild, and counts rebuilds while rotating; where the
@@ -21,7 +21,7 @@ import time
 import numpy as np
 
 from granchaos import Config, Simulation
-from granchaos.integrate import advance
+from granchaos.stepping import advance
 from granchaos.kernels.contact import accumulate_forces, accumulate_forces_jvp
 from granchaos.kernels.neighbors import build_pairs, needs_rebuild
 

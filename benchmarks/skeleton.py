@@ -36,7 +36,7 @@ import numpy as np
 import granchaos
 from granchaos import Config, Simulation
 from granchaos.config import ModelParams
-from granchaos.integrate import (SpectrumStepRecord, advance, advance_k, packed_params,
+from granchaos.stepping import (SpectrumStepRecord, advance, advance_k, packed_params,
                                  refresh_forces, si_metric)
 from granchaos.lyapunov import random_tangent_set
 

@@ -24,7 +24,7 @@ import time
 import numpy as np
 
 from granchaos import Config, Simulation
-from granchaos.integrate import advance, advance_k
+from granchaos.stepping import advance, advance_k
 from granchaos.io import load_state
 from granchaos.kernels.contact import accumulate_forces, accumulate_forces_jvp
 from granchaos.lyapunov import random_tangent_set

@@ -28,7 +28,7 @@ if HERE not in sys.path:
 
 from granchaos import Config, Simulation  # noqa: E402
 from granchaos.config import ModelParams  # noqa: E402
-from granchaos.integrate import advance  # noqa: E402
+from granchaos.stepping import advance  # noqa: E402
 
 import hypothesis  # noqa: E402
 

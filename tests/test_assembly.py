@@ -1,4 +1,4 @@
-"""One assembly point (issue 24, item 4): every State is built by Simulation / integrate.py.
+"""One assembly point (issue 24, item 4): every State is built by Simulation / stepping.py.
 
 * ``Simulation.from_arrays`` (the LAMMPS reader's route) builds from mobile-disk arrays exactly the
   state a fill builds (bit for bit in reduced units; SI input converted once, to rounding);
@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from granchaos import Config, Simulation
-from granchaos.integrate import STATE_ARRAYS, STATE_CLOCKS, saved_fields, state_from_fields
+from granchaos.stepping import STATE_ARRAYS, STATE_CLOCKS, saved_fields, state_from_fields
 from granchaos.seeds import as_seed_sequence, child_seed, seed_from_record, seed_record
 
 

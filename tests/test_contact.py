@@ -28,7 +28,7 @@ from scipy.optimize import brentq
 import reference as ref
 from conftest import (D_L, D_S, free_model, needs_lmp, params_dict, random_dense)
 from granchaos import ContactParams, contact_forces
-from granchaos.integrate import advance, new_state
+from granchaos.stepping import advance, new_state
 from granchaos.kernels.contact import COULOMB, VISCOUS, pair_force
 
 MODEL = free_model()

@@ -21,7 +21,7 @@ from conftest import D_S, table1_model
 from granchaos import Config, Simulation
 from granchaos.finite_lyapunov import (check_finite_options, finite_perturbation, read_finite,
                                        write_finite)
-from granchaos.integrate import advance, new_state, zero_tangent
+from granchaos.stepping import advance, new_state, zero_tangent
 
 
 def resting_disk():

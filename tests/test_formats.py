@@ -21,7 +21,7 @@ from granchaos import Config, Simulation
 from granchaos.config import ModelParams, SettleParams
 from granchaos.formats import (export_trajectory, read_lammps_data, simulation_from_lammps_data,
                                write_lammps_data)
-from granchaos.integrate import advance
+from granchaos.stepping import advance
 from granchaos.io import load_state, save_state
 from granchaos.trajectory import SPECIES, H5MDWriter, perturbation_weights, read_trajectory
 

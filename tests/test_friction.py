@@ -17,7 +17,7 @@ from conftest import D_W, free_model, needs_lmp, random_dense, table1_model
 from granchaos import Config
 from granchaos.config import ModelParams
 from granchaos.errors import ConfigError
-from granchaos.integrate import State, advance, inverse_inertia, refresh_forces, zero_tangent
+from granchaos.stepping import State, advance, inverse_inertia, refresh_forces, zero_tangent
 from granchaos.kernels import frictional as fr
 from granchaos.kernels.history import remap_history
 from granchaos.units import reduce_model
@@ -521,7 +521,7 @@ def test_protocol_pair_runs_with_friction(friction, rotation):
 def test_default_model_takes_the_eq1_path(monkeypatch):
     """friction = "viscous", rotation = false never enters the frictional kernels and keeps no
     spin, torque or history (its results are those of kernels/integrate.run_steps, bit for bit)."""
-    import granchaos.integrate as gi
+    import granchaos.stepping as gi
     from granchaos import Simulation
 
     def refuse(*args, **kwargs):
@@ -538,7 +538,7 @@ def test_default_model_takes_the_eq1_path(monkeypatch):
 
 def test_spectrum_refuses_the_frictional_models():
     """advance_k (k vectors, QR) implements Eq. (1) only; it must not silently drop friction."""
-    from granchaos.integrate import TangentSet, advance_k
+    from granchaos.stepping import TangentSet, advance_k
     st, model, omega = turning_drum("spring", False, steps=10)
     m = st.n_disks
     ts = TangentSet(np.zeros((2, m, 2)), np.zeros((2, m, 2)), np.zeros((2, m, 2)))

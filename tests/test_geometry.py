@@ -16,7 +16,7 @@ from granchaos.couette import CouetteCell, ring_count
 from granchaos.errors import ConfigError
 from granchaos.geometry import (GEOMETRIES, Schedule, geometry_for, ring_gaps, wall_positions,
                                 wall_velocities)
-from granchaos.integrate import new_state
+from granchaos.stepping import new_state
 from granchaos.units import UnitSystem, reduce_cell, reduce_model
 
 SMALL_CELL = {"kind": "couette", "r_inner": 0.05, "r_outer": 0.12, "phi": 0.82}

@@ -20,7 +20,7 @@ import pytest
 from granchaos import Config, Simulation
 from granchaos.config import (GROWTH_ALIASES, GROWTH_EXCLUSIONS, GROWTH_METRICS, ConfigError,
                               LyapunovParams, growth_source)
-from granchaos.integrate import advance, growth_selection, metric_weights
+from granchaos.stepping import advance, growth_selection, metric_weights
 
 SMALL = Config.from_dict({"model": {"n_mobile": 60, "n_wall": 40, "period": 36.0},
                           "settle": {"speed": 5e-3, "hold": 0.05, "max_time": 10.0}})

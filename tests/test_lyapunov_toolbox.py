@@ -12,7 +12,7 @@ import pytest
 
 from granchaos import Config, Simulation
 from granchaos.config import ConfigError, LyapunovParams
-from granchaos.integrate import advance, si_metric
+from granchaos.stepping import advance, si_metric
 from granchaos.io import read_record, read_snapshots
 from granchaos.kernels.integrate import participation_ratio as kernel_pr
 from granchaos.lyapunov import disk_weights, localisation, participation_ratio
@@ -126,7 +126,7 @@ def test_lyapunov_config_is_validated(bad, needle):
 
 def test_k1_record_is_todays_lambda_bit_for_bit(small_settled):
     """vectors = 1 (the default) is the one-vector engine: the record's lambda equals a direct
-    loop over granchaos.integrate.advance with the paper's perturbation, bit for bit."""
+    loop over granchaos.stepping.advance with the paper's perturbation, bit for bit."""
     sim = fresh(small_settled, k=1)
     direct = Simulation(SMALL, small_settled.state.copy(), small_settled.seed)
     tangent = direct.init_perturbation()

@@ -26,7 +26,7 @@ import pytest
 
 from granchaos import Config, Simulation
 from granchaos.config import LyapunovParams, ModelParams, SettleParams
-from granchaos.integrate import advance, advance_k, refresh_forces
+from granchaos.stepping import advance, advance_k, refresh_forces
 
 sys.path.insert(0, str(Path(__file__).parent))
 from ieee import ieee_digest  # noqa: E402

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from granchaos import Config, Simulation
-from granchaos.integrate import (SpectrumStepRecord, advance, advance_k, packed_params,
+from granchaos.stepping import (SpectrumStepRecord, advance, advance_k, packed_params,
                                  si_metric)
 from granchaos.kernels.spectrum import lanes_per_row, run_steps_k, token_for
 from granchaos.lyapunov import random_tangent_set
@@ -106,7 +106,7 @@ def test_spring_near_list_changes_no_bit(rotation):
     state, the contact history, the tangent (with its dxi) and every record are equal as IEEE
     numbers over 1500 steps of a drum falling from its fill and then turning (rebuilds, contacts
     opening and closing, xi erased and restarted)."""
-    from granchaos.integrate import zero_tangent
+    from granchaos.stepping import zero_tangent
 
     cfg = Config.from_dict({"model": {"n_mobile": 40, "n_wall": 30, "friction": "spring",
                                       "rotation": rotation}})
@@ -141,7 +141,7 @@ def test_spring_stop_returns_the_renormalised_tangent(rotation):
     returned vector has unit norm |du|^2 = sum |dr|^2 + |dv|^2 (+ (d/2)^2 domega^2) over the
     mobile disks."""
     from granchaos.errors import SimulationError
-    from granchaos.integrate import zero_tangent
+    from granchaos.stepping import zero_tangent
 
     cfg = Config.from_dict({"model": {"n_mobile": 40, "n_wall": 30, "friction": "spring",
                                       "rotation": rotation}})

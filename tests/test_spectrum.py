@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from conftest import D_S, free_model
-from granchaos.integrate import TangentSet, advance, advance_k, new_state, zero_tangent
+from granchaos.stepping import TangentSet, advance, advance_k, new_state, zero_tangent
 from granchaos.lyapunov import basis_tangent_set, random_tangent_set, tangent_step
 from ieee import assert_ieee_equal
 

@@ -22,7 +22,7 @@ import pytest
 
 from conftest import D_S, brute_force_pairs, free_model, params_dict, random_dense
 from granchaos import contact_force_jvp, contact_forces
-from granchaos.integrate import advance, new_state, zero_tangent
+from granchaos.stepping import advance, new_state, zero_tangent
 from granchaos.kernels.contact import COULOMB, VISCOUS, pair_force, pair_force_jvp
 from granchaos.lyapunov import perturbation_norm, random_perturbation, rattler_mask, tangent_step
 

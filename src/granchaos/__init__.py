@@ -12,7 +12,7 @@ except PackageNotFoundError:  # running from a source tree without installation
 
 from . import couette, drum  # noqa: E402,F401 (register the geometries: granchaos.geometry)
 from .config import Config, load_config  # noqa: E402
-from .contact import ContactParams, contact_force_jvp, contact_forces  # noqa: E402
+from .contact_law import ContactParams, contact_force_jvp, contact_forces  # noqa: E402
 from .errors import ConfigError, GranchaosError, SimulationError  # noqa: E402
 from .reference_data import reference_ensemble  # noqa: E402
 from .simulation import Recording, Simulation  # noqa: E402

@@ -94,7 +94,7 @@ def growth_choice(ly: "LyapunovParams") -> tuple[str, str]:
 def growth_source(ly: "LyapunovParams") -> str:
     """The kernel output (StepRecord attribute) that is the record lambda: the three channels
     the loop always computes for the three aliases (so that they stay bit for bit), else the
-    selected growth rate lam_sel (:func:`granchaos.integrate.growth_selection`)."""
+    selected growth rate lam_sel (:func:`granchaos.stepping.growth_selection`)."""
     channel = {v: GROWTH_RATES[k] for k, v in GROWTH_ALIASES.items()}
     return channel.get(growth_choice(ly), "lam_sel")
 

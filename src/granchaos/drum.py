@@ -8,7 +8,7 @@ the free interior (radius R - d_w/2).  All lengths here are reduced (unit d_s).
 
 :class:`DrumGeometry` is the drum seen through the geometry contract (:mod:`granchaos.geometry`):
 one ring (group 0) of the paper's polygon, returning exactly the arrays of :func:`wall_phases`,
-:func:`random_fill` and :func:`granchaos.integrate.new_state`.
+:func:`random_fill` and :func:`granchaos.stepping.new_state`.
 """
 from __future__ import annotations
 

@@ -23,7 +23,7 @@ lambda_eps restricted to the non-rattlers (the paper's exclusion) is recorded to
 ln(D_S(t_k) / D_S(t_k - n dt)) / (n dt), both norms over the reference's non-rattlers S at t_k
 (for n = 1 the paper's definition applied to the finite separation).
 
-Each n-step stretch runs in the compiled engine (:func:`granchaos.integrate.advance`); the only
+Each n-step stretch runs in the compiled engine (:func:`granchaos.stepping.advance`); the only
 Python loop is over renormalisation intervals.  Reduced units inside, SI (s, 1/s) out.
 """
 from __future__ import annotations
@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .config import Config
-from .integrate import State, advance
+from .stepping import State, advance
 from .simulation import Simulation
 
 

@@ -187,9 +187,9 @@ def frame_of(sim, lam: float = float("nan"), speed: float = float("nan"), *, fir
 
 
 def _state_chunks(s) -> dict[str, np.ndarray]:
-    """The State's saved fields (:func:`granchaos.integrate.saved_fields`) as log chunks; the
+    """The State's saved fields (:func:`granchaos.stepping.saved_fields`) as log chunks; the
     positions and velocities are the frame's particles, npairs is stored for older readers."""
-    from .integrate import STATE_CLOCKS, saved_fields
+    from .stepping import STATE_CLOCKS, saved_fields
 
     out = {}
     for name, value in saved_fields(s).items():
@@ -260,7 +260,7 @@ def simulation_from_gsd(path, index: int = -1):
     tangent vector(s) when the run integrated them (then ``sim.tangent`` is set and the run
     continues lambda(t) too).  A frame from another program is refused in one line."""
     from .config import Config
-    from .integrate import STATE_ARRAYS, STATE_CLOCKS, STATE_OPTIONAL, Tangent, TangentSet
+    from .stepping import STATE_ARRAYS, STATE_CLOCKS, STATE_OPTIONAL, Tangent, TangentSet
     from .simulation import Simulation
 
     traj, frame, _ = _frame(path, index)

@@ -19,7 +19,7 @@ Single run file (``granchaos run``)::
                      Spearman correlations with |v_i| and the contact count
     /state/...       the final state (reduced units, attr units="reduced"), reloadable
 
-A saved state (``save_state``) holds the reduced-unit arrays of :class:`granchaos.integrate.State`
+A saved state (``save_state``) holds the reduced-unit arrays of :class:`granchaos.stepping.State`
 plus its scalar clocks, and the config it belongs to.
 """
 from __future__ import annotations
@@ -116,9 +116,9 @@ def atomic_path(path: str | os.PathLike) -> Path:
 
 def write_state(group: h5py.Group, state, config_json: str) -> None:
     """Store a State (reduced units) into an HDF5 group: its arrays as datasets, its clocks as
-    attributes (:func:`granchaos.integrate.saved_fields`; the Verlet list and its reference
+    attributes (:func:`granchaos.stepping.saved_fields`; the Verlet list and its reference
     positions make a reloaded run continue bit for bit: same pair order, same rebuild steps)."""
-    from .integrate import STATE_CLOCKS, saved_fields
+    from .stepping import STATE_CLOCKS, saved_fields
 
     group.attrs["format"] = STATE_FORMAT
     group.attrs["units"] = "reduced (length d_s, mass m_s, time sqrt(d_s/g))"
@@ -132,7 +132,7 @@ def write_state(group: h5py.Group, state, config_json: str) -> None:
 
 def read_state(group: h5py.Group):
     """Rebuild a State from :func:`write_state`'s group, Verlet list included (bitwise restart)."""
-    from .integrate import STATE_ARRAYS, STATE_CLOCKS, STATE_OPTIONAL, state_from_fields
+    from .stepping import STATE_ARRAYS, STATE_CLOCKS, STATE_OPTIONAL, state_from_fields
 
     if group.attrs.get("format") != STATE_FORMAT:
         raise GranchaosError(f"{group.file.filename}:{group.name} is not a granchaos state")

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .integrate import (CHUNK_STEPS, State, StepRecord, Tangent, TangentSet, advance, advance_k,
+from .stepping import (CHUNK_STEPS, State, StepRecord, Tangent, TangentSet, advance, advance_k,
                         zero_tangent)
 from .seeds import child_seed
 from .units import ReducedModel

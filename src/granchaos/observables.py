@@ -1,6 +1,6 @@
 """The one declared list of per-step observables of a run (the owner of their names and units).
 
-Every per-step observable flows from the compiled loop's record (:class:`granchaos.integrate.
+Every per-step observable flows from the compiled loop's record (:class:`granchaos.stepping.
 StepRecord`, reduced units) to a :class:`granchaos.simulation.Recording` (SI), to the datasets of
 a run file (:mod:`granchaos.io`, :mod:`granchaos.runstream`) and to the statistics of an ensemble
 file (:mod:`granchaos.ensemble_file`) through the :class:`Observable` entries below -- name,

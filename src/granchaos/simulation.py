@@ -22,7 +22,7 @@ from tqdm.auto import tqdm
 from . import drum
 from .config import Config, growth_choice, growth_source, small_pair_contact_time
 from .errors import ConfigError, SimulationError
-from .integrate import (CHUNK_STEPS, State, Tangent, TangentSet, advance, advance_k,
+from .stepping import (CHUNK_STEPS, State, Tangent, TangentSet, advance, advance_k,
                         growth_selection, new_state, place_walls, refresh_forces,
                         state_from_fields)
 from .lyapunov import random_perturbation, random_tangent_set
@@ -112,7 +112,7 @@ class Simulation:
     """A drum of the paper (Section II): state, optional tangent vector and the config that made it.
 
     All public inputs and outputs are SI; the state itself is kept in reduced units
-    (:class:`granchaos.integrate.State`).
+    (:class:`granchaos.stepping.State`).
     """
 
     def __init__(self, config: Config, state: State, seed=None):
@@ -174,7 +174,7 @@ class Simulation:
 
     @classmethod
     def from_fields(cls, config: Config, fields: dict, seed=None) -> "Simulation":
-        """The simulation whose state was saved as `fields` (:func:`granchaos.integrate.
+        """The simulation whose state was saved as `fields` (:func:`granchaos.stepping.
         saved_fields`, reduced units), continuing bit for bit; seed: int, SeedSequence, a
         :func:`granchaos.seeds.seed_record` dict, or None."""
         if isinstance(seed, dict):

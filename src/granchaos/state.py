@@ -2,7 +2,7 @@
 compiled loops need, mobile disks first, then the walls), the tangent vectors :class:`Tangent`
 and :class:`TangentSet`, and :func:`saved_fields` / :func:`state_from_fields`, the one form a
 state takes in files (run files, GSD frames, saved states).  The loops that advance a State are
-in :mod:`granchaos.integrate`.
+in :mod:`granchaos.stepping`.
 """
 from __future__ import annotations
 

@@ -144,7 +144,7 @@ class _StopOnSigint:
     SIGINT interrupts at once."""
 
     def __init__(self):
-        from ..integrate import CHUNK_STEPS
+        from ..stepping import CHUNK_STEPS
 
         self.period_steps = CHUNK_STEPS
         self.requested = False

@@ -42,7 +42,7 @@ column on (:func:`qr_fallback`).  The vector set's initial orthonormalisation
 (:func:`qr_orthonormalize`, (K, M, 2) arrays) is modified Gram-Schmidt.
 
 Everything is in reduced units.  Disk layout: mobile disks 0..n_mobile-1, walls n_mobile..M-1.
-The Python API's tangent arrays are (K, M, 2) (:class:`granchaos.integrate.TangentSet`);
+The Python API's tangent arrays are (K, M, 2) (:class:`granchaos.stepping.TangentSet`);
 :func:`run_steps_k` works on (M, 2, L) copies (see the section "The run loop" below).
 """
 from __future__ import annotations

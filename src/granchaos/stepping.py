@@ -1,9 +1,15 @@
-"""The wrappers around the compiled run loops (Section II.2).
+"""Stepping a state: the Python side of the compiled run loops (Section II.2), reduced units.
 
-:class:`granchaos.state.State` (re-exported here) holds every array the kernel needs in reduced
-units; :func:`advance` runs K steps at a constant drum angular velocity in one compiled call and
-returns the per-step observables.  Rotation is started or stopped abruptly between two calls by
-passing a different ``omega``.
+Owns :func:`new_state` (a drum state with its walls placed and its forces computed),
+:func:`place_walls` and :func:`refresh_forces`, the kernels' packed parameter vectors
+(:func:`packed_params`, :func:`frictional_params`) and growth-rate selection
+(:func:`growth_selection`), and the validated wrappers :func:`advance` (one tangent vector or
+none) and :func:`advance_k` (K vectors with QR), which run nsteps at a constant drum angular
+velocity in compiled calls (kernels/integrate.py, kernels/spectrum.py, kernels/frictional.py)
+and return the per-step observables as a :class:`StepRecord`, or raise a SimulationError naming
+the step and disk of a blow-up.  Rotation is started or stopped abruptly between two calls by
+passing a different ``omega``.  :class:`granchaos.state.State` and the other names of
+:mod:`granchaos.state` are re-exported here.
 """
 from __future__ import annotations
 

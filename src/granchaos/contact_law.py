@@ -1,7 +1,10 @@
-"""Public wrappers of the contact law, Eq. (1): forces and their directional derivative (JVP).
+"""The contact law of Eq. (1) as a public API: its coefficients and its forces with their JVP.
 
-Both functions work in reduced units on any configuration of disks (walls as given; pairs of two
-walls are skipped) and validate their input before calling the compiled kernels.
+Owns :class:`ContactParams` (k_n, gamma_n, gamma_t, mu in reduced units; Table 1 by default),
+:func:`contact_forces` and :func:`contact_force_jvp` (their directional derivative).  Both
+functions work in reduced units on any configuration of disks (walls as given; pairs of two
+walls are skipped) and validate their input before calling the compiled law
+(kernels/contact.py).  The package exports all three (``granchaos.contact_forces``).
 """
 from __future__ import annotations
 
