@@ -185,7 +185,8 @@ class Config:
     def to_dict(self) -> dict[str, dict[str, Any]]:
         """The configuration as nested plain dicts (SI units).  The ``geometry`` table is left
         out when it is the default drum, so that the dict (and :meth:`to_json`, the identity of
-        every stored result) of a drum config is what it was before geometries existed."""
+        every stored result) of a drum config has no ``geometry`` key, as in files written without
+        the table."""
         out = dataclasses.asdict(self)
         if self.geometry == GeometryParams():
             del out["geometry"]
@@ -222,7 +223,7 @@ class Config:
 
 
 def resolved_dict(data: dict) -> dict:
-    """A stored configuration (nested dicts, SI) with today's defaults for the fields it predates,
+    """A stored configuration (nested dicts, SI) with the current defaults for the fields it lacks,
     as the ensemble files compare configs; returned unchanged if it is not a valid config."""
     try:
         return Config.from_dict(data).to_dict()

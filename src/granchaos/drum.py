@@ -70,7 +70,8 @@ def random_fill(model: ReducedModel, rng: np.random.Generator) -> tuple[np.ndarr
 class DrumGeometry(Geometry):
     """The rotating drum (``[geometry] kind = "drum"``, the default): one ring of ``n_wall`` wall
     disks on the circle of radius R (reduced units), turning with the drum's constant angular
-    velocity ``model.omega`` from t = 0 (the protocols start and stop it between calls today)."""
+    velocity ``model.omega`` from t = 0 (the protocols start and stop the rotation between calls
+    of :func:`granchaos.stepping.advance`, not through this schedule)."""
 
     def __init__(self, model: ReducedModel):
         self.model = model

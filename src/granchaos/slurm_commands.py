@@ -5,7 +5,7 @@ Owns `SlurmError`, the preflight (`preflight`: the commands on PATH, the partiti
 nodes), whether the partition's nodes are this machine (`nodes_are_local`: a one-node test
 Slurm), the job states (`ALIVE_STATES`, `squeue_jobs`: {job id: (state, reason)}) and the
 cancelling of jobs by id and by name (`cancel_jobs`).  Timeouts in s.  It logs to the
-``granchaos.slurm`` logger, as before the split.
+``granchaos.slurm`` logger, the one logger of `granchaos.slurm` and the modules it is built on.
 """
 from __future__ import annotations
 

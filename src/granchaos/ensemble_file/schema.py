@@ -235,8 +235,9 @@ def file_sampling(f: h5py.File) -> tuple[str, int | None]:
 def canonical_config(text) -> str:
     """The canonical JSON of a stored config: parsed and re-serialised through
     :class:`granchaos.config.Config`, so that a file written before a config field existed
-    (absent there, its default now, which reproduces the old behaviour) compares equal to one
-    written after.  Text that is not a valid config is returned unchanged (and then differs)."""
+    (absent there: its default, which reproduces the results without the field) compares equal
+    to one written after.  Text that is not a valid config is returned unchanged (and then
+    differs)."""
     from ..config import Config
 
     text = as_str(text)

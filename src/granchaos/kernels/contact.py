@@ -188,7 +188,7 @@ PAIR_TOKEN = (0.0,) * PAIR_LANES
 _XY = (0.0, 0.0)  # token of a 2-lane (x, y) load
 _Q4 = (0.0, 0.0, 0.0, 0.0)  # token of a 4-lane load (half a disk record, a force record)
 
-# Packed per-disk records of the JVP pair loop (issue 10): one disk's inputs and outputs are
+# Packed per-disk records of the JVP pair loop: one disk's inputs and outputs are
 # contiguous, so a pair gathers its inputs with four <4 x double> loads and scatters its outputs
 # with two <4 x double> read-modify-writes (instead of eight and four <2 x double> ones from the
 # (M, 2) arrays).  The state-only loop keeps the (M, 2) arrays: packed it measured no faster, and

@@ -419,8 +419,8 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     is the scalar IEEE operation and every sum adds one disk at a time in disk order, so results
     are bitwise those of the plain (M, 2) form (tests/test_integrate_lanes.py).
 
-    With the tangent, packed working records (kernels/contact.py, issue 10): the JVP pair loop
-    reads each disk's (r, v, dr, dv) from one disk record q (M, 8), written by the drift
+    With the tangent, packed working records (kernels/contact.py :data:`DISK_RECORD`): the JVP
+    pair loop reads each disk's (r, v, dr, dv) from one disk record q (M, 8), written by the drift
     (mobile disks) and the wall placement (walls; their dr, dv, never changed in a call, are
     those packed at its start: zero as the tangent is set up), and writes (F, dF) into one
     force record fdf (M, 4), which the two half kicks read.  pos, vel, dpos, dvel stay the
@@ -431,7 +431,7 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     read each pair's contact distance cd = (d_i + d_j)/2 and smaller diameter
     md = min(d_i, d_j), written with every near-list selection.
 
-    The pair loops run over the near list (issue 10, kernels/neighbors.py
+    The pair loops run over the near list (kernels/neighbors.py
     :func:`select_near_pairs`): the Verlet pairs within prm[P_NEAR] skins of contact, selected at
     the start of the call, after every list build, and whenever the branch-free bound of the
     first pass (:func:`first_half_disks`) or of the wall placement says that a disk may have
@@ -441,7 +441,7 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     list's order, so every sum adds the same terms in the same order: all results are bitwise
     those of the loop over the whole list, for any reach, while a settled pile's loop visits
     about 13 % fewer pairs.  The Verlet list itself, its builds and its displacement test
-    are unchanged.
+    do not depend on the near list.
 
     Returns (status, steps_done, bad_disk, other_disk, pairs, npairs, n_rebuilds,
     renorm_phase).

@@ -107,7 +107,7 @@ def needs_rebuild(pos, pos_at_build, skin):
     return False
 
 
-# The near list (issue 10): by default the Verlet pairs whose gap is below NEAR_REACH skins
+# The near list: by default the Verlet pairs whose gap is below NEAR_REACH skins
 # (0.01 d_s with the default skin); kernels/integrate.py :data:`NEAR_MOVE` sets how far a disk
 # may move before it is selected again.
 NEAR_REACH = 0.05
