@@ -437,8 +437,9 @@ def slurm_cluster(opts: SlurmOptions) -> Iterator[SlurmSession]:
 @contextlib.contextmanager
 def scheduler_from_args(args: argparse.Namespace, config_path: str | Path | None = None
                         ) -> Iterator[str | None]:
-    """For ``cli.py``: yields the scheduler address to run the ensemble on -- the Slurm
-    cluster's under ``--slurm``, else ``args.scheduler`` (None: a LocalCluster)."""
+    """For the ``cli`` package's ensemble and sweep commands: yields the scheduler address to
+    run the ensemble on -- the Slurm cluster's under ``--slurm``, else ``args.scheduler``
+    (None: a LocalCluster)."""
     if not getattr(args, "slurm", False):
         yield getattr(args, "scheduler", None)
         return

@@ -155,7 +155,8 @@ def load_cluster_table(config_path: str | Path | None) -> dict[str, Any]:
 
 
 def add_slurm_arguments(parser: argparse.ArgumentParser) -> None:
-    """The ``--slurm`` flags of ``granchaos ensemble``; each overrides the config's [cluster]."""
+    """Add the ``--slurm`` flags of ``granchaos ensemble`` and ``granchaos sweep run|resume`` to
+    parser (an argument group; parsing is the caller's); each overrides the config's [cluster]."""
     g = parser.add_argument_group(
         "Slurm", "run the workers as Slurm jobs (dask-jobqueue); flags override the config's "
                  "[cluster] table; see docs/slurm.md")
