@@ -43,6 +43,13 @@ class State:
     diam (M,) [d_s]; inv_mass (M,) [1/m_s] (0 for walls); is_wall (M,) uint8; walls are rows
     n_mobile..M-1.  theta [rad] is the drum angle, omega [rad per sqrt(d_s/g)] its angular
     velocity, time [sqrt(d_s/g)] and step count the clock.
+
+    Several rings (a geometry with G > 1 wall groups, e.g. the couette cell; docs/geometry.md):
+    wall_group (n_wall,) int64 gives each wall disk's ring (None: every wall in ring 0, the
+    drum), and the ring clocks are the (G,) arrays ring_theta [rad], ring_omega
+    [rad per sqrt(d_s/g)] and ring_segment_theta [rad] (the angles where the current segment
+    of constant angular velocities began, segment_step steps ago); theta, omega and
+    segment_theta are then unused (0).  None for the drum.
     """
 
     pos: np.ndarray
@@ -71,10 +78,19 @@ class State:
     spin: np.ndarray | None = None
     torque: np.ndarray | None = None
     history: np.ndarray | None = None
+    wall_group: np.ndarray | None = None
+    ring_theta: np.ndarray | None = None
+    ring_omega: np.ndarray | None = None
+    ring_segment_theta: np.ndarray | None = None
 
     @property
     def n_disks(self) -> int:
         return self.pos.shape[0]
+
+    @property
+    def n_groups(self) -> int:
+        """Number G of wall rings, each with its own angle and angular velocity (1: the drum)."""
+        return 1 if self.ring_theta is None else int(self.ring_theta.shape[0])
 
     def copy(self) -> "State":
         out = dataclasses.replace(self)
@@ -88,13 +104,16 @@ class State:
 STATE_ARRAYS = ("pos", "vel", "force", "diam", "inv_mass", "is_wall", "wall_radius", "wall_phase",
                 "center")
 """The per-disk (and wall-placement) arrays every saved State holds (reduced units)."""
-STATE_OPTIONAL = ("pos_at_build", "ncontact", "spin", "torque")
-"""Per-disk arrays a saved State holds when they exist (Verlet reference, contact counts; spins
-and torques of the spring/rotation model)."""
+STATE_OPTIONAL = ("pos_at_build", "ncontact", "spin", "torque", "wall_group", "ring_theta",
+                  "ring_omega", "ring_segment_theta")
+"""Arrays a saved State holds when they exist (Verlet reference, contact counts; spins
+and torques of the spring/rotation model; the wall groups and ring clocks of a geometry with
+several rings).  A drum has none of the ring arrays, so its saved fields are unchanged."""
 STATE_CLOCKS = {"n_mobile": int, "theta": float, "omega": float, "step": int,
                 "segment_theta": float, "segment_step": int, "n_rebuilds": int}
 """The scalar fields of a State and their types."""
-_DTYPES = {"is_wall": np.uint8, "pairs": np.int64, "ncontact": np.int64}
+_DTYPES = {"is_wall": np.uint8, "pairs": np.int64, "ncontact": np.int64,
+           "wall_group": np.int64}
 
 
 def saved_fields(state: State) -> dict:

@@ -170,7 +170,9 @@ def growth_selection(model: ReducedModel, metric: str | None = None,
 
 def place_walls(state: State, theta: float, omega: float) -> None:
     """Put the wall disks of `state` on the drum polygon at angle theta [rad], moving rigidly at
-    angular velocity omega [rad per sqrt(d_s/g)] (positions and velocities, in place)."""
+    angular velocity omega [rad per sqrt(d_s/g)] (positions and velocities, in place).
+    One ring only (:func:`place_rings` for several)."""
+    _one_ring_only(state, "place_walls")
     _k.place_walls(state.pos, state.vel, state.n_mobile, state.wall_radius, state.wall_phase,
                    state.center, theta, omega)
 
@@ -226,6 +228,10 @@ def advance(state: State, model: ReducedModel, nsteps: int, omega: float,
 
     growth (:func:`growth_selection`, Eq. (1) only) adds the selected growth rate lam_sel and
     the rattler projection; None (the default) is neither.
+
+    A state with several wall rings (:func:`state_from_geometry`) takes omega as a (G,) array,
+    one angular velocity per ring, Eq. (1) only (the spring/rotation loops refuse it);
+    :func:`advance_schedule` drives the rings from the geometry's schedules.
     """
     nsteps = int(nsteps)
     _check_near_reach(near_reach)
@@ -239,6 +245,7 @@ def advance(state: State, model: ReducedModel, nsteps: int, omega: float,
         raise ValueError("growth (the selected growth rate, rattler projection) is available "
                          "for Eq. (1) only")
     if model.frictional:
+        _one_ring_only(state, "the spring/rotation loop (kernels/frictional*.py)")
         for a in (out.pr, out.lam_all, out.lam_si):
             a[:] = np.nan  # not computed by the frictional kernels
         status, done, bad, other, rebuilds = _run_frictional(state, model, nsteps, tangent,
@@ -267,13 +274,41 @@ def _run_eq1(state: State, t: Tangent, prm: np.ndarray, nsteps: int, tangent_on:
     (status, done, bad, other, state.pairs, state.npairs, rebuilds,
      renorm_phase) = _k.run_steps(
         state.pos, state.vel, state.force, t.dpos, t.dvel, t.dforce, state.diam, state.is_wall,
-        state.inv_mass, state.n_mobile, state.wall_radius, state.wall_phase, state.center,
-        state.segment_theta, state.omega, state.segment_step, prm,
+        state.inv_mass, state.n_mobile, state.wall_radius, state.wall_phase,
+        *_ring_arrays(state), state.segment_step, prm,
         state.pairs, state.npairs, state.pos_at_build, nsteps, tangent_on,
         out.speed, out.contacts, out.lam, out.rattlers, out.max_overlap, state.ncontact,
         metric, out.pr, out.lam_all, out.lam_si, growth, out.lam_sel, int(renorm_phase),
         out_local, out.speed_drum)
     return status, done, bad, other, rebuilds, renorm_phase
+
+
+def _ring_arrays(state: State) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(wall_group (n_wall,) int64, center (2,), theta_start (G,), omega (G,)) of the run loop
+    (kernels/integrate.py :func:`run_steps`): for the drum its one ring (segment_theta, omega),
+    for several rings the state's ring clocks."""
+    if state.ring_theta is None:
+        return (_drum_groups(state.wall_radius.shape[0]), state.center,
+                np.array([state.segment_theta]), np.array([state.omega]))
+    return state.wall_group, state.center, state.ring_segment_theta, state.ring_omega
+
+
+def _drum_groups(n_wall: int) -> np.ndarray:
+    """wall_group of a drum: every wall disk in ring 0."""
+    out = _DRUM_GROUPS.get(n_wall)
+    if out is None:
+        out = _DRUM_GROUPS[n_wall] = np.zeros(n_wall, np.int64)
+    return out
+
+
+_DRUM_GROUPS: dict[int, np.ndarray] = {}
+
+
+def _one_ring_only(state: State, what: str) -> None:
+    """SimulationError when the state has several wall rings and `what` moves one only."""
+    if state.n_groups > 1:
+        raise SimulationError(f"{what} moves one wall ring only; this state has "
+                              f"{state.n_groups} (use the Eq. (1) one-vector loop, advance)")
 
 
 def _finish_call(state: State, model: ReducedModel, status: int, done: int, bad: int, other: int,
@@ -282,7 +317,11 @@ def _finish_call(state: State, model: ReducedModel, status: int, done: int, bad:
     state.n_rebuilds += rebuilds
     state.segment_step += done
     state.step += done
-    state.theta = state.segment_theta + state.omega * model.dt * state.segment_step
+    if state.ring_theta is not None:
+        state.ring_theta = (state.ring_segment_theta
+                            + state.ring_omega * model.dt * state.segment_step)
+    else:
+        state.theta = state.segment_theta + state.omega * model.dt * state.segment_step
     if status != _k.STATUS_OK:
         when = state.step + 1  # 1-based number of the failing step; it ends at t = when * dt
         seconds = model.units.to_si(when * model.dt, "time")
@@ -294,8 +333,23 @@ def _finish_call(state: State, model: ReducedModel, status: int, done: int, bad:
             f"than {100 * overlap_limit:.0f} % of a diameter")
 
 
-def _start_segment(state: State, omega: float) -> None:
-    """A change of omega starts a new segment of constant drum angular velocity here."""
+def _start_segment(state: State, omega) -> None:
+    """A change of omega starts a new segment of constant drum angular velocity here.
+
+    With several rings (state.ring_theta set) omega is the (G,) array of ring angular
+    velocities [rad per sqrt(d_s/g)]; a change of any starts a new segment for all rings."""
+    if state.ring_theta is not None:
+        w = np.asarray(omega, np.float64)
+        if w.shape != state.ring_theta.shape:
+            raise ValueError(f"omega has shape {w.shape}: this state has {state.n_groups} wall "
+                             f"rings, give one angular velocity per ring")
+        if not np.array_equal(w, state.ring_omega):
+            state.ring_segment_theta = state.ring_theta.copy()
+            state.segment_step = 0
+            state.ring_omega = w.copy()
+        return
+    if np.ndim(omega) != 0:
+        raise ValueError("omega must be a number for a one-ring (drum) state")
     if omega != state.omega:
         state.segment_theta = state.theta
         state.segment_step = 0
@@ -337,6 +391,8 @@ def advance_k(state: State, model: ReducedModel, nsteps: int, omega: float,
     if model.frictional:
         raise ValueError("the Lyapunov spectrum (advance_k) supports Eq. (1) only, not "
                          "model.friction = 'spring' or model.rotation = true")
+    if tangents.k > 1:
+        _one_ring_only(state, "the k-vector spectrum loop (kernels/spectrum.py)")
     _start_segment(state, omega)
     k = tangents.k
     out = SpectrumStepRecord.empty(nsteps, local=np.empty((nsteps, k)))
@@ -426,6 +482,7 @@ def _refresh_frictional(state: State, model: ReducedModel) -> None:
     """Setup force call of the frictional model (as LAMMPS's setup: xi not advanced).
 
     A fresh pair list drops any stored history (only new states have none to lose)."""
+    _one_ring_only(state, "the spring/rotation model (kernels/frictional*.py)")
     state.pairs, state.npairs = build_pairs(state.pos, state.diam, state.is_wall, model.skin,
                                             np.zeros((8 * state.n_disks, 2), np.int64))
     state.pos_at_build = state.pos.copy()

@@ -148,6 +148,74 @@ def place_walls_lanes(p, v, pb, pn, q, n_mobile, wall_radius, rot_cs, rot_sc, ce
     return moved, vlane(far, 0) + vlane(far, 1) > limit_near
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def place_ring_walls(p, v, pb, pn, q, n_mobile, wall_radius, rot_cs, wall_group, center, ct, st,
+                     omega, limit, limit_near, pack):
+    """The walls of G rings (G = ct.shape[0] >= 1), each ring g turning at its own angle and
+    angular velocity: wall k, of ring g = wall_group[k], at
+    center + R_k (cos(phi_k + theta_g), sin(phi_k + theta_g)) with velocity
+    omega[g] R_k (-sin(phi_k + theta_g), cos(phi_k + theta_g)), from ct[g] = cos theta_g,
+    st[g] = sin theta_g (G,) and the phase rows rot_cs of :func:`wall_rotation_lanes`
+    (rot_cs[4k] = cos phi_k, rot_cs[4k + 1] = sin phi_k).  p, v, pb, pn are flat (2M,) views
+    (positions, velocities, positions at the Verlet build and at the near selection), q the
+    flat (8M,) disk records (written with pack, as :func:`place_walls_lanes`).  Returns
+    (moved, near_moved) with the tests of :func:`place_walls_lanes`.  Scalar code: the loop of
+    the multi-ring geometries (the couette cell); the drum (G = 1) keeps
+    :func:`place_walls_lanes`, so its floating-point operations are unchanged."""
+    cx = center[0]
+    cy = center[1]
+    moved = False
+    far_x = 0.0
+    far_y = 0.0
+    for kk in range(wall_radius.shape[0]):
+        k = np.uint64(kk)
+        g = wall_group[k]
+        cp = rot_cs[4 * k]
+        sp = rot_cs[4 * k + np.uint64(1)]
+        c = cp * ct[g] - sp * st[g]
+        s = sp * ct[g] + cp * st[g]
+        radius = wall_radius[k]
+        w = omega[g]
+        x = 2 * (np.uint64(n_mobile) + k)
+        px = cx + radius * c
+        py = cy + radius * s
+        vx = -w * radius * s
+        vy = w * radius * c
+        p[x] = px
+        p[x + np.uint64(1)] = py
+        v[x] = vx
+        v[x + np.uint64(1)] = vy
+        if pack:
+            r = 4 * x
+            q[r] = px
+            q[r + np.uint64(1)] = py
+            q[r + np.uint64(2)] = vx
+            q[r + np.uint64(3)] = vy
+        ex = px - pb[x]
+        ey = py - pb[x + np.uint64(1)]
+        if ex * ex + ey * ey > limit:
+            moved = True
+        ex = px - pn[x]
+        ey = py - pn[x + np.uint64(1)]
+        far_x = max(far_x, ex * ex)
+        far_y = max(far_y, ey * ey)
+    return moved, far_x + far_y > limit_near
+
+
+@njit(cache=True)
+def place_walls_rings(pos, vel, n_mobile, wall_radius, wall_phase, wall_group, center, theta,
+                      omega):
+    """Put the walls of G rings at ring angles theta (G,) [rad] turning at omega (G,)
+    [rad per sqrt(d_s/g)] (pos, vel (M, 2), in place): :func:`place_ring_walls` outside the run
+    loop (the state's set-up)."""
+    rot_cs, _ = wall_rotation_lanes(wall_phase)
+    p = pos.reshape(pos.size)
+    v = vel.reshape(vel.size)
+    place_ring_walls(p, v, p.copy(), p.copy(), np.zeros(0), n_mobile, wall_radius, rot_cs,
+                     wall_group, center, np.cos(theta), np.sin(theta), omega, math.inf,
+                     math.inf, False)
+
+
 @njit(cache=True)
 def first_bad_disk(pos, vel, n_mobile):
     """The mobile disk where a blow-up started (-1 if none).
@@ -369,7 +437,7 @@ def second_half_step(v, f, fdf, dp, dv, inv_mass, ncontact, n_mobile, half, g, b
 
 @njit(cache=True, error_model="numpy")
 def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mobile,
-              wall_radius, wall_phase, center, theta_start, omega, segment_step, prm,
+              wall_radius, wall_phase, wall_group, center, theta_start, omega, segment_step, prm,
               pairs, npairs, pos_at_build, nsteps, tangent_on,
               out_speed, out_contacts, out_lambda, out_rattlers, out_overlap, ncontact,
               metric, out_pr, out_lambda_all, out_lambda_si, growth, out_lambda_sel,
@@ -378,8 +446,14 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
 
     Arrays (M = all disks): pos, vel, force, dpos, dvel, dforce (M, 2) float64, updated in place;
     diam, inv_mass (M,) (inv_mass = 0 for walls); is_wall (M,) uint8; wall_radius, wall_phase
-    (M - n_mobile,); center (2,).  The drum angle at the end of this call's step k is
-    theta_start + omega * dt * (segment_step + k + 1), with omega constant over the call.
+    (M - n_mobile,) [d_s, rad]; wall_group (M - n_mobile,) int64, the ring 0..G-1 of each wall
+    disk; center (2,) [d_s].  Rings: theta_start, omega (G,) float64 [rad, rad per sqrt(d_s/g)],
+    G >= 1; ring g's angle at the end of this call's step k is
+    theta_start[g] + omega[g] * dt * (segment_step + k + 1), omega constant over the call, and
+    wall disk k sits at angle wall_phase[k] + theta_{wall_group[k]}.  With G = 1 (the drum) the
+    walls are placed by :func:`place_walls_lanes` exactly as before the rings (bit for bit);
+    with G > 1 by :func:`place_ring_walls`, and out_speed_drum is then the lab-frame V (no one
+    frame turns with all rings).
     Outputs (nsteps,): global speed V = sqrt(sum |v_i|^2) over mobile disks, number of contacts,
     lambda (NaN when the tangent is off or no non-rattler carries perturbation), rattler count,
     largest overlap -delta / min(d_i, d_j) of any pair; out_speed_drum the global speed in the
@@ -466,6 +540,16 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     branch_count = np.zeros(3, dtype=np.int64)
     n_rebuilds = 0
     rot_cs, rot_sc = wall_rotation_lanes(wall_phase)
+    n_groups = theta_start.shape[0]
+    one_ring = n_groups == 1
+    turning = False
+    for gg in range(n_groups):
+        if omega[gg] != 0.0:
+            turning = True
+    # the drum's frame for V_drum: its one ring; with several rings the lab frame
+    omega_frame = omega[0] if one_ring else 0.0
+    ring_ct = np.empty(n_groups)
+    ring_st = np.empty(n_groups)
     p = pos.reshape(pos.size)
     v = vel.reshape(vel.size)
     pb = pos_at_build.reshape(pos_at_build.size)
@@ -500,11 +584,21 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
         # With the drum at rest the walls are placed once a call: every later step would write
         # the same positions and velocities (theta is the same number each step), and their
         # displacement test is then false (a wall that tripped it was followed by a rebuild).
-        if k == 0 or omega != 0.0:
-            theta = theta_start + omega * dt * (segment_step + k + 1)
-            walls, walls_near = place_walls_lanes(p, v, pb, pn, qf, n_mobile, wall_radius, rot_cs,
-                                                  rot_sc, center, theta, omega, limit, limit_near,
-                                                  tangent_on)
+        if k == 0 or turning:
+            if one_ring:
+                theta = theta_start[0] + omega[0] * dt * (segment_step + k + 1)
+                walls, walls_near = place_walls_lanes(p, v, pb, pn, qf, n_mobile, wall_radius,
+                                                      rot_cs, rot_sc, center, theta, omega[0],
+                                                      limit, limit_near, tangent_on)
+            else:
+                for gg in range(n_groups):
+                    theta = theta_start[gg] + omega[gg] * dt * (segment_step + k + 1)
+                    ring_ct[gg] = math.cos(theta)
+                    ring_st[gg] = math.sin(theta)
+                walls, walls_near = place_ring_walls(p, v, pb, pn, qf, n_mobile, wall_radius,
+                                                     rot_cs, wall_group, center, ring_ct,
+                                                     ring_st, omega, limit, limit_near,
+                                                     tangent_on)
             moved = moved or walls
             near_moved = near_moved or walls_near
         if moved or near_moved:
@@ -520,7 +614,8 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
             count_wall_contacts(pos, cd, near, nnear, n_mobile, nwall)
         (v2, rattlers, num, den, total, total2, den_all, num_si, den_si,
          v2_drum) = second_half_step(v, f, ff, dp, dv, inv_mass, ncontact, n_mobile, half, g,
-                                     before, before_si, w_r, w_v, tangent_on, p, center, omega)
+                                     before, before_si, w_r, w_v, tangent_on, p, center,
+                                     omega_frame)
         if sel != SEL_OFF:
             num_sel, den_sel = selected_sums(dp, dv, ncontact, nwall, n_mobile, growth[1],
                                              growth[2], sel, before_sel)
