@@ -49,6 +49,7 @@ __all__ = [
     "lammps_frictional_run",
     "pair_coeff_line_friction",
     "lammps_trajectory",
+    "lammps_ring_trajectory",
     "lammps_time_per_step",
     "lammps_timing",
     "drum_initial",
@@ -299,6 +300,74 @@ def lammps_trajectory(
         lines = _header(kn, gamma_n, gamma_t, mu, ms, skin=skin)
         lines += _dynamics_lines(dt, g, skin, center, omega, bool(w.any()), bool((~w).any()))
         lines += [
+            f"run {int(nsteps)}",
+            'write_dump all custom final.dump id x y vx vy omegaz modify sort id format float "%.17g"',
+        ]
+        _run_lmp(wd, lines)
+        out = _read_dump(os.path.join(wd, "final.dump"), m, ["x", "y", "vx", "vy", "omegaz"])
+    if np.any(out[:, 4] != 0.0):
+        raise LammpsError("disks acquired angular velocity")
+    return out[:, 0:2].copy(), out[:, 2:4].copy()
+
+
+def _ring_lines(dt, rings, center):
+    """One ``fix move variable`` per wall ring (the drum's rigid rotation of
+    :func:`_rotating_wall_lines`, each ring g about ``center`` at its own omega_g from its
+    initial positions): rings is a list of (1-based atom ids, omega).
+
+    ``fix move rotate`` is not used: it also sets the moved atoms' angular velocity omega
+    (atom_style sphere), which enters the tangential relative velocity of
+    ``linear_nohistory``; Eq. (1) has no wall spin (LAMMPS 20220106: a wall under
+    ``fix move rotate`` ends with omegaz = its ring's omega).
+    """
+    cx, cy = _f(center[0]), _f(center[1])
+    lines = [f"variable tt equal step*{_f(dt)}"]
+    for g, (ids, omega) in enumerate(rings):
+        if len(ids) == 0:
+            continue
+        w = _f(omega)
+        x1, x2 = f"f_x0r{g}[1]", f"f_x0r{g}[2]"
+        lines += [
+            f"group ring{g} id " + " ".join(str(int(i)) for i in ids),
+            f"fix x0r{g} ring{g} store/state 0 x y",
+            f"variable cw{g} equal cos({w}*v_tt)",
+            f"variable sw{g} equal sin({w}*v_tt)",
+            f"variable dx{g} atom ({x1}-({cx}))*v_cw{g}-({x2}-({cy}))*v_sw{g}-({x1}-({cx}))",
+            f"variable dy{g} atom ({x1}-({cx}))*v_sw{g}+({x2}-({cy}))*v_cw{g}-({x2}-({cy}))",
+            f"variable vx{g} atom -({w})*(({x1}-({cx}))*v_sw{g}+({x2}-({cy}))*v_cw{g})",
+            f"variable vy{g} atom ({w})*(({x1}-({cx}))*v_cw{g}-({x2}-({cy}))*v_sw{g})",
+            f"fix rot{g} ring{g} move variable v_dx{g} v_dy{g} NULL v_vx{g} v_vy{g} NULL",
+        ]
+    return lines
+
+
+def lammps_ring_trajectory(positions, velocities, diameters, masses, wall_group, kn, gamma_n,
+                           gamma_t, mu, dt, nsteps, g, center, omegas, skin):
+    """As :func:`lammps_trajectory` with several wall rings, each turning rigidly about
+    ``center`` at its own constant angular velocity: wall_group (M,) int, -1 for a mobile disk
+    and the ring g (0..G-1) of each wall disk; omegas (G,).  The walls start where
+    ``positions`` puts them (ring angle 0 of the rotation) with the rigid-rotation velocities
+    omega_g z x (r - center).  Returns positions and velocities (M, 2) after nsteps."""
+    grp = np.asarray(wall_group, dtype=np.int64)
+    w = grp >= 0
+    x, v, d, ms, w = _prep(positions, velocities, diameters, masses, w)
+    m = x.shape[0]
+    v = v.copy()
+    rings = []
+    for ring, omega in enumerate(omegas):
+        sel = grp == ring
+        v[sel] = _rigid_wall_velocities(x, v, sel, center, float(omega))[sel]
+        rings.append((np.flatnonzero(sel) + 1, float(omega)))
+    with _Workdir() as wd:
+        _write_data(os.path.join(wd, "data.lmp"), x, v, d, w, pad=5.0 + 2 * d.max())
+        lines = _header(kn, gamma_n, gamma_t, mu, ms, skin=skin)
+        lines += [f"timestep {_f(dt)}"] + _ring_lines(dt, rings, center)
+        if (~w).any():
+            lines.append("fix integ mobile nve")
+            if g != 0.0:
+                lines.append(f"fix grav mobile gravity {_f(g)} vector 0 -1 0")
+        lines += [
+            "fix 2d all enforce2d",
             f"run {int(nsteps)}",
             'write_dump all custom final.dump id x y vx vy omegaz modify sort id format float "%.17g"',
         ]

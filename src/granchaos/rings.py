@@ -1,0 +1,176 @@
+"""Runs of a geometry with several wall rings (the couette cell) on the Eq. (1) loop.
+
+The lower-level entry of issue 22's shear cell (docs/geometry.md, "What the step loop must
+consume"): :func:`state_from_geometry` builds a :class:`granchaos.state.State` from a
+:class:`granchaos.geometry.Geometry` (walls from :meth:`~granchaos.geometry.Geometry.walls`,
+each wall disk's ring in ``State.wall_group``, the ring clocks ``ring_theta``, ``ring_omega``
+from the schedules), :func:`geometry_model` the model with the geometry's gravity, and
+:func:`advance_schedule` runs it with every ring on its own piecewise-constant schedule, split
+into calls of :func:`granchaos.integrate.advance` (the compiled one-vector loop,
+kernels/integrate.py :func:`run_steps`, which moves G rings at constant angular velocities
+within one call) at the steps where a ring's angular velocity changes.
+
+Reduced units throughout (lengths in d_s, times in sqrt(d_s/g), angles in rad, angular
+velocities in rad per sqrt(d_s/g)).  The clock is the step count: t = step * dt.  Eq. (1)
+only: the spring/rotation loops and the k-vector spectrum refuse states with several rings.
+What is not here: the compression that grows the fill to its target diameters (the
+preparation protocol, docs/geometry.md) and a :class:`granchaos.simulation.Simulation` of a
+cell.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from .geometry import Geometry
+from .integrate import (OVERLAP_LIMIT, StepRecord, advance, refresh_forces)
+from .kernels import integrate as _k
+from .kernels.neighbors import NEAR_REACH
+from .state import State, Tangent
+from .units import ReducedModel
+
+
+def geometry_model(model: ReducedModel, geometry: Geometry) -> ReducedModel:
+    """The model a run of `geometry` uses: `model` with gravity = ``geometry.gravity`` [g]
+    (0 for a horizontal cell; the drum's is model.gravity itself)."""
+    return dataclasses.replace(model, gravity=float(geometry.gravity))
+
+
+def place_rings(state: State, thetas, omegas) -> None:
+    """Put every wall disk k of `state` at ring angle thetas[g] [rad] of its ring
+    g = state.wall_group[k], moving with omegas[g] [rad per sqrt(d_s/g)] (thetas, omegas (G,);
+    positions and velocities in place): kernels/integrate.py :func:`place_walls_rings`."""
+    _k.place_walls_rings(state.pos, state.vel, state.n_mobile, state.wall_radius,
+                         state.wall_phase, state.wall_group, state.center,
+                         np.asarray(thetas, np.float64), np.asarray(omegas, np.float64))
+
+
+def state_from_geometry(model: ReducedModel, geometry: Geometry, positions, diameters,
+                        velocities=None, masses_from=None, step: int = 0) -> State:
+    """A state of `geometry` holding the given mobile disks, its rings at their schedule
+    angles and angular velocities at t = step * dt (forces from the positions and velocities).
+
+    positions (N, 2) [d_s], diameters (N,) [d_s] (e.g. ``Fill.fill_diameters``: the fill is
+    free of overlap at those), velocities (N, 2) [sqrt(g d_s)] (default 0); masses_from (N,)
+    [d_s]: the diameters the masses m = (d/d_s)^2 m_s follow from (default `diameters`; a
+    fill's target diameters give the masses of the run).  Walls: ``geometry.walls()`` (radius,
+    phase, group, diameter, centre), rows after the mobile disks in that order.  The state
+    carries ``wall_group`` and the ring clocks (``ring_theta``, ``ring_omega``,
+    ``ring_segment_theta``, (G,)); advance it with :func:`advance_schedule`, or with
+    :func:`granchaos.integrate.advance` and one angular velocity per ring.  model: the
+    contact law and dt (gravity is the geometry's: :func:`geometry_model`)."""
+    walls = geometry.walls()
+    pos_m = np.asarray(positions, np.float64)
+    n = pos_m.shape[0]
+    if pos_m.shape != (n, 2):
+        raise ValueError(f"positions have shape {pos_m.shape}; expected (N, 2)")
+    diam_m = np.asarray(diameters, np.float64)
+    if diam_m.shape != (n,):
+        raise ValueError(f"diameters have shape {diam_m.shape}; expected ({n},)")
+    mass_d = diam_m if masses_from is None else np.asarray(masses_from, np.float64)
+    m = n + walls.n_wall
+    pos = np.zeros((m, 2))
+    vel = np.zeros((m, 2))
+    pos[:n] = pos_m
+    if velocities is not None:
+        vel[:n] = np.asarray(velocities, np.float64)
+    diam = np.concatenate([diam_m, np.asarray(walls.diameter, np.float64)])
+    inv_mass = np.zeros(m)
+    inv_mass[:n] = 1.0 / mass_d ** 2  # m = (d/d_s)^2 m_s, as integrate.new_state
+    is_wall = np.zeros(m, np.uint8)
+    is_wall[n:] = 1
+    theta, omega = geometry.ring_state(int(step) * model.dt)
+    state = State(pos=pos, vel=vel, force=np.zeros((m, 2)), diam=diam, inv_mass=inv_mass,
+                  is_wall=is_wall, n_mobile=n,
+                  wall_radius=np.ascontiguousarray(walls.radius, np.float64),
+                  wall_phase=np.ascontiguousarray(walls.phase, np.float64),
+                  center=np.ascontiguousarray(walls.center, np.float64), step=int(step),
+                  wall_group=np.ascontiguousarray(walls.group, np.int64),
+                  ring_theta=theta.copy(), ring_omega=omega.copy(),
+                  ring_segment_theta=theta.copy())
+    place_rings(state, theta, omega)
+    refresh_forces(state, geometry_model(model, geometry))
+    return state
+
+
+def _segment(times: np.ndarray, t: float) -> int:
+    """Index of the last breakpoint <= t (-1 before the first)."""
+    return int(np.searchsorted(times, t, side="right")) - 1
+
+
+def schedule_pieces(geometry: Geometry, dt: float, step: int, nsteps: int):
+    """The calls that run steps step+1 .. step+nsteps of `geometry`'s schedules (reduced units):
+    a list of (n, theta_start (G,), omega (G,)), each n steps long with every ring's angular
+    velocity constant over the end times t = s dt of its steps, and theta_start the ring
+    angles that make theta_start + omega dt k the schedule's exact angle
+    thetas[j] + omegas[j] (t - times[j]) at the end of the piece's step k (k = 1..n): the
+    angle of the new segment extrapolated to the piece's start, so a breakpoint inside a step
+    is honoured at the next step's end.  Step s's walls are at theta_g(s dt) and move with
+    omega_g(s dt)."""
+    sch = geometry.schedules()
+    times = [np.asarray(s.times) for s in sch]
+    thetas = [np.asarray(s.thetas) for s in sch]
+    omegas = [np.asarray(s.omegas) for s in sch]
+    out = []
+    s0 = int(step)
+    end = s0 + int(nsteps)
+    while s0 < end:
+        first = (s0 + 1) * dt
+        seg = [_segment(tm, first) for tm in times]
+        # the piece runs while no ring reaches its next breakpoint: last end step s1
+        s1 = end
+        for tm, j in zip(times, seg):
+            if j + 1 < tm.shape[0]:
+                nxt = int(math.ceil(tm[j + 1] / dt)) - 1
+                while nxt >= s0 + 1 and _segment(tm, nxt * dt) > j:
+                    nxt -= 1
+                while _segment(tm, (nxt + 1) * dt) <= j:
+                    nxt += 1
+                s1 = min(s1, max(nxt, s0 + 1))
+        t0 = s0 * dt
+        th = np.empty(len(sch))
+        om = np.empty(len(sch))
+        for g, j in enumerate(seg):
+            if j < 0:
+                th[g], om[g] = sch[g].theta0, 0.0
+            else:
+                om[g] = omegas[g][j]
+                th[g] = thetas[g][j] + om[g] * (t0 - times[g][j])
+        out.append((s1 - s0, th, om))
+        s0 = s1
+    return out
+
+
+def advance_schedule(state: State, model: ReducedModel, geometry: Geometry, nsteps: int,
+                     tangent: Tangent | None = None, overlap_limit: float = OVERLAP_LIMIT,
+                     renormalize: bool = True, near_reach: float = NEAR_REACH) -> StepRecord:
+    """Advance a state of :func:`state_from_geometry` by nsteps with every ring on its
+    schedule (Eq. (1), gravity from the geometry), in place; returns the per-step record of
+    :func:`granchaos.integrate.advance` (speed_drum is the lab-frame V with several rings).
+
+    The steps are split at the schedules' breakpoints (:func:`schedule_pieces`); each piece is
+    one compiled call with its own segment start, so the ring angles are the schedule's exact
+    angles to rounding, with no drift over the calls."""
+    if state.ring_theta is None:
+        raise ValueError("the state has no ring clocks: build it with state_from_geometry")
+    if model.frictional:
+        raise ValueError("a geometry's rings run on the Eq. (1) loop only "
+                         "(model.friction = 'viscous', model.rotation = false)")
+    run_model = geometry_model(model, geometry)
+    records = []
+    for n, theta, omega in schedule_pieces(geometry, model.dt, state.step, nsteps):
+        state.ring_segment_theta = theta.copy()
+        state.ring_theta = theta.copy()
+        state.ring_omega = omega.copy()
+        state.segment_step = 0
+        records.append(advance(state, run_model, n, omega, tangent, overlap_limit,
+                               renormalize, near_reach))
+    if not records:
+        return advance(state, run_model, 0, state.ring_omega, tangent, overlap_limit,
+                       renormalize, near_reach)
+    if len(records) == 1:
+        return records[0]
+    return StepRecord(**{f.name: np.concatenate([getattr(r, f.name) for r in records])
+                         for f in dataclasses.fields(StepRecord)})
