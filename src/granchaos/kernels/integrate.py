@@ -148,7 +148,7 @@ def place_walls_lanes(p, v, pb, pn, q, n_mobile, wall_radius, rot_cs, rot_sc, ce
     return moved, vlane(far, 0) + vlane(far, 1) > limit_near
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def place_ring_walls(p, v, pb, pn, q, n_mobile, wall_radius, rot_cs, wall_group, center, ct, st,
                      omega, limit, limit_near, pack):
     """The walls of G rings (G = ct.shape[0] >= 1), each ring g turning at its own angle and
@@ -161,7 +161,8 @@ def place_ring_walls(p, v, pb, pn, q, n_mobile, wall_radius, rot_cs, wall_group,
     flat (8M,) disk records (written with pack, as :func:`place_walls_lanes`).  Returns
     (moved, near_moved) with the tests of :func:`place_walls_lanes`.  Scalar code: the loop of
     the multi-ring geometries (the couette cell); the drum (G = 1) keeps
-    :func:`place_walls_lanes`, so its floating-point operations are unchanged."""
+    :func:`place_walls_lanes`, so its floating-point operations are unchanged.  Not inlined:
+    the drum's step keeps the code it had (one call a step costs nothing next to a step)."""
     cx = center[0]
     cy = center[1]
     moved = False
