@@ -207,3 +207,33 @@ def test_one_ring_loops_refuse_two_rings(model, pile):
         place_walls(s, 0.0, 0.0)
     with pytest.raises(ValueError, match="one angular velocity per ring"):
         advance(s, model, 1, 0.3)
+
+
+def test_couette_config_state_runs_with_its_gravity_and_schedules():
+    """From a ``[geometry] kind = "couette"`` config: the geometry's fill at its fill
+    diameters (masses from the target diameters; no compression yet), its walls and
+    schedules, its gravity (here half the model's g): a free disk falls at geometry.gravity,
+    and the rings end at their schedule angles."""
+    from granchaos.geometry import geometry_for
+
+    cfg = Config.from_dict({"geometry": {"kind": "couette", "r_inner": 0.05, "r_outer": 0.12,
+                                         "phi": 0.82, "gravity": 4.903325, "inner_omega": 0.3,
+                                         "outer_omega": -0.2, "outer_start": 0.01}})
+    model = reduce_model(cfg.model)
+    geo = geometry_for(cfg)
+    assert geo.gravity == pytest.approx(0.5, rel=1e-12)
+    fill = geo.fill(np.random.default_rng(0))
+    s = state_from_geometry(model, geo, fill.positions, fill.fill_diameters,
+                            masses_from=fill.diameters)
+    np.testing.assert_array_equal(s.inv_mass[: s.n_mobile], 1.0 / fill.diameters ** 2)
+    assert s.npairs > 0 and not np.any(s.ncontact)  # the fill is free of overlap
+    nsteps = 40
+    rec = advance_schedule(s, model, geo, nsteps)
+    _check_walls(s, geo, model)
+    free = s.ncontact[: s.n_mobile] == 0
+    assert rec.contacts.max() < s.n_mobile // 4 and free.sum() > s.n_mobile // 2
+    # a disk that touched nothing fell freely at the geometry's gravity: v_y = -g t
+    untouched = free & (np.abs(s.vel[: s.n_mobile, 0]) == 0.0)
+    assert untouched.sum() > 0
+    np.testing.assert_allclose(s.vel[: s.n_mobile][untouched, 1], -0.5 * nsteps * model.dt,
+                               rtol=1e-12)

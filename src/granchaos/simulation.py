@@ -118,7 +118,8 @@ class Simulation:
     def __init__(self, config: Config, state: State, seed=None):
         if config.geometry.kind != "drum":
             raise ConfigError(f"geometry.kind = {config.geometry.kind!r} cannot be simulated yet: "
-                              "the step loop moves the drum's walls only (docs/geometry.md)")
+                              "Simulation runs the drum only; a state of its rings runs through "
+                              "granchaos.rings (docs/geometry.md)")
         self.config = config
         self.model = reduce_model(config.model)
         self.state = state
