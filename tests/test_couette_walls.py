@@ -13,6 +13,8 @@ geometry and splits a run at the schedules' breakpoints.  Checked here on a smal
   ``fix move rotate``: its docstring);
 * the tangent map of 1 and 100 steps in the cell against central finite differences of the
   step map, with the tolerance and step of tests/test_tangent.py (1e-6 relative, eps = 1e-7);
+* two rings at one omega are the one-ring loop bit for bit (the two wall placements agree);
+* a ``kind = "couette"`` config's state runs with the geometry's gravity and schedules;
 * the loops that move one ring only refuse a state with two, in one line.
 
 The drum (G = 1) is bit for bit what it was: benchmarks/bitwise_check.py and the drum tests.
@@ -237,3 +239,20 @@ def test_couette_config_state_runs_with_its_gravity_and_schedules():
     assert untouched.sum() > 0
     np.testing.assert_allclose(s.vel[: s.n_mobile][untouched, 1], -0.5 * nsteps * model.dt,
                                rtol=1e-12)
+
+
+def test_two_rings_at_one_omega_are_the_one_ring_loop_bit_for_bit(model, pile):
+    """Both rings at the same omega from the same angle: the multi-ring placement
+    (kernels/integrate.py place_ring_walls) gives bit for bit the drum's (place_walls_lanes),
+    so the whole trajectory equals the one-ring loop's (walls, mobile disks, forces)."""
+    w = 0.3
+    two = pile.copy()
+    one = pile.copy()
+    one.ring_theta = one.ring_omega = one.ring_segment_theta = one.wall_group = None
+    one.theta = one.segment_theta = one.omega = 0.0
+    ra = advance(two, model, 500, np.array([w, w]))
+    rb = advance(one, model, 500, w)
+    for name in ("pos", "vel", "force"):
+        np.testing.assert_array_equal(getattr(two, name), getattr(one, name))
+    np.testing.assert_array_equal(ra.contacts, rb.contacts)
+    np.testing.assert_array_equal(ra.speed, rb.speed)
