@@ -31,7 +31,7 @@ from granchaos import Config
 from granchaos.couette import CouetteCell
 from granchaos.errors import SimulationError
 from granchaos.geometry import wall_positions, wall_velocities
-from granchaos.integrate import advance, advance_k, place_walls, zero_tangent
+from granchaos.stepping import advance, advance_k, place_walls, zero_tangent
 from granchaos.lyapunov import random_tangent_set
 from granchaos.rings import advance_schedule, schedule_pieces, state_from_geometry
 from granchaos.state import saved_fields, state_from_fields

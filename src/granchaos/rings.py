@@ -6,7 +6,7 @@ consume"): :func:`state_from_geometry` builds a :class:`granchaos.state.State` f
 each wall disk's ring in ``State.wall_group``, the ring clocks ``ring_theta``, ``ring_omega``
 from the schedules), :func:`geometry_model` the model with the geometry's gravity, and
 :func:`advance_schedule` runs it with every ring on its own piecewise-constant schedule, split
-into calls of :func:`granchaos.integrate.advance` (the compiled one-vector loop,
+into calls of :func:`granchaos.stepping.advance` (the compiled one-vector loop,
 kernels/integrate.py :func:`run_steps`, which moves G rings at constant angular velocities
 within one call) at the steps where a ring's angular velocity changes.
 
@@ -25,7 +25,7 @@ import math
 import numpy as np
 
 from .geometry import Geometry
-from .integrate import (OVERLAP_LIMIT, StepRecord, advance, refresh_forces)
+from .stepping import (OVERLAP_LIMIT, StepRecord, advance, refresh_forces)
 from .kernels import integrate as _k
 from .kernels.neighbors import NEAR_REACH
 from .state import State, Tangent
@@ -59,7 +59,7 @@ def state_from_geometry(model: ReducedModel, geometry: Geometry, positions, diam
     phase, group, diameter, centre), rows after the mobile disks in that order.  The state
     carries ``wall_group`` and the ring clocks (``ring_theta``, ``ring_omega``,
     ``ring_segment_theta``, (G,)); advance it with :func:`advance_schedule`, or with
-    :func:`granchaos.integrate.advance` and one angular velocity per ring.  model: the
+    :func:`granchaos.stepping.advance` and one angular velocity per ring.  model: the
     contact law and dt (gravity is the geometry's: :func:`geometry_model`)."""
     walls = geometry.walls()
     pos_m = np.asarray(positions, np.float64)
@@ -148,7 +148,7 @@ def advance_schedule(state: State, model: ReducedModel, geometry: Geometry, nste
                      renormalize: bool = True, near_reach: float = NEAR_REACH) -> StepRecord:
     """Advance a state of :func:`state_from_geometry` by nsteps with every ring on its
     schedule (Eq. (1), gravity from the geometry), in place; returns the per-step record of
-    :func:`granchaos.integrate.advance` (speed_drum is the lab-frame V with several rings).
+    :func:`granchaos.stepping.advance` (speed_drum is the lab-frame V with several rings).
 
     The steps are split at the schedules' breakpoints (:func:`schedule_pieces`); each piece is
     one compiled call with its own segment start, so the ring angles are the schedule's exact
