@@ -13,9 +13,10 @@ within one call) at the steps where a ring's angular velocity changes.
 Reduced units throughout (lengths in d_s, times in sqrt(d_s/g), angles in rad, angular
 velocities in rad per sqrt(d_s/g)).  The clock is the step count: t = step * dt.  Eq. (1)
 only: the spring/rotation loops and the k-vector spectrum refuse states with several rings.
-What is not here: the compression that grows the fill to its target diameters (the
-preparation protocol, docs/geometry.md) and a :class:`granchaos.simulation.Simulation` of a
-cell.
+:func:`compress` is the preparation step: it grows the fill's disks from their fill diameters
+to their targets in stages and relaxes them (docs/geometry.md, "The fill and its compression").
+What is not here: a :class:`granchaos.simulation.Simulation` of a cell (config-level runs,
+protocols, shear records).
 """
 from __future__ import annotations
 
@@ -24,6 +25,7 @@ import math
 
 import numpy as np
 
+from .errors import SimulationError
 from .geometry import Geometry
 from .stepping import (OVERLAP_LIMIT, StepRecord, advance, refresh_forces)
 from .kernels import integrate as _k
@@ -174,3 +176,128 @@ def advance_schedule(state: State, model: ReducedModel, geometry: Geometry, nste
         return records[0]
     return StepRecord(**{f.name: np.concatenate([getattr(r, f.name) for r in records])
                          for f in dataclasses.fields(StepRecord)})
+
+
+COMPRESS_STAGES = 20
+"""Growth stages of :func:`compress`: stage k sets d_i = d0_i + (d_i^target - d0_i) k/stages."""
+
+COMPRESS_BLOCK = 40
+"""Steps of one quenched block of :func:`compress` (about half a contact duration of the
+Table 1 model, pi sqrt(m_eff/k_n) ~ 82 steps)."""
+
+COMPRESS_OVERLAP = 1e-3
+"""Default tolerance of :func:`compress`: the record's max_overlap (largest overlap over the
+smaller diameter of a pair, walls included) at the end [1]."""
+
+COMPRESS_STAGE_OVERLAP = 1e-3
+"""Overlap an intermediate stage relaxes to before the next growth [1]."""
+
+COMPRESS_KINETIC = 1e-6
+"""Default bound of :func:`compress` on the kinetic energy per mobile disk at the end,
+(1/2N) sum_i m_i |v_i|^2 [m_s g d_s]."""
+
+COMPRESS_BLOCKS = 2000
+"""Default budget of :func:`compress`: quenched blocks per stage (80 000 steps at 40)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Compression:
+    """What :func:`compress` did: steps run, stages, and the final packing fraction phi [1],
+    max_overlap [1] (of the last step), kinetic energy per mobile disk [m_s g d_s] and contacts."""
+
+    steps: int
+    stages: int
+    phi: float
+    max_overlap: float
+    kinetic_energy: float
+    contacts: int
+
+
+def kinetic_energy(state: State) -> float:
+    """(1/2N) sum_i m_i |v_i|^2 over the N mobile disks [m_s g d_s], m_i = 1/inv_mass_i."""
+    n = state.n_mobile
+    return float(0.5 * np.sum(np.sum(state.vel[:n] ** 2, axis=1) / state.inv_mass[:n]) / n)
+
+
+def compress(state: State, model: ReducedModel, geometry: Geometry, diameters,
+             stages: int = COMPRESS_STAGES, block: int = COMPRESS_BLOCK,
+             overlap_tol: float = COMPRESS_OVERLAP,
+             stage_overlap: float = COMPRESS_STAGE_OVERLAP,
+             kinetic_tol: float = COMPRESS_KINETIC,
+             max_blocks: int = COMPRESS_BLOCKS) -> Compression:
+    """Grow the mobile disks of `state` from their current diameters d0_i [d_s] (a fill's
+    ``fill_diameters``) to `diameters` [d_s] (its targets), in place; the preparation step of
+    docs/geometry.md.  Returns a :class:`Compression`.
+
+    The state must come from :func:`state_from_geometry` with ``masses_from=diameters``: the
+    masses m_i = (d_i/d_s)^2 m_s are those of the targets from the start and stay so (the
+    growth changes ``State.diam`` only), so the compressed state has exactly the masses
+    :func:`granchaos.stepping.new_state` gives disks of those diameters, and no momentum or
+    energy is rescaled as a disk grows (a quench has no physical time to keep).
+
+    Algorithm (gravity 0, every ring at rest at its current angle, Eq. (1) with its damping):
+    stage k = 1..stages sets d_i = d0_i + (d_i - d0_i) k/stages (the last stage sets the
+    targets exactly, so phi = ``geometry.packing_fraction(diameters)`` to rounding), rebuilds
+    the pair list and forces (:func:`granchaos.stepping.refresh_forces`: the Verlet skin covers
+    displacement, not growth), then relaxes in quenched blocks: the mobile velocities are set to
+    0 and `block` steps run in one compiled call (:func:`granchaos.stepping.advance`), until the
+    last step's max_overlap is below `stage_overlap` (intermediate stages) or, at the targets,
+    below `overlap_tol` with the kinetic energy per disk (:func:`kinetic_energy`, velocities
+    the block left) below `kinetic_tol` [m_s g d_s].  At most `max_blocks` blocks a stage; a
+    stage that does not relax in that budget raises a one-line SimulationError naming the
+    stage, phi and the overlap (a packing above its jamming fraction keeps overlaps set by its
+    pressure: raise overlap_tol for it).
+
+    At the end the clock is reset to t = 0 of the schedules (step 0, ring angles and angular
+    velocities of ``geometry.ring_state(0)``, walls placed there, forces recomputed): the
+    schedules start where the preparation ends.
+    """
+    if state.ring_theta is None:
+        raise ValueError("the state has no ring clocks: build it with state_from_geometry")
+    if model.frictional:
+        raise ValueError("compress runs the Eq. (1) loop only (model.friction = 'viscous', "
+                         "model.rotation = false)")
+    n = state.n_mobile
+    target = np.asarray(diameters, np.float64)
+    if target.shape != (n,):
+        raise ValueError(f"diameters have shape {target.shape}; expected ({n},)")
+    if not np.array_equal(state.inv_mass[:n], 1.0 / target ** 2):
+        raise ValueError("the state's masses are not those of the target diameters: build it "
+                         "with state_from_geometry(..., masses_from=diameters)")
+    if int(stages) < 1 or int(block) < 1 or int(max_blocks) < 1:
+        raise ValueError("stages, block and max_blocks must be >= 1")
+    run_model = dataclasses.replace(model, gravity=0.0)
+    rest = np.zeros(state.n_groups)
+    start = state.diam[:n].copy()
+    steps = 0
+    rec = None
+    for k in range(1, int(stages) + 1):
+        state.diam[:n] = target if k == stages else start + (target - start) * (k / stages)
+        refresh_forces(state, run_model)
+        last = k == stages
+        tol = overlap_tol if last else stage_overlap
+        for _ in range(int(max_blocks)):
+            state.vel[:n] = 0.0
+            rec = advance(state, run_model, int(block), rest)
+            steps += int(block)
+            if rec.max_overlap[-1] < tol and (not last or kinetic_energy(state) < kinetic_tol):
+                break
+        else:
+            phi = geometry.packing_fraction(state.diam[:n])
+            raise SimulationError(
+                f"compress: stage {k} of {stages} (phi = {phi:.4f}) did not relax within "
+                f"{max_blocks} blocks of {block} steps: max overlap {rec.max_overlap[-1]:.3g} "
+                f"(tolerance {tol:.3g}), kinetic energy {kinetic_energy(state):.3g} per disk")
+    ke = kinetic_energy(state)
+    theta, omega = geometry.ring_state(0.0)
+    state.step = 0
+    state.segment_step = 0
+    state.ring_theta = theta.copy()
+    state.ring_omega = omega.copy()
+    state.ring_segment_theta = theta.copy()
+    place_rings(state, theta, omega)
+    refresh_forces(state, geometry_model(model, geometry))
+    return Compression(steps=steps, stages=int(stages),
+                       phi=geometry.packing_fraction(state.diam[:n]),
+                       max_overlap=float(rec.max_overlap[-1]), kinetic_energy=ke,
+                       contacts=int(rec.contacts[-1]))
