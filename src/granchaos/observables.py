@@ -10,11 +10,15 @@ per observable.  Bin averages are the mean of a bin's finite samples for every o
 
 The spectrum observables ``lambda_1 .. lambda_k`` (local exponents from QR, only for
 ``lyapunov.vectors = k > 1``) and their running time averages ``lambda_q_running`` are declared
-per k by :func:`spectrum_observables`.
+per k by :func:`spectrum_observables`.  One more observable derived from these (e.g. a kinetic
+energy from V) is declared at run time with :func:`register` (or :func:`registered`, for a
+block), without editing the package.
 """
 from __future__ import annotations
 
 import re
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,7 +40,13 @@ class Observable:
     per-run block averages are stored (``blocks/<name>``, what bootstraps over runs use); added:
     declared after the first ensemble files were written (the shipped reference's first chunks),
     so files without it must still merge: it has a count of its own (``<name>_count``, as the
-    observables that may be missing) and its blocks read as NaN rows where absent."""
+    observables that may be missing) and its blocks read as NaN rows where absent.
+
+    derive: for an observable computed in Python (kernel None), ``derive(values, sim) -> (K,)``
+    in its SI unit, vectorised over the K steps of one compiled call (no per-step loop):
+    values maps the name of every observable declared before it to its SI series of those
+    steps (e.g. ``values["V"]`` [m/s]), sim is the :class:`granchaos.simulation.Simulation`
+    (config, model, state at the end of the call).  Declared with :func:`register`."""
 
     name: str
     attr: str
@@ -51,6 +61,7 @@ class Observable:
     step_file: bool = False
     blocks: bool = False
     added: bool = False
+    derive: Callable | None = None
 
     def values(self, rec) -> np.ndarray:
         """This observable's per-step series in a Recording (or any object with its attr)."""
@@ -87,7 +98,77 @@ RUN_OBSERVABLES: tuple[Observable, ...] = (
 )
 """The per-step observables of every run, in storage order (after the time axis t [s])."""
 
-BY_NAME: dict[str, Observable] = {ob.name: ob for ob in RUN_OBSERVABLES}
+_REGISTERED: list[Observable] = []
+
+
+def run_observables() -> tuple[Observable, ...]:
+    """The per-step observables of every run now: the built-in :data:`RUN_OBSERVABLES`, then
+    those declared with :func:`register`, in storage order.  Every consumer (Recording, run
+    files, run streams, ensemble records, merge, readers) iterates this, never a name."""
+    return RUN_OBSERVABLES + tuple(_REGISTERED)
+
+
+def register(ob: Observable) -> Observable:
+    """Declare one more per-step observable without editing the package: a derived one
+    (``kernel=None``, ``derive`` set: see :class:`Observable`), float64, stored as an ``added``
+    observable (files without it still read and merge; its count is its own).  Runs started
+    after this call record it, and ensemble files bin, merge and read it (in this process: a
+    process pool must register it in its workers too, e.g. from an imported module).  Returns
+    `ob`; ValueError for a name or attribute already declared or without ``derive``."""
+    if ob.kernel is not None or ob.derive is None:
+        raise ValueError(f"observable {ob.name!r}: register() takes a derived observable "
+                         "(kernel=None, derive set); a kernel reduction is declared in "
+                         "RUN_OBSERVABLES (docs/architecture.md)")
+    taken = {o.name for o in run_observables()} | {o.attr for o in run_observables()}
+    if ob.name in taken or ob.attr in taken or is_spectrum(ob.name) or ob.attr in _RESERVED:
+        raise ValueError(f"observable {ob.name!r} (attr {ob.attr!r}) is already declared")
+    if not ob.added:
+        raise ValueError(f"observable {ob.name!r}: a registered observable must be added=True "
+                         "(files written without it must still read and merge)")
+    _REGISTERED.append(ob)
+    return ob
+
+
+def unregister(name: str) -> None:
+    """Remove the observable `name` declared with :func:`register` (KeyError if none)."""
+    for i, ob in enumerate(_REGISTERED):
+        if ob.name == name:
+            del _REGISTERED[i]
+            return
+    raise KeyError(name)
+
+
+@contextmanager
+def registered(ob: Observable) -> Iterator[Observable]:
+    """``with registered(Observable(...)) as ob:`` -- :func:`register` for the block only."""
+    register(ob)
+    try:
+        yield ob
+    finally:
+        unregister(ob.name)
+
+
+_RESERVED = frozenset({"t", "local", "running", "snapshots", "series", "k"})
+"""Recording attributes that are not per-step observables."""
+
+
+class _ByName(Mapping):
+    """{name: Observable} of :func:`run_observables` (a live view: registered ones included)."""
+
+    def __getitem__(self, name):
+        for ob in run_observables():
+            if ob.name == name:
+                return ob
+        raise KeyError(name)
+
+    def __iter__(self):
+        return iter([ob.name for ob in run_observables()])
+
+    def __len__(self):
+        return len(run_observables())
+
+
+BY_NAME: Mapping[str, Observable] = _ByName()
 
 LEGACY_NAMES = tuple(ob.name for ob in RUN_OBSERVABLES if not ob.added)
 """The observables of files written before PR, lambda_all and lambda_si existed (the shipped
@@ -129,8 +210,8 @@ def is_spectrum(name: str) -> bool:
 
 
 def observables_for(k: int = 1) -> tuple[Observable, ...]:
-    """Every per-step observable of a run with k tangent vectors."""
-    return RUN_OBSERVABLES + spectrum_observables(k)
+    """Every per-step observable of a run with k tangent vectors (registered ones included)."""
+    return run_observables() + spectrum_observables(k)
 
 
 def spectrum_width(names) -> int:

@@ -14,7 +14,7 @@ child 1 the perturbation, so a run is reproducible bit for bit from its seed.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from tqdm.auto import tqdm
@@ -26,15 +26,16 @@ from .stepping import (CHUNK_STEPS, State, Tangent, TangentSet, advance, advance
                         growth_selection, new_state, place_walls, refresh_forces,
                         state_from_fields)
 from .lyapunov import random_perturbation, random_tangent_set
-from .observables import RUN_OBSERVABLES, observables_for
+from .observables import observables_for, run_observables
 from .seeds import as_seed_sequence, child_seed, seed_from_record
 from .units import reduce_model
 
 
-@dataclass
 class Recording:
-    """Per-step observables of a run, SI units, shapes (K,) (declared in
-    :mod:`granchaos.observables`, which owns their names and units).
+    """Per-step observables of a run, SI units, shapes (K,), one per declared observable of
+    :func:`granchaos.observables.run_observables` (which owns their names, units and order;
+    observables declared with :func:`granchaos.observables.register` included), read and set
+    as attributes named by their ``attr``:
 
     t [s] (time since the start of this recording, at the end of each step), V [m/s] the global
     speed sqrt(sum_i |v_i|^2), lam [1/s] the local Lyapunov exponent (NaN without perturbation),
@@ -45,33 +46,48 @@ class Recording:
     V_drum [m/s] the global speed in the frame turning with the drum (V with the drum at rest);
     local, running (K, k) [1/s]: with k > 1 tangent vectors the local exponents lambda_1..k from
     QR (NaN on steps without a QR) and their running time averages ((K, 0) otherwise);
-    snapshots: list of dicts from :meth:`Simulation.snapshot`.
+    snapshots: list of dicts from :meth:`Simulation.snapshot`.  ``series`` holds the per-step
+    observables as {attr: array} (the attributes read and write it).
     """
 
-    t: np.ndarray
-    V: np.ndarray
-    lam: np.ndarray
-    rattlers: np.ndarray
-    contacts: np.ndarray
-    max_overlap: np.ndarray
-    pr: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    lam_all: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    lam_si: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    V_drum: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    local: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
-    running: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
-    snapshots: list = field(default_factory=list)
+    def __init__(self, t: np.ndarray, series: dict | None = None, local=None, running=None,
+                 snapshots=None, **by_attr):
+        self.t = t
+        self.series = {ob.attr: np.zeros(0, ob.dtype) for ob in run_observables()}
+        self.series.update(series or {})
+        self.series.update(by_attr)
+        self.local = np.zeros((0, 0)) if local is None else local
+        self.running = np.zeros((0, 0)) if running is None else running
+        self.snapshots = [] if snapshots is None else snapshots
 
-    UNITS = {"t": "s", **{ob.attr: ob.unit for ob in RUN_OBSERVABLES}}
-    SERIES = tuple(ob.attr for ob in RUN_OBSERVABLES) + ("local", "running")
+    def __getattr__(self, name):
+        series = self.__dict__.get("series")
+        if series is None or name not in series:
+            raise AttributeError(name)
+        return series[name]
+
+    def __setattr__(self, name, value):
+        series = self.__dict__.get("series")
+        if series is not None and name in series:
+            series[name] = value
+        else:
+            object.__setattr__(self, name, value)
+
+    def __repr__(self):
+        return f"Recording(K={len(self.t)}, series={list(self.series)}, k={self.k})"
+
+    @staticmethod
+    def units() -> dict[str, str]:
+        """{"t": "s", attr: SI unit} of the declared observables."""
+        return {"t": "s", **{ob.attr: ob.unit for ob in run_observables()}}
 
     @classmethod
     def empty(cls, n: int, k: int = 1) -> "Recording":
         """Uninitialised arrays for n steps and k tangent vectors (spectrum columns for k > 1)."""
         width = k if k > 1 else 0
-        series = {ob.attr: np.empty(n, ob.dtype) for ob in RUN_OBSERVABLES}
-        return cls(t=np.empty(n), local=np.empty((n, width)), running=np.empty((n, width)),
-                   **series)
+        series = {ob.attr: np.empty(n, ob.dtype) for ob in run_observables()}
+        return cls(t=np.empty(n), series=series, local=np.empty((n, width)),
+                   running=np.empty((n, width)))
 
     @property
     def k(self) -> int:
@@ -90,13 +106,28 @@ class Recording:
         snaps = []
         for p in parts:
             out.t = np.concatenate([out.t, p.t + offset])
-            for name in cls.SERIES:
+            for name in (*out.series, "local", "running"):
                 setattr(out, name, np.concatenate([getattr(out, name), getattr(p, name)]))
             snaps += p.snapshots
             if len(p.t):
                 offset += p.t[-1]
         out.snapshots = snaps
         return out
+
+    def fill(self, sl: slice, part, units, lam_source: str, sim) -> None:
+        """Set the steps `sl` from one compiled call's StepRecord `part` (reduced units): every
+        kernel observable converted to SI by its kind (lambda from `lam_source`, the
+        lyapunov.growth_rate field of the record), then every derived one from its ``derive``
+        (vectorised over the call's steps, :class:`granchaos.observables.Observable`)."""
+        values = {}
+        for ob in run_observables():
+            if ob.kernel is None:
+                x = ob.derive(values, sim)
+            else:
+                x = getattr(part, lam_source if ob.name == "lambda" else ob.kernel)
+                x = x if ob.kind is None else units.to_si(x, ob.kind)
+            self.series[ob.attr][sl] = x
+            values[ob.name] = self.series[ob.attr][sl]
 
 
 @dataclass
@@ -333,9 +364,7 @@ class Simulation:
                         k = min(k, period - (done % period))
                 part = self._advance(k, omega, limit)
                 sl = slice(done, done + k)
-                for ob in RUN_OBSERVABLES:
-                    x = getattr(part, lam_source if ob.name == "lambda" else ob.kernel)
-                    getattr(rec, ob.attr)[sl] = x if ob.kind is None else u.to_si(x, ob.kind)
+                rec.fill(sl, part, u, lam_source, self)
                 if rec.k:
                     rec.local[sl] = u.to_si(part.local, "rate")
                     rec.running[sl] = u.to_si(self._running_average(part.local), "rate")

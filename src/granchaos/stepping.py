@@ -23,15 +23,36 @@ from .kernels import frictional as _fr
 from .kernels import integrate as _k
 from .kernels.contact import accumulate_forces
 from .kernels.neighbors import NEAR_REACH, build_pairs
+from .observables import RUN_OBSERVABLES
 from .units import ReducedModel
 from . import drum
 from .state import (STATE_ARRAYS, STATE_CLOCKS, STATE_OPTIONAL, State, Tangent,  # noqa: F401
                     TangentSet, pair_capacity, saved_fields, state_from_fields)
 
 
-@dataclass
-class StepRecord:
-    """Per-step observables of one :func:`advance` call, reduced units, shapes (K,).
+KERNEL_FIELDS: tuple[tuple[str, str], ...] = tuple(
+    (ob.kernel, ob.dtype) for ob in RUN_OBSERVABLES if ob.kernel is not None) + (("lam_sel", "f8"),)
+"""(StepRecord field, dtype) of every kernel reduction: the ``kernel`` of each built-in
+observable of :data:`granchaos.observables.RUN_OBSERVABLES`, in its order, then lam_sel (the
+growth rate of lyapunov.metric/exclusion, a source of lambda rather than an observable)."""
+
+
+def _empty_record(cls, n: int, **extra):
+    """Uninitialised (n,) arrays of every kernel field's dtype (lam_sel NaN: a loop that does not
+    select a growth rate leaves it so), plus `extra` (e.g. ``local=`` of a SpectrumStepRecord)."""
+    arrays = {name: np.full(n, np.nan) if name == "lam_sel" else np.empty(n, dtype)
+              for name, dtype in KERNEL_FIELDS}
+    return cls(**arrays, **extra)
+
+
+StepRecord = dataclasses.make_dataclass(
+    "StepRecord",
+    [(name, np.ndarray, dataclasses.field(default_factory=lambda dt=dtype: np.zeros(0, dt)))
+     for name, dtype in KERNEL_FIELDS],
+    namespace={"empty": classmethod(_empty_record), "__module__": __name__})
+StepRecord.__doc__ = """Per-step observables of one :func:`advance` call, reduced units, shapes (K,);
+    one field per kernel reduction (:data:`KERNEL_FIELDS`, generated from the declaration in
+    :mod:`granchaos.observables`), which the compiled loops fill.
 
     speed: V = sqrt(sum_i |v_i|^2) over mobile disks [sqrt(g d_s)]; contacts: number of touching
     pairs; lam: local Lyapunov exponent [1/sqrt(d_s/g)] (NaN without tangent); rattlers: mobile
@@ -43,24 +64,7 @@ class StepRecord:
     :func:`growth_selection` (NaN when none is chosen, and in the spectrum and frictional
     loops); speed_drum: V_drum = sqrt(sum_i |v_i - omega z x (r_i - c)|^2), the global speed in
     the frame turning with the drum [sqrt(g d_s)] (= speed with the drum at rest).
-    """
-
-    speed: np.ndarray
-    contacts: np.ndarray
-    lam: np.ndarray
-    rattlers: np.ndarray
-    max_overlap: np.ndarray
-    pr: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
-    lam_all: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
-    lam_si: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
-    lam_sel: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
-    speed_drum: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
-
-    @classmethod
-    def empty(cls, n: int, **extra) -> "StepRecord":
-        return cls(np.empty(n), np.empty(n, np.int64), np.empty(n), np.empty(n, np.int64),
-                   np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.full(n, np.nan),
-                   np.empty(n), **extra)
+    ``StepRecord.empty(n, **extra)``: uninitialised arrays for n steps."""
 
 
 def new_state(model: ReducedModel, mobile_pos: np.ndarray, mobile_diam: np.ndarray,

@@ -44,7 +44,7 @@ from .schema import (  # noqa: F401
     _BLOCK_CHUNK_ROWS,
     _INDEX_CHUNK,
     _LIBVER,
-    _MissingAllowed,
+    _Names,
     _Observables,
     _RecordsOfKind,
     _one_line,

@@ -14,7 +14,7 @@ import numpy as np
 
 from ..analysis import AnalysisError
 from ..integrity import damaged, open_hdf5, read_dataset
-from ..observables import RUN_OBSERVABLES, is_spectrum
+from ..observables import is_spectrum, run_observables
 from ..protocols import get_protocol
 from .schema import (BLOCK_QUANTITIES, FORMAT, OBSERVABLES, OPTIONAL_BLOCK_QUANTITIES,
                      RECORDS_OF_KIND, UNAVAILABLE_ATTR, _one_line, as_str, block_rows,
@@ -33,8 +33,10 @@ BLOCK_UNITS = {"t": "s", **{q: OBSERVABLES[q].unit for q in BLOCK_QUANTITIES
 """Units of the datasets every ``blocks`` group holds (block centres, the block quantities every
 file has, run indices)."""
 
-_EXTRA = tuple(ob.name for ob in RUN_OBSERVABLES if ob.added)
-"""The observables a Record carries in ``extra`` (those declared after the first files)."""
+def _extra() -> tuple[str, ...]:
+    """The observables a Record carries in ``extra``: those declared after the first files
+    (registered ones included)."""
+    return tuple(ob.name for ob in run_observables() if ob.added)
 
 SNAPSHOT_UNITS = {"positions": "m", "velocities": "m/s", "diameters": "m", "is_wall": "1"}
 
@@ -315,8 +317,9 @@ class _Reader:
         """{name: {"mean", "var", "count"}} of PR, lambda_all, lambda_si, V_drum and the
         spectrum's lambda_1 .. lambda_k where present."""
         out = {}
-        for q in (*_EXTRA, *held_observables(group)):
-            if q in out or q not in _EXTRA and not is_spectrum(q):
+        extra = _extra()
+        for q in (*extra, *held_observables(group)):
+            if q in out or q not in extra and not is_spectrum(q):
                 continue
             if f"{q}_mean" not in group:
                 continue

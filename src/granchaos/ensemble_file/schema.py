@@ -8,14 +8,14 @@ attribute names and units, and the sampling helpers (:func:`steps_per_bin`, :fun
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 
 import h5py
 import numpy as np
 
 from ..errors import GranchaosError
 from ..integrity import read_dataset
-from ..observables import RUN_OBSERVABLES, Observable, is_spectrum, spectrum_observable
+from ..observables import Observable, is_spectrum, run_observables, spectrum_observable
 from ..protocols import protocol_names, record_names, records_of
 from ..stats import block_means
 
@@ -51,44 +51,87 @@ def file_records(h5, kind: str) -> list[str]:
     return [name for name in names if name in h5]
 
 
-class _Observables(dict):
-    """The fixed observables by name, which also resolves the spectrum's lambda_1, lambda_2, ...
-    (present in the records of ensembles with lyapunov.vectors = k > 1)."""
+class _Observables(Mapping):
+    """The declared observables by name (a live view of :func:`granchaos.observables.
+    run_observables`, registered ones included), which also resolves the spectrum's lambda_1,
+    lambda_2, ... (present in the records of ensembles with lyapunov.vectors = k > 1) by
+    ``[]`` (``in`` and iteration give the declared ones only)."""
 
-    def __missing__(self, name):
-        ob = spectrum_observable(name)
+    def __getitem__(self, name):
+        for ob in run_observables():
+            if ob.name == name:
+                return ob
+        ob = spectrum_observable(name) if isinstance(name, str) else None
         if ob is None:
             raise KeyError(name)
         return ob
 
+    def __contains__(self, name) -> bool:
+        return any(ob.name == name for ob in run_observables())
 
-class _MissingAllowed(tuple):
-    """Observables whose samples may be non-finite: the fixed ones listed, and every lambda_q
-    of the spectrum (NaN on the steps without a QR)."""
+    def __iter__(self):
+        return iter([ob.name for ob in run_observables()])
+
+    def __len__(self):
+        return len(run_observables())
+
+
+class _Names(Sequence):
+    """The names of the declared observables that satisfy `keep` (a live, read-only sequence:
+    an observable registered later is in it; ``+`` with a tuple gives a tuple)."""
+
+    def __init__(self, keep, spectrum: bool = False):
+        self._keep, self._spectrum = keep, spectrum
+
+    def _names(self) -> tuple[str, ...]:
+        return tuple(ob.name for ob in run_observables() if self._keep(ob))
+
+    def __getitem__(self, i):
+        return self._names()[i]
+
+    def __len__(self):
+        return len(self._names())
 
     def __contains__(self, name) -> bool:
-        return tuple.__contains__(self, name) or (isinstance(name, str) and is_spectrum(name))
+        return name in self._names() or (self._spectrum and isinstance(name, str)
+                                         and is_spectrum(name))
+
+    def __add__(self, other):
+        return self._names() + tuple(other)
+
+    def __radd__(self, other):
+        return tuple(other) + self._names()
+
+    def __eq__(self, other):
+        return tuple(self) == tuple(other)
+
+    def __hash__(self):
+        return hash(self._names())
+
+    def __repr__(self):
+        return repr(self._names())
 
 
-OBSERVABLES: dict[str, Observable] = _Observables((ob.name, ob) for ob in RUN_OBSERVABLES)
+OBSERVABLES: Mapping[str, Observable] = _Observables()
 """Every per-step observable an ensemble can keep, by dataset name (``<name>_mean`` ...), from
-the declared list of :mod:`granchaos.observables`.  Files written before PR, lambda_all and
-lambda_si existed (the shipped reference chunks) hold the first five, files written before V_drum
-existed the first eight; they still read, resume, merge and verify: a merge keeps the union of
-the observables, an observable a file lacks contributing count 0 (its ``<q>_count`` counts only
-the runs that had it)."""
+the declared list of :mod:`granchaos.observables` (registered ones included).  Files written
+before PR, lambda_all and lambda_si existed (the shipped reference chunks) hold the first five,
+files written before V_drum existed the first eight; they still read, resume, merge and verify: a
+merge keeps the union of the observables, an observable a file lacks contributing count 0 (its
+``<q>_count`` counts only the runs that had it)."""
 
-STEP_OBSERVABLES = tuple(ob.name for ob in RUN_OBSERVABLES if ob.step_file)
+STEP_OBSERVABLES = _Names(lambda ob: ob.step_file)
 """Observables of a per-step file (each costs 3 x 8 bytes per step: ~24 MB per pair record)."""
 
-BIN_OBSERVABLES = tuple(OBSERVABLES)
+BIN_OBSERVABLES = _Names(lambda ob: True)
 """Observables of a binned file (all of them: a few kB per record each)."""
 
-MISSING_ALLOWED = _MissingAllowed(ob.name for ob in RUN_OBSERVABLES if ob.missing or ob.added)
+MISSING_ALLOWED = _Names(lambda ob: ob.missing or ob.added, spectrum=True)
 """Observables whose samples may be non-finite (missing data, with a count of their own:
 ``lambda_count``, ``PR_count``, ``lambda_1_count``, ...), and the observables added after the
 first files were written (their count is that of the runs that had them: ``V_drum_count``);
-every other observable counts the runs merged (``count``)."""
+every other observable counts the runs merged (``count``).  Every lambda_q of the spectrum is
+in it (NaN on the steps without a QR)."""
 
 
 def held_observables(g) -> list[str]:
@@ -100,11 +143,11 @@ def held_observables(g) -> list[str]:
     return fixed + spectrum
 
 
-BLOCK_QUANTITIES = tuple(ob.name for ob in RUN_OBSERVABLES if ob.blocks)
+BLOCK_QUANTITIES = _Names(lambda ob: ob.blocks)
 """Quantities whose per-run block averages are stored (``blocks/lambda``, ``blocks/V``,
 ``blocks/V_drum``)."""
 
-OPTIONAL_BLOCK_QUANTITIES = tuple(ob.name for ob in RUN_OBSERVABLES if ob.blocks and ob.added)
+OPTIONAL_BLOCK_QUANTITIES = _Names(lambda ob: ob.blocks and ob.added)
 """Block quantities that files written before them lack: read as NaN rows (a run computed then
 has no value), and a file that gains runs with them gets the dataset, NaN in the older rows."""
 
