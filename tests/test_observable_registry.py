@@ -140,8 +140,7 @@ def test_merged_across_chunks_as_the_one_file_ensemble(files):
         for name in ("onset", "decay"):
             for key in (f"{NAME}_mean", f"{NAME}_var", f"{NAME}_m2", f"{NAME}_count",
                         f"blocks/{NAME}", "V_mean", "lambda_mean"):
-                if key not in fa[name]:
-                    continue
+                assert key in fa[name] and key in fb[name], f"{name}/{key}"
                 x, y = fa[name][key][()], fb[name][key][()]
                 if x.dtype.kind == "f":
                     np.testing.assert_allclose(x, y, rtol=1e-12, atol=0, equal_nan=True,

@@ -60,7 +60,7 @@ def _draw_figures(ens, protocol, summary: dict, plot_data: dict, role_branch: di
                                       V_fit=d["vfit"], V_fit_window=d["V_window"], events=d["events"])
         figures[fig_name] = P.save_figure(fig, out_dir / fig_name)
         rec = ens.records[name]
-        if set(rec.extra) - {"V_drum"}:  # PR(t), lambda_all, lambda_si when the file holds them
+        if set(rec.extra) & {"PR", "lambda_all", "lambda_si"}:  # when the file holds them
             fig = P.plot_localisation(rec.t, rec.extra, np.where(rec.lambda_count > 0, rec.lambda_mean, np.nan),
                                       f"{title}: localisation and growth-rate variants",
                                       events=d["events"], window_q=summary[name]["window"]["q"],
