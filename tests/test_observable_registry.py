@@ -80,6 +80,18 @@ def test_the_registered_observable_is_declared_everywhere(ratio):
     assert Recording.empty(3).v_ratio.shape == (3,)
 
 
+def test_a_recording_from_before_the_registration_joins_with_nan(ratio):
+    unregister(NAME)
+    try:
+        old = Recording.empty(2)
+    finally:
+        register(RATIO)
+    new = Recording.empty(3)
+    new.v_ratio[:] = 2.0
+    both = Recording.concatenate([old, new])
+    assert np.isnan(both.v_ratio[:2]).all() and (both.v_ratio[2:] == 2.0).all()
+
+
 def test_registration_refuses_clashes_and_kernel_observables(ratio):
     with pytest.raises(ValueError, match="already declared"):
         register(RATIO)

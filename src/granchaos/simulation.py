@@ -100,13 +100,17 @@ class Recording:
 
     @classmethod
     def concatenate(cls, parts: list["Recording"]) -> "Recording":
-        """Join consecutive recordings, times continuing from the end of the previous part."""
+        """Join consecutive recordings, times continuing from the end of the previous part (a
+        series a part lacks, e.g. one registered after it was recorded, is NaN there)."""
         out = cls.empty(0, max([p.k for p in parts] + [1]))
         offset = 0.0
         snaps = []
         for p in parts:
             out.t = np.concatenate([out.t, p.t + offset])
-            for name in (*out.series, "local", "running"):
+            for name in out.series:
+                x = p.series.get(name, np.full(len(p.t), np.nan))
+                out.series[name] = np.concatenate([out.series[name], x])
+            for name in ("local", "running"):
                 setattr(out, name, np.concatenate([getattr(out, name), getattr(p, name)]))
             snaps += p.snapshots
             if len(p.t):
