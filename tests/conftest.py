@@ -28,7 +28,7 @@ if HERE not in sys.path:
 
 from granchaos import Config, Simulation  # noqa: E402
 from granchaos.config import ModelParams  # noqa: E402
-from granchaos.stepping import advance  # noqa: E402
+from granchaos.stepping import advance, zero_tangent  # noqa: E402
 
 import hypothesis  # noqa: E402
 
@@ -130,6 +130,30 @@ def half_kicked_velocity(state, model) -> np.ndarray:
     v[: state.n_mobile, 1] += 0.5 * model.dt * model.gravity
     v[state.n_mobile:] = state.vel[state.n_mobile:]
     return v
+
+
+def random_mobile_tangent(state, seed: int, force_scale: float):
+    """A tangent vector of ``state`` with entries uniform in (-1, 1) in dpos and dvel and
+    force_scale times that in dforce on the mobile disks, zero on the walls (reproducible)."""
+    rng = np.random.default_rng(seed)
+    n = state.n_mobile
+    t = zero_tangent(state)
+    t.dpos[:n] = rng.uniform(-1, 1, (n, 2))
+    t.dvel[:n] = rng.uniform(-1, 1, (n, 2))
+    t.dforce[:n] = force_scale * rng.uniform(-1, 1, (n, 2))
+    return t
+
+
+def perturbed_run(state, tangent, eps: float, run):
+    """A copy of ``state`` displaced by eps * tangent on its mobile disks (positions, velocities,
+    forces), advanced by ``run(state) -> record``; returns (state, record).  Central differences
+    of two such runs (+eps, -eps) check a tangent map."""
+    n = state.n_mobile
+    s = state.copy()
+    s.pos[:n] += eps * tangent.dpos[:n]
+    s.vel[:n] += eps * tangent.dvel[:n]
+    s.force[:n] += eps * tangent.dforce[:n]
+    return s, run(s)
 
 
 # --------------------------------------------------------------------------------------------

@@ -26,12 +26,12 @@ import dataclasses
 import numpy as np
 import pytest
 
-from conftest import needs_lmp
+from conftest import needs_lmp, perturbed_run, random_mobile_tangent
 from granchaos import Config
 from granchaos.couette import CouetteCell
 from granchaos.errors import SimulationError
 from granchaos.geometry import wall_positions, wall_velocities
-from granchaos.stepping import advance, advance_k, place_walls, zero_tangent
+from granchaos.stepping import advance, advance_k, place_walls
 from granchaos.lyapunov import random_tangent_set
 from granchaos.rings import advance_schedule, schedule_pieces, state_from_geometry
 from granchaos.state import saved_fields, state_from_fields
@@ -134,26 +134,6 @@ def test_cell_trajectory_matches_lammps(model, shear, pile):
     np.testing.assert_allclose(s.vel, vl, rtol=0, atol=1e-9 * np.abs(vl).max())
 
 
-def _random_tangent(state, seed, force_scale=10.0):
-    rng = np.random.default_rng(seed)
-    n = state.n_mobile
-    t = zero_tangent(state)
-    t.dpos[:n] = rng.uniform(-1, 1, (n, 2))
-    t.dvel[:n] = rng.uniform(-1, 1, (n, 2))
-    t.dforce[:n] = force_scale * rng.uniform(-1, 1, (n, 2))
-    return t
-
-
-def _perturbed(state, model, geometry, tangent, eps, nsteps):
-    n = state.n_mobile
-    s = state.copy()
-    s.pos[:n] += eps * tangent.dpos[:n]
-    s.vel[:n] += eps * tangent.dvel[:n]
-    s.force[:n] += eps * tangent.dforce[:n]
-    rec = advance_schedule(s, model, geometry, nsteps)
-    return s, rec
-
-
 @pytest.mark.parametrize("nsteps", [1, 100])
 def test_cell_tangent_map_matches_finite_differences(model, shear, pile, nsteps):
     """The tangent of nsteps steps of the sheared cell (both rings turning) against central
@@ -167,12 +147,12 @@ def test_cell_tangent_map_matches_finite_differences(model, shear, pile, nsteps)
     and not an error of the tangent behaves (tests/test_tangent.py's module docstring)."""
     s0 = pile.copy()
     advance_schedule(s0, model, shear, 300)  # under way: the walls have moved, contacts changed
-    t0 = _random_tangent(s0, 21)
+    t0 = random_mobile_tangent(s0, 21, force_scale=10.0)
     s1, t1 = s0.copy(), t0.copy()
     rec = advance_schedule(s1, model, shear, nsteps, t1, renormalize=False)
     assert rec.contacts.min() > 0
-    sp, rp = _perturbed(s0, model, shear, t0, EPS_MAP, nsteps)
-    sm, rm = _perturbed(s0, model, shear, t0, -EPS_MAP, nsteps)
+    sp, rp = perturbed_run(s0, t0, EPS_MAP, lambda s: advance_schedule(s, model, shear, nsteps))
+    sm, rm = perturbed_run(s0, t0, -EPS_MAP, lambda s: advance_schedule(s, model, shear, nsteps))
     ref = s0.copy()
     advance_schedule(ref, model, shear, nsteps)
     np.testing.assert_array_equal(s1.pos, ref.pos)  # the tangent leaves the trajectory alone

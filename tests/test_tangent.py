@@ -20,7 +20,8 @@ import math
 import numpy as np
 import pytest
 
-from conftest import D_S, brute_force_pairs, free_model, params_dict, random_dense
+from conftest import (D_S, brute_force_pairs, free_model, params_dict, perturbed_run,
+                      random_dense, random_mobile_tangent)
 from granchaos import contact_force_jvp, contact_forces
 from granchaos.stepping import advance, new_state, zero_tangent
 from granchaos.kernels.contact import COULOMB, VISCOUS, pair_force, pair_force_jvp
@@ -146,36 +147,16 @@ def test_global_jvp_matches_finite_differences(name, settled, flowing):
 # ---------------------------------------------------------------------------------------------
 
 
-def _random_tangent(state, seed, force_scale=50.0):
-    rng = np.random.default_rng(seed)
-    n = state.n_mobile
-    t = zero_tangent(state)
-    t.dpos[:n] = rng.uniform(-1, 1, (n, 2))
-    t.dvel[:n] = rng.uniform(-1, 1, (n, 2))
-    t.dforce[:n] = force_scale * rng.uniform(-1, 1, (n, 2))
-    return t
-
-
-def _perturbed_run(state, model, tangent, eps, nsteps, omega):
-    n = state.n_mobile
-    s = state.copy()
-    s.pos[:n] += eps * tangent.dpos[:n]
-    s.vel[:n] += eps * tangent.dvel[:n]
-    s.force[:n] += eps * tangent.dforce[:n]
-    rec = advance(s, model, nsteps, omega)
-    return s, rec
-
-
 @pytest.mark.parametrize("nsteps", [1, 100])
 def test_tangent_map_matches_finite_differences_of_step_map(nsteps, flowing):
     model = flowing.model
     s0 = flowing.state
     omega = model.omega  # the drum keeps turning
     assert s0.omega == omega
-    t0 = _random_tangent(s0, 21)
+    t0 = random_mobile_tangent(s0, 21, force_scale=50.0)
     s1, t1, rec = tangent_step(s0, t0, model, nsteps=nsteps, renormalize=False)
-    sp, rp = _perturbed_run(s0, model, t0, EPS_MAP, nsteps, omega)
-    sm, rm = _perturbed_run(s0, model, t0, -EPS_MAP, nsteps, omega)
+    sp, rp = perturbed_run(s0, t0, EPS_MAP, lambda s: advance(s, model, nsteps, omega))
+    sm, rm = perturbed_run(s0, t0, -EPS_MAP, lambda s: advance(s, model, nsteps, omega))
     # the unperturbed tangent_step state is the plain engine state
     ref = s0.copy()
     advance(ref, model, nsteps, omega)

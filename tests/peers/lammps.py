@@ -280,6 +280,20 @@ def _dynamics_lines(dt, g, skin, center, omega, have_walls, have_mobile):
     return lines
 
 
+def _run_final(wd, lines, m, nsteps):
+    """Run ``lines`` plus ``nsteps`` steps in ``wd`` and return the final positions and
+    velocities (m, 2) of the m atoms; a disk with a spin is an error (Eq. (1) has none)."""
+    lines = lines + [
+        f"run {int(nsteps)}",
+        'write_dump all custom final.dump id x y vx vy omegaz modify sort id format float "%.17g"',
+    ]
+    _run_lmp(wd, lines)
+    out = _read_dump(os.path.join(wd, "final.dump"), m, ["x", "y", "vx", "vy", "omegaz"])
+    if np.any(out[:, 4] != 0.0):
+        raise LammpsError("disks acquired angular velocity")
+    return out[:, 0:2].copy(), out[:, 2:4].copy()
+
+
 def lammps_trajectory(
     positions, velocities, diameters, masses, is_wall, kn, gamma_n, gamma_t, mu, dt, nsteps, g, center, omega, skin
 ):
@@ -299,15 +313,7 @@ def lammps_trajectory(
         _write_data(os.path.join(wd, "data.lmp"), x, v, d, w, pad=5.0 + 2 * d.max())
         lines = _header(kn, gamma_n, gamma_t, mu, ms, skin=skin)
         lines += _dynamics_lines(dt, g, skin, center, omega, bool(w.any()), bool((~w).any()))
-        lines += [
-            f"run {int(nsteps)}",
-            'write_dump all custom final.dump id x y vx vy omegaz modify sort id format float "%.17g"',
-        ]
-        _run_lmp(wd, lines)
-        out = _read_dump(os.path.join(wd, "final.dump"), m, ["x", "y", "vx", "vy", "omegaz"])
-    if np.any(out[:, 4] != 0.0):
-        raise LammpsError("disks acquired angular velocity")
-    return out[:, 0:2].copy(), out[:, 2:4].copy()
+        return _run_final(wd, lines, m, nsteps)
 
 
 def _ring_lines(dt, rings, center):
@@ -366,16 +372,8 @@ def lammps_ring_trajectory(positions, velocities, diameters, masses, wall_group,
             lines.append("fix integ mobile nve")
             if g != 0.0:
                 lines.append(f"fix grav mobile gravity {_f(g)} vector 0 -1 0")
-        lines += [
-            "fix 2d all enforce2d",
-            f"run {int(nsteps)}",
-            'write_dump all custom final.dump id x y vx vy omegaz modify sort id format float "%.17g"',
-        ]
-        _run_lmp(wd, lines)
-        out = _read_dump(os.path.join(wd, "final.dump"), m, ["x", "y", "vx", "vy", "omegaz"])
-    if np.any(out[:, 4] != 0.0):
-        raise LammpsError("disks acquired angular velocity")
-    return out[:, 0:2].copy(), out[:, 2:4].copy()
+        lines.append("fix 2d all enforce2d")
+        return _run_final(wd, lines, m, nsteps)
 
 
 _LOOP_RE = re.compile(r"Loop time of ([0-9.eE+-]+) on (\d+) procs for (\d+) steps")
