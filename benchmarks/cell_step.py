@@ -19,36 +19,22 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
-import os
-import platform
 import statistics
 import sys
 import time
 
 import numpy as np
 
+from _timing import cpu_name, numba_target, write_json
 from granchaos import Config, Simulation
 from granchaos.couette import CouetteCell
 from granchaos.lyapunov import random_perturbation
 from granchaos.rings import compress, state_from_geometry
 from granchaos.stepping import advance
-from granchaos.units import ReducedCell, reduce_model
+from granchaos.units import ReducedCell
 
 R_INNER = 10.0
 OMEGA_INNER = 0.01  # rad per sqrt(d_s/g), the inner ring; outer at rest
-
-
-def cpu_name() -> str:
-    """The model name of /proc/cpuinfo (platform.processor() elsewhere)."""
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def settled_drum(seed: int) -> Simulation:
@@ -135,8 +121,7 @@ def main(argv=None) -> int:
             t[f"cell_{tag}"].append(time_steps(cell, cell_model, a.steps, cell_omega, tangent,
                                                a.seed))
     med = statistics.median
-    res = {"cpu": cpu_name(), "numba_cpu_name": os.environ.get("NUMBA_CPU_NAME", ""),
-           "steps": a.steps, "repeats": a.repeats, "phi": a.phi,
+    res = {"steps": a.steps, "repeats": a.repeats, "phi": a.phi,
            "cell_r_outer": geo.cell.r_outer, "compress_steps": prep.steps,
            "compress_s": prep_s, "compress_max_overlap": prep.max_overlap,
            "drum": counts(drum, drum_model, drum_omega),
@@ -148,7 +133,7 @@ def main(argv=None) -> int:
     res["ratio_state_per_step"] = [c / d for c, d in zip(t["cell_state"], t["drum_state"])]
     res["ratio_tangent_per_step"] = [c / d for c, d in zip(t["cell_tangent"], t["drum_tangent"])]
 
-    print(f"CPU {res['cpu']}; NUMBA_CPU_NAME={res['numba_cpu_name'] or '(host)'}")
+    print(f"CPU {cpu_name()}; Numba target {numba_target()}")
     for name in ("drum", "cell"):
         c = res[name]
         print(f"{name}: {c['n_mobile']} mobile + {c['n_wall']} wall disks, "
@@ -160,9 +145,7 @@ def main(argv=None) -> int:
           f"cell/drum {res['ratio_state']:.3f}  (target <= 1.2)")
     print(f"  tangent  drum {res['drum_tangent_us']:8.2f}   cell {res['cell_tangent_us']:8.2f}   "
           f"cell/drum {res['ratio_tangent']:.3f}  (target <= 1.2)")
-    if a.json:
-        with open(a.json, "w") as fh:
-            json.dump(res, fh, indent=2)
+    write_json(a.json, res)
     return 0
 
 

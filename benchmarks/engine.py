@@ -17,7 +17,6 @@ It also measures the Numba compile time cold (empty cache) and the start-up with
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import subprocess
@@ -30,6 +29,7 @@ import numpy as np
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(ROOT, "tests"))
 
+from _timing import write_json  # noqa: E402
 from granchaos import Config, Simulation  # noqa: E402
 from granchaos.stepping import advance  # noqa: E402
 
@@ -145,9 +145,7 @@ def main(argv=None) -> int:
     print(f"ratio state+tangent / state    {res['tangent_over_state']:.3f}  (target <= 2)")
     print(f"numba compile, cold cache      {res['compile_cold_s']:.2f} s")
     print(f"start with warm cache          {res['start_cached_s']:.2f} s  (target < 2 s)")
-    if a.json:
-        with open(a.json, "w") as fh:
-            json.dump(res, fh, indent=2)
+    write_json(a.json, res)
     return 0
 
 

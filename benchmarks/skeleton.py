@@ -23,17 +23,12 @@ the git commit of the package timed.
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import platform
 import statistics
-import subprocess
 import sys
-import time
 
 import numpy as np
 
-import granchaos
+from _timing import cpu_name, numba_target, timed, write_json
 from granchaos import Config, Simulation
 from granchaos.config import ModelParams
 from granchaos.stepping import (SpectrumStepRecord, advance, advance_k, packed_params,
@@ -105,32 +100,6 @@ def cases(settled: Simulation, which: str, steps: int) -> dict:
     return out
 
 
-def timed(fn) -> float:
-    t0 = time.perf_counter()
-    fn()
-    return time.perf_counter() - t0
-
-
-def cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
-def commit_of_package() -> str:
-    here = os.path.dirname(os.path.abspath(granchaos.__file__))
-    try:
-        return subprocess.run(["git", "-C", here, "rev-parse", "HEAD"], capture_output=True,
-                              text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -156,7 +125,7 @@ def main(argv=None) -> int:
         if num in med and den in med:
             ratios[label] = {"median": med[num] / med[den], "min": low[num] / low[den],
                              "target": bound}
-    target = (os.environ.get("NUMBA_CPU_NAME", "host"), os.environ.get("NUMBA_CPU_FEATURES"))
+    target = numba_target()
     print(f"{cpu_name()}, Numba target {target}; {a.steps} steps x {a.repeats} interleaved "
           f"repeats, {settled.state.n_mobile} mobile disks, drum turning")
     print(f"{'case':22s} {'median us/step':>15s} {'min us/step':>12s}")
@@ -165,11 +134,8 @@ def main(argv=None) -> int:
     for label, r in ratios.items():
         bound = "" if r["target"] is None else f"  (target <= {r['target']})"
         print(f"{label:34s} median {r['median']:5.2f}  min {r['min']:5.2f}{bound}")
-    if a.json:
-        with open(a.json, "w") as fh:
-            json.dump({"cpu": cpu_name(), "numba_target": target, "commit": commit_of_package(),
-                       "steps": a.steps, "repeats": a.repeats, "median_us": med,
-                       "min_us": low, "ratios": ratios, "times_us": times}, fh, indent=1)
+    write_json(a.json, {"steps": a.steps, "repeats": a.repeats, "median_us": med, "min_us": low,
+                        "ratios": ratios, "times_us": times})
     return 0
 
 
