@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from granchaos.avalanche_onset import drum_frame_onset, robust_upcrossing, smooth
+from granchaos.avalanche_onset import drum_frame_onset, robust_upcrossing, smooth, smoothing_samples
 
 PERIODS = (900.0, 450.0, 225.0, 112.5, 56.25)
 BLOCK_S = 0.1
@@ -106,3 +106,13 @@ def test_robust_upcrossing_and_smooth_primitives():
     assert robust_upcrossing(t, y, 6.0, hold_s=0.5) is None
     assert np.allclose(smooth(2.0 * t + 1.0, 5)[2:-2], (2.0 * t + 1.0)[2:-2], rtol=0, atol=1e-12)
     assert smooth(np.ones(7), 5) == pytest.approx(np.ones(7))
+
+
+def test_smoothing_samples_is_the_odd_sample_count_of_the_window():
+    """Eq. (2)'s 0.5 s window: 5 blocks of 0.1 s, 51 bins of 0.01 s (50 made odd), 3 blocks of
+    0.25 s (2 made odd); a window below one block is one sample (no smoothing)."""
+    for dt, want in ((0.1, 5), (0.01, 51), (0.25, 3), (1.0, 1)):
+        t = 0.5 * dt + dt * np.arange(40)
+        assert smoothing_samples(0.5, t) == want
+        assert smoothing_samples(0.5, t) % 2 == 1
+    assert smoothing_samples(0.5, [3.0]) == 1

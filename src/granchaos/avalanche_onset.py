@@ -56,6 +56,14 @@ def robust_upcrossing(t, y, level: float, hold_s: float) -> float | None:
     return None
 
 
+def smoothing_samples(window_s: float, block_t) -> int:
+    """The odd number of samples of the moving average of width window_s [s] over the uniform
+    block centres block_t [s] (at least 1): round(window_s / dt), made odd upward."""
+    t = np.asarray(block_t, float)
+    dt = float(t[1] - t[0]) if t.size > 1 else 1.0
+    return max(1, int(round(window_s / dt)) | 1)
+
+
 def smooth(y, n: int) -> np.ndarray:
     """Centred moving average of y over n samples (n odd; the ends average what exists)."""
     y = np.asarray(y, float)
@@ -106,9 +114,7 @@ def drum_frame_onset(block_t, v_drum, v, lam, omega: float, *, level: float = RA
     if rows.size == 0:
         return None
     hold_s = math.radians(hold_deg) / abs(omega)
-    dt = float(t[1] - t[0]) if t.size > 1 else 1.0
-    n_smooth = max(1, int(round(window_s / dt)) | 1)
-    opts = {"level": level, "hold_s": hold_s, "n_smooth": n_smooth}
+    opts = {"level": level, "hold_s": hold_s, "n_smooth": smoothing_samples(window_s, t)}
     t_a, t_l = _crossings(t, v_drum, v, lam, rows, **opts)
     reps = np.full((n_boot if rows.size >= MIN_BOOTSTRAP_RUNS else 0, 3), np.nan)
     rng = np.random.default_rng(seed)

@@ -185,7 +185,8 @@ def drum_frame_row(rec, omega: float, spec: Spec, seed) -> tuple[dict | None, di
     every level of :data:`granchaos.avalanche_onset.SENSITIVITY_LEVELS` ({"levels": {R*: estimates},
     "level": R*}), and its curve for the figure ({"t" [s], "ratio" [1], "lambda_bar" [1/s]});
     (None, None) when no run recorded V_drum."""
-    from .avalanche_onset import RATIO_LEVEL, SENSITIVITY_LEVELS, drum_frame_onset, smooth
+    from .avalanche_onset import (RATIO_LEVEL, SENSITIVITY_LEVELS, drum_frame_onset, smooth,
+                                  smoothing_samples)
 
     v_drum = rec.blocks["V_drum"]  # NaN rows for runs (and files) from before V_drum
     if not np.isfinite(v_drum).all(axis=1).any():
@@ -195,11 +196,10 @@ def drum_frame_row(rec, omega: float, spec: Spec, seed) -> tuple[dict | None, di
     levels = {f"{lev:g}": drum_frame_onset(*args, level=lev, window_s=spec.rule.window_s,
                                            n_boot=spec.n_boot, seed=child)
               for lev, child in zip(SENSITIVITY_LEVELS, seed.spawn(len(SENSITIVITY_LEVELS)))}
-    dt = float(rec.block_t[1] - rec.block_t[0])
     curve = {"t": rec.block_t, "ratio": v_drum[rows].mean(axis=0) / rec.block_V[rows].mean(axis=0),
              "V_drum": v_drum[rows].mean(axis=0),
              "lambda_bar": smooth(rec.block_lambda[rows].mean(axis=0),
-                                  max(1, int(round(spec.rule.window_s / dt)) | 1)),
+                                  smoothing_samples(spec.rule.window_s, rec.block_t)),
              "blocks": {"omega": omega, "t": rec.block_t, "V": rec.block_V[rows],
                         "V_drum": v_drum[rows], "lambda": rec.block_lambda[rows]}}
     return {"level": f"{RATIO_LEVEL:g}", "levels": levels}, curve
