@@ -21,7 +21,7 @@ import pytest
 from granchaos.config import Config
 from granchaos.errors import GranchaosError
 from granchaos.cli import add_ensemble_commands, main as cli_main
-from granchaos.ensemble import (FORMAT, QUANTITIES, run_batch, run_blocks, run_ensemble, run_seed,
+from granchaos.ensemble import (FORMAT, step_quantities, run_batch, run_blocks, run_ensemble, run_seed,
                                 run_single)
 from granchaos.report import FORMAT as READER_FORMAT, read_ensemble
 from granchaos.simulation import Simulation
@@ -84,7 +84,7 @@ def assert_same_ensemble(a_path, b_path, rtol=1e-12):
         rb = b.records[name]
         assert np.array_equal(ra.t, rb.t)
         assert np.array_equal(ra.count, rb.count) and np.array_equal(ra.lambda_count, rb.lambda_count)
-        for q in QUANTITIES:
+        for q in step_quantities():
             s = _scale(ra, q)
             for stat, tol in (("mean", rtol * s), ("var", rtol * s * s)):
                 x, y = getattr(ra, f"{q}_{stat}"), getattr(rb, f"{q}_{stat}")
@@ -162,7 +162,7 @@ def test_merge_is_exact(cfg, tmp_path):
     for name, rec in ens.records.items():
         part = a.records[name]
         part.merge(a_b.records[name])
-        for q, (attr, _, _) in QUANTITIES.items():
+        for q, (attr, _, _) in step_quantities().items():
             x = np.stack([getattr(r.records[name], attr) for r in results]).astype(np.float64)
             mean, var = np.mean(x, axis=0), np.var(x, axis=0)
             s = np.abs(mean) + np.sqrt(var)

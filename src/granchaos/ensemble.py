@@ -59,13 +59,15 @@ from .ensemble_engines import (BATCHES_PER_THREAD, MAX_BATCH, MAX_HELD_RESULTS, 
 from .ensemble_progress import (EnsembleProgress, _hms, _merge_result, _progress_bar,  # noqa: F401
                                 _StopFlag)
 
-__all__ = ["FORMAT", "RECORDS_OF_KIND", "QUANTITIES", "BLOCK_QUANTITIES", "run_seed", "run_single",
+__all__ = ["FORMAT", "RECORDS_OF_KIND", "step_quantities", "BLOCK_QUANTITIES", "run_seed", "run_single",
            "run_blocks", "run_batch", "run_ensemble", "record_times", "warm_numba_cache",
            "default_batch_size", "BatchResult", "EnsembleProgress"]
 
-QUANTITIES = {q: (OBSERVABLES[q].attr, OBSERVABLES[q].unit, OBSERVABLES[q].var_unit)
-              for q in STEP_OBSERVABLES}
-"""Per-step statistics of a per-step file: name -> (Recording attribute, unit, unit of variance)."""
+def step_quantities() -> dict[str, tuple[str, str, str]]:
+    """Per-step statistics of a per-step file, as declared now (observables registered after
+    import included): name -> (Recording attribute, unit, unit of variance)."""
+    return {q: (OBSERVABLES[q].attr, OBSERVABLES[q].unit, OBSERVABLES[q].var_unit)
+            for q in STEP_OBSERVABLES}
 
 
 # ------------------------------------------------------------------------------ single runs

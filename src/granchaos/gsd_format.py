@@ -187,9 +187,9 @@ def frame_of(sim, lam: float = float("nan"), speed: float = float("nan"), *, fir
 
 
 def _state_chunks(s) -> dict[str, np.ndarray]:
-    """The State's saved fields (:func:`granchaos.stepping.saved_fields`) as log chunks; the
+    """The State's saved fields (:func:`granchaos.state.saved_fields`) as log chunks; the
     positions and velocities are the frame's particles, npairs is stored for older readers."""
-    from .stepping import STATE_CLOCKS, saved_fields
+    from .state import STATE_CLOCKS, saved_fields
 
     out = {}
     for name, value in saved_fields(s).items():

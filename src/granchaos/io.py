@@ -116,9 +116,9 @@ def atomic_path(path: str | os.PathLike) -> Path:
 
 def write_state(group: h5py.Group, state, config_json: str) -> None:
     """Store a State (reduced units) into an HDF5 group: its arrays as datasets, its clocks as
-    attributes (:func:`granchaos.stepping.saved_fields`; the Verlet list and its reference
+    attributes (:func:`granchaos.state.saved_fields`; the Verlet list and its reference
     positions make a reloaded run continue bit for bit: same pair order, same rebuild steps)."""
-    from .stepping import STATE_CLOCKS, saved_fields
+    from .state import STATE_CLOCKS, saved_fields
 
     group.attrs["format"] = STATE_FORMAT
     group.attrs["units"] = "reduced (length d_s, mass m_s, time sqrt(d_s/g))"
