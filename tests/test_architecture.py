@@ -99,3 +99,50 @@ def test_every_module_has_its_paragraph_in_docs_architecture(name):
     package = _modules()[name].name == "__init__.py"
     shown = name.replace(".", "/") + ("/" if package else ".py")
     assert re.search(r"`" + re.escape(shown) + r"`", text), f"{shown} is not in {DOC.name}"
+
+
+MAX_MODULE_LINES = 600
+MAX_FUNCTION_LINES = 80
+"""Issue 24's limits outside the compiled kernels (kernels/: one loop per kernel is the point):
+a module's lines, and a function's lines after its docstring."""
+
+
+def _function_lengths(source: str) -> dict[str, int]:
+    """Qualified name -> lines of each function's body after its docstring."""
+    out = {}
+
+    def visit(node, prefix):
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+                name = f"{prefix}{child.name}"
+                if not isinstance(child, ast.ClassDef):
+                    body = child.body
+                    doc = (len(body) > 1 and isinstance(body[0], ast.Expr)
+                           and isinstance(body[0].value, ast.Constant)
+                           and isinstance(body[0].value.value, str))
+                    start = body[1].lineno if doc else body[0].lineno
+                    out[name] = child.end_lineno - start + 1
+                visit(child, name + ".")
+
+    visit(ast.parse(source), "")
+    return out
+
+
+def _outside_kernels() -> dict[str, Path]:
+    return {n: p for n, p in _modules().items() if "kernels" not in p.relative_to(SRC).parts}
+
+
+def test_function_lengths_counts_bodies_after_the_docstring():
+    src = 'def f():\n    """doc\n    more"""\n    a = 1\n    return a\n\nclass C:\n    def g(self):\n        pass\n'
+    assert _function_lengths(src) == {"f": 2, "C.g": 1}
+
+
+def test_no_module_outside_the_kernels_is_over_the_line_limit():
+    long = {n: p.read_text().count("\n") for n, p in _outside_kernels().items()}
+    assert {n: k for n, k in long.items() if k > MAX_MODULE_LINES} == {}
+
+
+def test_no_function_outside_the_kernels_is_over_the_line_limit():
+    long = {f"{n}.{f}": k for n, p in _outside_kernels().items()
+            for f, k in _function_lengths(p.read_text()).items() if k > MAX_FUNCTION_LINES}
+    assert long == {}
