@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from granchaos.config import Config
-from granchaos.ensemble import (CHECKPOINT_OVERHEAD, QUANTITIES, run_ensemble, run_single,
+from granchaos.ensemble import (CHECKPOINT_OVERHEAD, run_ensemble, run_single, step_quantities,
                                 warm_numba_cache)
 from granchaos.ensemble_file import BLOCK_QUANTITIES, Accumulated, Meta, RecordPart, checkpoint
 from granchaos.io import provenance
@@ -86,7 +86,7 @@ def checkpoint_at_scale(tmp: Path, runs: int = 70_000, batch: int = 16) -> dict:
         for name, k in lengths.items():
             t = dt + dt * np.arange(k)
             stats = {q: RunningStats(np.full(k, first + nruns, np.int64), rng.random(k), rng.random(k))
-                     for q in QUANTITIES}
+                     for q in step_quantities()}
             acc.records[name] = RecordPart(
                 t=t, dt=dt, stop_time=p.decay_rotating if name == "decay" else None, stats=stats,
                 block_t=np.arange(nblocks[name]) * p.block + p.block / 2, block_steps=2500,
@@ -124,7 +124,7 @@ def paper_pair(seed: int) -> dict:
     steps = sum(r.t.size for r in res.records.values())
     return {"seconds": s, "settle_time_s": res.settle_time, "recorded_steps": steps,
             "runs_per_core_hour": 3600.0 / s, "core_hours_70000_pairs": 70_000 * s / 3600.0,
-            "result_bytes_per_batch": int(steps * (len(QUANTITIES) * 24 + 8))}
+            "result_bytes_per_batch": int(steps * (len(step_quantities()) * 24 + 8))}
 
 
 def main() -> int:
