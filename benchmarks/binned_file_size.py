@@ -20,7 +20,7 @@ import numpy as np
 
 from granchaos.config import Config
 from granchaos.ensemble_file import Accumulated, Meta, RecordPart, checkpoint
-from granchaos.io import provenance
+from granchaos.formats.run_file import provenance
 from granchaos.stats import steps_per_block
 
 DT = 1e-3  # s, synthetic step (see the docstring)

@@ -34,7 +34,7 @@ from granchaos.config import Config
 from granchaos.ensemble import (CHECKPOINT_OVERHEAD, run_ensemble, run_single, step_quantities,
                                 warm_numba_cache)
 from granchaos.ensemble_file import BLOCK_QUANTITIES, Accumulated, Meta, RecordPart, checkpoint
-from granchaos.io import provenance
+from granchaos.formats.run_file import provenance
 from granchaos.stats import RunningStats
 
 BENCH = {

@@ -25,7 +25,7 @@ import numpy as np
 
 from granchaos import Config, Simulation
 from granchaos.stepping import advance, advance_k
-from granchaos.io import load_state
+from granchaos.formats.run_file import load_state
 from granchaos.kernels.contact import accumulate_forces, accumulate_forces_jvp
 from granchaos.lyapunov import random_tangent_set
 

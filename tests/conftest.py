@@ -1,7 +1,7 @@
 """Shared fixtures and helpers of the granchaos test suite.
 
-Expensive states are built once per session and stored with :func:`granchaos.io.save_state` in a
-temporary directory; each test loads a fresh copy (:func:`granchaos.io.load_state`), so tests can
+Expensive states are built once per session and stored with :func:`granchaos.formats.run_file.save_state` in a
+temporary directory; each test loads a fresh copy (:func:`granchaos.formats.run_file.load_state`), so tests can
 modify their state freely.
 
 * ``settled``: the Table 1 drum (736 disks, 150 walls), filled at random from seed 1 and settled
@@ -38,7 +38,7 @@ import hypothesis  # noqa: E402
 hypothesis.settings.register_profile("ci", derandomize=True)
 if os.environ.get("CI"):
     hypothesis.settings.load_profile("ci")
-from granchaos.io import load_state, save_state  # noqa: E402
+from granchaos.formats.run_file import load_state, save_state  # noqa: E402
 from granchaos.kernels.neighbors import build_pairs  # noqa: E402
 from granchaos.units import reduce_model  # noqa: E402
 

@@ -16,7 +16,7 @@ from conftest import (D_L, D_S, brute_force_pairs, contact_pairs, free_model, ne
 from granchaos import Config, Simulation, SimulationError
 from granchaos.config import ModelParams, SettleParams, circumradius
 from granchaos.stepping import advance, new_state, refresh_forces
-from granchaos.io import load_state, save_state
+from granchaos.formats.run_file import load_state, save_state
 from granchaos.kernels import integrate as _k
 from granchaos.kernels.contact import contact_distance_arrays
 from granchaos.kernels.neighbors import build_pairs, select_near_pairs

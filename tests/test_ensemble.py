@@ -425,7 +425,7 @@ def test_checkpoints_do_not_grow_the_file(cfg, tmp_path, bin_s):
     import copy
 
     from granchaos.ensemble_file import Accumulated, Meta, checkpoint
-    from granchaos.io import provenance
+    from granchaos.formats.run_file import provenance
 
     res = run_batch("pair", cfg, SEED, [0], bin_s=bin_s)
     out, acc = tmp_path / "grow.h5", Accumulated()

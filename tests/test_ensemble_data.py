@@ -486,8 +486,8 @@ def test_reproduce_fresh_only_ignores_the_shipped_ensemble(shipped, toml, monkey
 def test_streamed_run_equals_the_in_memory_run_and_bins_it(cfg, tmp_path):
     """A run written in chunks (here 333 steps, with snapshots between) holds bit for bit the
     record of one in-memory run; with bins, each run's bin averages of it."""
-    from granchaos.io import read_record
-    from granchaos.runstream import stream_run
+    from granchaos.formats.run_file import read_record
+    from granchaos.formats.run_stream import stream_run
     from granchaos.simulation import Simulation
 
     def settled():

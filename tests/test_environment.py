@@ -14,7 +14,7 @@ import pytest
 
 from conftest import SMALL_ENSEMBLE, write_toml
 from granchaos.cli import main as cli_main
-from granchaos.io import toolchain_differences, toolchain_versions
+from granchaos.formats.run_file import toolchain_differences, toolchain_versions
 
 ROOT = Path(__file__).resolve().parents[1]
 

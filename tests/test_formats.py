@@ -1,7 +1,7 @@
 """Trajectories and configurations in standard formats, read by the real tools.
 
-H5MD (src/granchaos/trajectory.py) read by MDAnalysis; LAMMPS data files and dumps and extended
-XYZ (src/granchaos/formats.py) read by LAMMPS and OVITO.  A small drum (60 disks in the Table 1
+H5MD (src/granchaos/formats/h5md.py) read by MDAnalysis; LAMMPS data files and dumps and extended
+XYZ (src/granchaos/formats/lammps.py) read by LAMMPS and OVITO.  A small drum (60 disks in the Table 1
 drum, period 30 s so the walls move 0.27 d_s in 1000 steps) keeps every test to seconds.
 """
 from __future__ import annotations
@@ -19,11 +19,11 @@ import pytest
 
 from granchaos import Config, Simulation
 from granchaos.config import ModelParams, SettleParams
-from granchaos.formats import (export_trajectory, read_lammps_data, simulation_from_lammps_data,
+from granchaos.formats.lammps import (export_trajectory, read_lammps_data, simulation_from_lammps_data,
                                write_lammps_data)
 from granchaos.stepping import advance
-from granchaos.io import load_state, save_state
-from granchaos.trajectory import SPECIES, H5MDWriter, perturbation_weights, read_trajectory
+from granchaos.formats.run_file import load_state, save_state
+from granchaos.formats.h5md import SPECIES, H5MDWriter, perturbation_weights, read_trajectory
 
 from conftest import needs_lmp
 

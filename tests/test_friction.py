@@ -473,7 +473,7 @@ def test_restart_continues_bit_for_bit(friction, rotation, tmp_path):
     """Run, save the state (history, spins, torques as additive datasets), load, run on: the
     same arrays bit for bit as one uninterrupted run (a list rebuild happens after the load)."""
     from granchaos import Simulation
-    from granchaos.io import load_state, save_state
+    from granchaos.formats.run_file import load_state, save_state
     sim = Simulation.from_seed(small_config(friction=friction, rotation=rotation), 4)
     sim.run(steps=3000, rotating=False)
     sim.run(steps=200, rotating=True)

@@ -1,4 +1,4 @@
-"""GSD trajectories (src/granchaos/gsd_format.py) read by the real readers, restarts bit for bit.
+"""GSD trajectories (src/granchaos/formats/gsd.py) read by the real readers, restarts bit for bit.
 
 The readers: the gsd package's own hoomd reader (what HOOMD-blue, OVITO's Python module and freud
 use to load GSD), MDAnalysis's GSD reader, and freud's box.  The small drum of test_formats.py
@@ -16,11 +16,11 @@ import pytest
 
 from granchaos import Simulation
 from granchaos.errors import GranchaosError
-from granchaos.formats import export_trajectory, read_any_trajectory
-from granchaos.gsd_format import (TYPES, GSDWriter, parse_frame_spec, read_gsd_trajectory,
+from granchaos.formats.lammps import export_trajectory, read_any_trajectory
+from granchaos.formats.gsd import (TYPES, GSDWriter, parse_frame_spec, read_gsd_trajectory,
                                   simulation_from_gsd)
-from granchaos.io import load_state, save_state
-from granchaos.trajectory import SPECIES, perturbation_weights, read_trajectory
+from granchaos.formats.run_file import load_state, save_state
+from granchaos.formats.h5md import SPECIES, perturbation_weights, read_trajectory
 
 from test_formats import small_config
 
@@ -230,7 +230,7 @@ def test_a_damaged_gsd_file_is_named_by_every_read_and_by_verify(pile_path, tmp_
     """GSD has no checksums: the writer leaves PATH.sha256 when it closes the file; every read
     and `ensemble verify --integrity` check it, and one changed byte is a one-line error."""
     from granchaos.cli import main as cli_main
-    from granchaos.gsd_format import read_gsd_trajectory
+    from granchaos.formats.gsd import read_gsd_trajectory
     from granchaos.integrity import digest_path
 
     sim = load_state(pile_path)

@@ -13,7 +13,7 @@ import pytest
 from granchaos import Config, Simulation
 from granchaos.config import ConfigError, LyapunovParams
 from granchaos.stepping import advance, si_metric
-from granchaos.io import read_record, read_snapshots
+from granchaos.formats.run_file import read_record, read_snapshots
 from granchaos.kernels.integrate import participation_ratio as kernel_pr
 from granchaos.lyapunov import disk_weights, localisation, participation_ratio
 from granchaos.observables import BY_NAME, RUN_OBSERVABLES, observables_for, spectrum_width
@@ -261,7 +261,7 @@ def _probe(path):
 
 
 def test_movie_frames_size_duration_and_pixels(snapshot_run, tmp_path):
-    from granchaos.io import read_snapshots
+    from granchaos.formats.run_file import read_snapshots
     from granchaos.movie import color_ranges, render_frame
     import imageio_ffmpeg
 

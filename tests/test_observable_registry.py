@@ -17,7 +17,7 @@ from granchaos.cli import main as cli_main
 from granchaos.ensemble import run_ensemble, run_single
 from granchaos.ensemble_file import BIN_OBSERVABLES, MISSING_ALLOWED, OBSERVABLES
 from granchaos.ensemble_file.reader import read_ensemble
-from granchaos.io import read_record, write_run
+from granchaos.formats.run_file import read_record, write_run
 from granchaos.observables import (BY_NAME, Observable, register, registered, run_observables,
                                    unregister)
 from granchaos.simulation import Recording

@@ -8,9 +8,9 @@ import sys
 import numpy as np
 import pytest
 
-from granchaos.formats import simulation_from_lammps_data
-from granchaos.gsd_format import GSDWriter, simulation_from_gsd
-from granchaos.io import load_state
+from granchaos.formats.lammps import simulation_from_lammps_data
+from granchaos.formats.gsd import GSDWriter, simulation_from_gsd
+from granchaos.formats.run_file import load_state
 
 SPRING_PILE = "[model]\nn_mobile = 60\nperiod = 30.0\nfriction = \"spring\"\n" \
               "[settle]\nspeed = 2e-3\nhold = 0.1\n"

@@ -359,7 +359,7 @@ def test_run_and_trajectory_files_carry_checksums(config_toml, tmp_path, capsys)
     with h5py.File(traj, "r") as f:
         assert f["particles/trajectory/position/value"].shape[0] >= 2
     _flip_byte_in(traj, "particles/trajectory/position/value")
-    from granchaos.trajectory import read_trajectory
+    from granchaos.formats.h5md import read_trajectory
 
     with pytest.raises(GranchaosError, match="dataset /particles/trajectory/position/value is damaged"):
         read_trajectory(traj)

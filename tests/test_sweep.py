@@ -18,7 +18,7 @@ from granchaos import analysis as A
 from granchaos.cli import main as cli_main
 from granchaos.config import Config
 from granchaos.study import root_in_window
-from granchaos.io import provenance
+from granchaos.formats.run_file import provenance
 from granchaos.sweep import (SweepError, WindowRule, check_specs, fold_sweep, load_spec, run_sweep,
                              sweep_status, value_config)
 from granchaos.sweep_report import first_robust_upcrossing, sweep_report

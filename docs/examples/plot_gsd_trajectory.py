@@ -2,7 +2,7 @@
 A GSD trajectory: run, read, restart
 ====================================
 
-``granchaos run --trajectory traj.gsd`` (or :class:`granchaos.gsd_format.GSDWriter` in Python)
+``granchaos run --trajectory traj.gsd`` (or :class:`granchaos.formats.gsd.GSDWriter` in Python)
 writes HOOMD-blue's GSD format, which OVITO, freud, MDAnalysis and HOOMD read.  Positions and
 velocities are float64 in granchaos's reduced units (length d_s); per-frame λ [1/s] and V [m/s]
 are in ``log/granchaos/``.  Any frame restarts the run bit for bit.
@@ -16,7 +16,7 @@ import numpy as np
 
 from granchaos import Config, Simulation
 from granchaos.config import ModelParams, SettleParams
-from granchaos.gsd_format import GSDWriter, simulation_from_gsd
+from granchaos.formats.gsd import GSDWriter, simulation_from_gsd
 
 config = Config(model=ModelParams(n_mobile=120, period=30.0),
                 settle=SettleParams(speed=2e-3, hold=0.1))

@@ -241,7 +241,7 @@ def write_result(path, rec: OnsetRecords, result: dict, params: DrumEventParams,
     n_boot and each statistic as NAME, NAME_err, NAME_unit."""
     from dataclasses import asdict
 
-    from .io import atomic_path, provenance
+    from .formats.run_file import atomic_path, provenance
 
     path = Path(path)
     tmp = atomic_path(path)

@@ -90,7 +90,7 @@ def write_records(path, rec: OnsetRecords, failed: dict[int, str] | None = None)
     failed (JSON {index: reason}), provenance (package_version, git_commit, created);
     datasets t (nbins,) [s], V and lambda (runs, nbins), run_index (runs,), settle_time and
     seconds (runs,) [s], each with its unit in attrs["unit"]."""
-    from .io import atomic_path, provenance
+    from .formats.run_file import atomic_path, provenance
     from .observables import BY_NAME
 
     path = Path(path)

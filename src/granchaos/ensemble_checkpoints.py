@@ -67,12 +67,12 @@ class _Checkpointer:
 
 
 def _provenance() -> dict[str, str]:
-    """granchaos.io.provenance(), with the git commit looked up once per process."""
+    """granchaos.formats.run_file.provenance(), with the git commit looked up once per process."""
     import datetime as _dt
 
     global _PROVENANCE
     if _PROVENANCE is None:
-        from .io import provenance
+        from .formats.run_file import provenance
 
         _PROVENANCE = provenance()
     now = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")

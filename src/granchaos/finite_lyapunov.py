@@ -229,7 +229,7 @@ def write_finite(path, config: Config, seed, records: list[FiniteRecord]) -> Non
     attributes."""
     import h5py
 
-    from .io import provenance
+    from .formats.run_file import provenance
 
     with h5py.File(path, "w") as f:
         f.attrs["format"] = "granchaos-finite/1"

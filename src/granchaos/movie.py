@@ -73,7 +73,7 @@ def write_movie(run_file, out, colors=("speed",), fps: float = 10.0, dpi: int = 
                 codec: str = "h264") -> dict:
     """Render every snapshot of `run_file` (``granchaos run --snapshot-every``) into the movie
     `out`; returns {"frames", "width", "height", "fps", "duration" [s]}."""
-    from .io import read_snapshots
+    from .formats.run_file import read_snapshots
     from .plots import COLOR_KEYS
 
     colors = tuple(colors)

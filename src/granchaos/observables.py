@@ -2,7 +2,7 @@
 
 Every per-step observable flows from the compiled loop's record (:class:`granchaos.stepping.
 StepRecord`, reduced units) to a :class:`granchaos.simulation.Recording` (SI), to the datasets of
-a run file (:mod:`granchaos.io`, :mod:`granchaos.runstream`) and to the statistics of an ensemble
+a run file (:mod:`granchaos.formats.run_file`, :mod:`granchaos.formats.run_stream`) and to the statistics of an ensemble
 file (:mod:`granchaos.ensemble_file`) through the :class:`Observable` entries below -- name,
 unit, dtype, the unit kind that converts it, where it comes from -- instead of one special case
 per observable.  Bin averages are the mean of a bin's finite samples for every observable

@@ -122,7 +122,7 @@ def _draw_disks(ax, positions, diameters, is_wall, values, cmap, norm, label, mo
 
 def plot_snapshot_panels(snap: dict, colors=("speed",), title=None, speed_range=None,
                          weight_range=None, width_in=5.5, height_in=5.0) -> Figure:
-    """One snapshot (dict of SI arrays, as granchaos.io.read_snapshots gives) drawn once per
+    """One snapshot (dict of SI arrays, as granchaos.formats.run_file.read_snapshots gives) drawn once per
     entry of `colors` ("speed" or "lyapunov", see COLOR_KEYS), side by side, Fig. 2 style;
     title (e.g. time and drum angle) above all panels.  "lyapunov" needs the snapshot's
     "weights" (runs with a perturbation)."""

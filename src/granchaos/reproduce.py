@@ -160,7 +160,7 @@ def reproduce(config, *, runs: int, seed: int, out_dir, analysis: dict, fresh_on
     if the ensemble was interrupted (resumable with resume=True)."""
     from .ensemble import run_ensemble
     from .ensemble_file import merge_files
-    from .io import provenance
+    from .formats.run_file import provenance
     from .report import analyze_ensemble
 
     out_dir = Path(out_dir)

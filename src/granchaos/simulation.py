@@ -342,7 +342,7 @@ class Simulation:
         Starting or stopping the rotation relative to the previous call is abrupt, at this step.
         With a perturbation initialised, lambda(t) is computed every step.  snapshot_every [s]
         stores snapshots along the way (and at the end).  writers: objects with ``period_steps``
-        (int) and ``write(sim)`` (e.g. :class:`granchaos.trajectory.H5MDWriter`), called at the
+        (int) and ``write(sim)`` (e.g. :class:`granchaos.formats.h5md.H5MDWriter`), called at the
         chunk boundaries every period_steps steps of this run and at its end; they only read the
         state, so a run with writers is bitwise the run without.  overlap_limit [1]: the
         blow-up threshold of this call (default ``model.overlap_limit``; a freshly dropped fill

@@ -34,7 +34,7 @@ def _ensemble_of(spec: Spec, label: str, tmp: Path) -> tuple[Path | None, list[P
     """One file holding every run of the value so far: the reused file, the single chunk file,
     or the chunk files merged into tmp (exact); (None, []) without any."""
     from .ensemble_file import merge_files
-    from .io import provenance
+    from .formats.run_file import provenance
 
     files = spec.files_of(label)
     files = [f for f in files if _runs_done(f) > 0]

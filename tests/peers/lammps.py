@@ -613,7 +613,7 @@ def lammps_frictional_run(positions, velocities, spins, diameters, masses, is_wa
             "f": out[:, 5:7].copy(), "torque": out[:, 7].copy()}
 
 # --------------------------------------------------------------------------
-# files written by granchaos (src/granchaos/formats.py): types 1 small, 2 large, 3 wall
+# files written by granchaos (src/granchaos/formats/lammps.py): types 1 small, 2 large, 3 wall
 # --------------------------------------------------------------------------
 
 

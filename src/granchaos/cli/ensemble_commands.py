@@ -44,7 +44,7 @@ def cmd_ensemble(args) -> int:
 def cmd_ensemble_merge(args) -> int:
     """``granchaos ensemble merge``: merge files of disjoint runs of one ensemble; 0 on success."""
     from ..ensemble_file import fold_into, merge_files
-    from ..io import provenance
+    from ..formats.run_file import provenance
 
     command = getattr(args, "command_line", "")
     if args.into is not None:
@@ -63,7 +63,7 @@ def cmd_ensemble_merge(args) -> int:
 def cmd_ensemble_bin(args) -> int:
     """``granchaos ensemble bin``: bin a per-step ensemble file; 0 on success."""
     from ..ensemble_file import bin_file
-    from ..io import provenance
+    from ..formats.run_file import provenance
 
     res = bin_file(args.file, args.out, args.bin, prov=provenance(),
                    command=getattr(args, "command_line", ""))
@@ -96,7 +96,7 @@ def cmd_ensemble_verify(args) -> int:
 def _verify_integrity(path) -> int:
     """``ensemble verify --integrity``: 0 if every dataset's checksum matches, 1 if any does not
     (the damaged dataset named on stderr); nothing is recomputed."""
-    from ..gsd_format import is_gsd
+    from ..formats.gsd import is_gsd
     from ..integrity import check_digest, check_file, digest_path
 
     if is_gsd(path):  # GSD has no checksums of its own: its sha256 digest beside it
@@ -130,7 +130,7 @@ def _toolchain_note(path) -> str:
     """'; the file was made with numba ... (a different compiler can change the bits)' when the
     toolchain recorded in the ensemble file differs from the one running, else ''."""
     from ..ensemble_file import read_attributes
-    from ..io import toolchain_differences
+    from ..formats.run_file import toolchain_differences
 
     diffs = toolchain_differences(read_attributes(path))
     if not diffs:

@@ -15,14 +15,14 @@ from .common import (_StopOnSigint, _check_distinct, _check_image_out, _check_mo
 def _settled_simulation(args):
     """Fill and settle from --config/--seed, or reload --from-state."""
     from ..config import load_config
-    from ..io import load_state
+    from ..formats.run_file import load_state
     from ..simulation import Simulation
 
     if getattr(args, "from_gsd", None):
         return _simulation_from_gsd(args)
     if getattr(args, "from_lammps_data", None):
         from ..config import load_config
-        from ..formats import simulation_from_lammps_data
+        from ..formats.lammps import simulation_from_lammps_data
 
         if args.from_state:
             raise GranchaosError("--from-state and --from-lammps-data exclude each other")
@@ -31,7 +31,7 @@ def _settled_simulation(args):
                                           seed=args.seed)
         _print_contact_time(sim)
         print(f"loaded LAMMPS data file {args.from_lammps_data} (t = {sim.time:.3f} s)")
-        from ..formats import zero_history_note
+        from ..formats.lammps import zero_history_note
 
         note = zero_history_note(args.from_lammps_data, sim)
         if note:
@@ -54,7 +54,7 @@ def _settled_simulation(args):
 
 def _simulation_from_gsd(args):
     """The Simulation at frame FRAME of --from-gsd FILE[:FRAME] (bitwise, tangent included)."""
-    from ..gsd_format import parse_frame_spec, simulation_from_gsd
+    from ..formats.gsd import parse_frame_spec, simulation_from_gsd
 
     for other in ("from_state", "from_lammps_data", "config"):
         if getattr(args, other, None):
@@ -71,7 +71,7 @@ def _simulation_from_gsd(args):
 def _inputs_of(args) -> dict:
     """{option: path} of the files a run or settle reads (--config, --from-*): an output naming
     one of them would replace it (or be read half-written)."""
-    from ..gsd_format import parse_frame_spec
+    from ..formats.gsd import parse_frame_spec
 
     gsd = getattr(args, "from_gsd", None)
     return {"--config": args.config, "--from-state": getattr(args, "from_state", None),
@@ -86,8 +86,8 @@ def _print_contact_time(sim) -> None:
 
 def cmd_settle(args) -> int:
     """``granchaos settle``: fill and settle one drum, write its state and/or a LAMMPS data file; 0 on success."""
-    from ..formats import write_lammps_data
-    from ..io import save_state
+    from ..formats.lammps import write_lammps_data
+    from ..formats.run_file import save_state
 
     if not (args.out or args.lammps_data):
         raise GranchaosError("give --out STATE.h5 and/or --lammps-data FILE")
@@ -100,7 +100,7 @@ def cmd_settle(args) -> int:
             write(out, sim)
             print(f"wrote {out}")
     if outs[1]:
-        from ..formats import lost_history_note
+        from ..formats.lammps import lost_history_note
 
         note = lost_history_note(outs[1], sim)
         if note:
@@ -112,7 +112,7 @@ def cmd_run(args) -> int:
     """``granchaos run``: settle (or load) one drum and rotate it, streaming its record; 0, or 130 after Ctrl-C."""
     from ..config import load_config
     from ..ensemble_file import steps_per_bin
-    from ..runstream import check_storable, stream_run
+    from ..formats.run_stream import check_storable, stream_run
 
     _check_distinct(**_inputs_of(args), **{"--out": args.out, "--trajectory": args.trajectory})
     out = _check_out(args.out, args.force)
@@ -123,11 +123,11 @@ def cmd_run(args) -> int:
     traj_out = _check_out(args.trajectory, args.force, "--trajectory") if args.trajectory else None
     # Everything that can refuse the request is checked before the pile is filled and settled.
     if args.from_state:
-        from ..io import load_state
+        from ..formats.run_file import load_state
 
         config = load_state(args.from_state).config
     elif args.from_gsd:
-        from ..gsd_format import parse_frame_spec, simulation_from_gsd
+        from ..formats.gsd import parse_frame_spec, simulation_from_gsd
 
         config = simulation_from_gsd(*parse_frame_spec(args.from_gsd)).config
     else:
@@ -175,12 +175,12 @@ def _with_lyapunov_options(config, args):
 
 def _rotate(args, sim, out, traj_out, bin_steps):
     """The rotation of `granchaos run`, its record streamed to `out`
-    (:func:`granchaos.runstream.stream_run`) and an H5MD trajectory to `traj_out` when asked;
+    (:func:`granchaos.formats.run_stream.stream_run`) and an H5MD trajectory to `traj_out` when asked;
     None after Ctrl-C, which ends the run at the next chunk boundary (the trajectory then holds
     every frame up to there; no run file is written)."""
     from contextlib import nullcontext
 
-    from ..runstream import stream_run
+    from ..formats.run_stream import stream_run
 
     every = args.every or args.duration or 1.0
     with _trajectory_writer(traj_out, sim, every) if traj_out else nullcontext() as traj, \
@@ -202,17 +202,17 @@ def _rotate(args, sim, out, traj_out, bin_steps):
 def _trajectory_writer(path: Path, sim, every: float):
     """GSDWriter for a ``.gsd`` path, else H5MDWriter (every [s] between frames)."""
     if path.suffix.lower() == ".gsd":
-        from ..gsd_format import GSDWriter
+        from ..formats.gsd import GSDWriter
 
         return GSDWriter(path, sim, every)
-    from ..trajectory import H5MDWriter
+    from ..formats.h5md import H5MDWriter
 
     return H5MDWriter(path, sim, every)
 
 
 def cmd_export(args) -> int:
     """``granchaos export``: convert a GSD or H5MD trajectory to another format; 0 on success."""
-    from ..formats import export_trajectory
+    from ..formats.lammps import export_trajectory
 
     _check_distinct(FILE=args.file, **{"--out": args.out})
     out = _check_out(args.out, args.force)
@@ -225,7 +225,7 @@ def _run_ensemble_member(args, out: Path) -> int:
     """Recompute run --index of the ensemble --ensemble-seed alone (bit for bit)."""
     from ..config import load_config
     from ..ensemble import run_single
-    from ..io import write_run
+    from ..formats.run_file import write_run
 
     if args.ensemble_seed is None or args.index is None:
         raise GranchaosError("--ensemble-seed and --index go together")
@@ -265,7 +265,7 @@ def _colors(text: str) -> tuple[str, ...]:
 def cmd_snapshot(args) -> int:
     """``granchaos snapshot``: draw one snapshot of a run file to PNG/PDF; 0 on success."""
     from ..analysis import disk_speeds
-    from ..io import read_snapshots
+    from ..formats.run_file import read_snapshots
     from ..plots import plot_snapshot, plot_snapshot_panels
 
     out = _check_image_out(args.out)

@@ -55,7 +55,7 @@ def cmd_sweep_status(args) -> int:
 def cmd_sweep_fold(args) -> int:
     """``granchaos sweep fold SPEC...``: every value's finished chunks folded into its one file
     (docs/data.md); 0 on success, also when there was nothing to fold."""
-    from ..io import provenance
+    from ..formats.run_file import provenance
     from ..sweep import fold_sweep, load_spec
 
     specs = [load_spec(p) for p in args.specs]

@@ -465,7 +465,7 @@ def read_attributes(path) -> dict:
     """Every root attribute of the HDF5 file `path` as {name: value}, strings decoded to str
     (:func:`decoded_attrs`), numbers and arrays as stored; EnsembleFileError (one line) if it
     cannot be opened.  For provenance such as the recorded toolchain versions
-    (:func:`granchaos.io.toolchain_differences`); the format is not checked."""
+    (:func:`granchaos.formats.run_file.toolchain_differences`); the format is not checked."""
     with open_ensemble(path) as h5:
         return decoded_attrs(h5.attrs)
 

@@ -198,7 +198,7 @@ def write_bookkeeping(f: h5py.File, prov: dict, runs_done, n_requested: int, fai
     f.attrs["package_version"] = fixed(prov["package_version"])
     f.attrs["git_commit"] = fixed(prov["git_commit"])
     for key in ("python_version", "numpy_version", "numba_version", "llvmlite_version"):
-        if key in prov:  # the toolchain that made the bits (granchaos.io.toolchain_versions)
+        if key in prov:  # the toolchain that made the bits (granchaos.formats.run_file.toolchain_versions)
             f.attrs[key] = fixed(prov[key])
     f.attrs["created"] = fixed(prov["created"])  # time of the last write
     f.attrs["runs_done"] = np.sort(np.asarray(list(runs_done), np.int64))

@@ -10,7 +10,7 @@ Single run file (``granchaos run``)::
                      lyapunov.vectors = k > 1 also lambda_1..lambda_k and lambda_q_running
                      [1/s].  Files written before PR, lambda_all, lambda_si (V_drum) existed lack them.
                      (protocol runs: /onset/... and /decay/... instead of /record/)
-                     ``granchaos run`` streams /record/ in chunks (granchaos.runstream); with
+                     ``granchaos run`` streams /record/ in chunks (granchaos.formats.run_stream); with
                      --bin its datasets hold bin averages (attrs sampling="bin",
                      steps_per_bin, bin_width [s], bin_origin [s]; t = mean time of each bin)
     /snapshots/NNNN/{positions, velocities, diameters, is_wall[, weights]}   attrs time (s),
@@ -32,10 +32,10 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from . import __version__
-from .errors import GranchaosError
-from .integrity import create_checked, read_dataset
-from .seeds import seed_from_record, seed_record
+from .. import __version__
+from ..errors import GranchaosError
+from ..integrity import create_checked, read_dataset
+from ..seeds import seed_from_record, seed_record
 
 RUN_FORMAT = "granchaos-run/1"
 STATE_FORMAT = "granchaos-state/1"
@@ -118,7 +118,7 @@ def write_state(group: h5py.Group, state, config_json: str) -> None:
     """Store a State (reduced units) into an HDF5 group: its arrays as datasets, its clocks as
     attributes (:func:`granchaos.state.saved_fields`; the Verlet list and its reference
     positions make a reloaded run continue bit for bit: same pair order, same rebuild steps)."""
-    from .state import STATE_CLOCKS, saved_fields
+    from ..state import STATE_CLOCKS, saved_fields
 
     group.attrs["format"] = STATE_FORMAT
     group.attrs["units"] = "reduced (length d_s, mass m_s, time sqrt(d_s/g))"
@@ -132,7 +132,7 @@ def write_state(group: h5py.Group, state, config_json: str) -> None:
 
 def read_state(group: h5py.Group):
     """Rebuild a State from :func:`write_state`'s group, Verlet list included (bitwise restart)."""
-    from .stepping import STATE_ARRAYS, STATE_CLOCKS, STATE_OPTIONAL, state_from_fields
+    from ..stepping import STATE_ARRAYS, STATE_CLOCKS, STATE_OPTIONAL, state_from_fields
 
     if group.attrs.get("format") != STATE_FORMAT:
         raise GranchaosError(f"{group.file.filename}:{group.name} is not a granchaos state")
@@ -156,8 +156,8 @@ def save_state(path, sim) -> None:
 
 def load_state(path):
     """Load a Simulation saved by :func:`save_state` (or the final state of a run file)."""
-    from .config import Config
-    from .simulation import Simulation
+    from ..config import Config
+    from ..simulation import Simulation
     try:
         f = h5py.File(path, "r")
     except (FileNotFoundError, OSError) as exc:
@@ -182,7 +182,7 @@ def write_run(path, config, records, seed, *, snapshots=None, state=None,
     ``onset`` and ``decay`` records of a protocol run); snapshots: list of snapshot dicts (default:
     those carried by the records); state: the final State to store (optional).
     """
-    from .config import small_pair_contact_time
+    from ..config import small_pair_contact_time
 
     if not isinstance(records, dict):
         records = {"record": records}
@@ -263,7 +263,7 @@ def read_record(path, name: str = "record") -> dict[str, np.ndarray]:
             raise GranchaosError(f"{path} is not a granchaos run file")
         if name not in f:
             raise GranchaosError(f"{path} has no record {name!r}")
-        from .observables import BY_NAME, spectrum_observables, spectrum_width
+        from ..observables import BY_NAME, spectrum_observables, spectrum_width
 
         g = f[name]
         declared = ["t", *BY_NAME, *(ob.name for ob in spectrum_observables(spectrum_width(g)))]

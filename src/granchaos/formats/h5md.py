@@ -42,12 +42,12 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from . import __version__
-from .errors import GranchaosError
-from .integrity import create_checked, read_dataset
-from .io import provenance
-from .seeds import seed_record
-from .units import metres_to_nm, nm_to_metres
+from .. import __version__
+from ..errors import GranchaosError
+from ..integrity import create_checked, read_dataset
+from .run_file import provenance
+from ..seeds import seed_record
+from ..units import metres_to_nm, nm_to_metres
 
 H5MD_VERSION = (1, 1)
 GROUP = "trajectory"
@@ -329,7 +329,7 @@ def _metres(ds: h5py.Dataset, n: int | None = None) -> np.ndarray:
 def write_h5md_trajectory(traj: Trajectory, out) -> None:
     """Write a :class:`Trajectory` (e.g. read from GSD) as H5MD in the layout of
     :class:`H5MDWriter` (lengths in nm, from its SI values)."""
-    from .config import Config
+    from ..config import Config
 
     m = traj.positions.shape[1]
     with h5py.File(out, "w", libver="latest") as f:

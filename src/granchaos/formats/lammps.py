@@ -33,9 +33,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import GranchaosError
-from .seeds import seed_from_record, seed_record
-from .trajectory import SPECIES, Trajectory, read_trajectory, species_codes
+from ..errors import GranchaosError
+from ..seeds import seed_from_record, seed_record
+from .h5md import SPECIES, Trajectory, read_trajectory, species_codes
 
 DATA_FORMAT = "granchaos-lammps-data/1"
 WALL_TYPE = SPECIES["wall"] + 1
@@ -63,7 +63,7 @@ def box_half_width(model) -> float:
 def write_lammps_data(path, sim) -> None:
     """Write the current state of `sim` as a LAMMPS data file (atom_style sphere, units lj =
     granchaos reduced units), atomically.  See the module docstring for the layout."""
-    from .io import atomic_path, provenance
+    from .run_file import atomic_path, provenance
 
     s, mod = sim.state, sim.model
     u = mod.units
@@ -253,7 +253,7 @@ def _sections(path, lines: list[str], n_atoms: int) -> dict[str, np.ndarray]:
 
 def config_from_lammps_data(data: LammpsData):
     """The Config recorded in a granchaos data file's header, or None for a foreign file."""
-    from .config import Config
+    from ..config import Config
 
     sections: dict[str, dict] = {}
     for key, value in data.granchaos.items():
@@ -281,9 +281,9 @@ def simulation_from_lammps_data(path, config=None, seed=None):
 
     The mobile disks keep their ID order.  Forces are computed from positions and velocities.
     """
-    from .config import Config
-    from .simulation import Simulation
-    from .units import reduce_model
+    from ..config import Config
+    from ..simulation import Simulation
+    from ..units import reduce_model
 
     data = read_lammps_data(path)
     stored = config_from_lammps_data(data)
@@ -341,7 +341,7 @@ def _check_disks(path, data: LammpsData, wall: np.ndarray, model) -> None:
 def _drum_angle(path, data: LammpsData, walls: np.ndarray, model) -> tuple[float, float]:
     """(theta, omega) of the walls: from the granchaos header if present, else from wall 0 and the
     wall velocities; checks every wall against the polygon."""
-    from . import drum
+    from .. import drum
 
     xw, vw = data.pos[walls, :2], data.vel[walls, :2]
     if "theta" in data.granchaos:
@@ -418,13 +418,13 @@ def write_xyz(traj: Trajectory, out) -> None:
 
 
 def _write_gsd(traj: Trajectory, out) -> None:
-    from .gsd_format import write_gsd_trajectory
+    from .gsd import write_gsd_trajectory
 
     write_gsd_trajectory(traj, out)
 
 
 def _write_h5md(traj: Trajectory, out) -> None:
-    from .trajectory import write_h5md_trajectory
+    from .h5md import write_h5md_trajectory
 
     write_h5md_trajectory(traj, out)
 
@@ -435,7 +435,7 @@ EXPORTERS = {"gsd": _write_gsd, "h5md": _write_h5md, "lammps-dump": write_lammps
 
 def read_any_trajectory(path) -> Trajectory:
     """A GSD (by its magic number) or H5MD trajectory written by granchaos, SI units."""
-    from .gsd_format import is_gsd, read_gsd_trajectory
+    from .gsd import is_gsd, read_gsd_trajectory
 
     return read_gsd_trajectory(path) if is_gsd(path) else read_trajectory(path)
 
@@ -444,7 +444,7 @@ def export_trajectory(path, fmt: str, out) -> int:
     """Convert a GSD or H5MD trajectory to `fmt` ("gsd", "h5md", "lammps-dump" or "xyz");
     returns the frame count.  GSD from H5MD holds reduced values to rounding and no restart
     data; H5MD from GSD holds the same SI products as one written by the run."""
-    from .gsd_format import is_gsd
+    from .gsd import is_gsd
 
     if fmt not in EXPORTERS:
         raise GranchaosError(f"--format {fmt!r}: choose one of {', '.join(EXPORTERS)}")

@@ -3,7 +3,7 @@
 A run of any duration is advanced CHUNK_STEPS steps at a time (the engine gives the same result
 bit for bit however a run is cut into calls); each chunk's per-step observables -- or, with a bin
 width, their bin averages -- are appended to resizable, compressed datasets of the run file
-(layout of :mod:`granchaos.io`, format ``granchaos-run/1``), snapshots are written as they are
+(layout of :mod:`granchaos.formats.run_file`, format ``granchaos-run/1``), snapshots are written as they are
 taken, and the final state at the end.  Memory stays at one chunk (~5 MB) whatever the duration.
 The file is written to a temporary sibling and renamed when complete.
 
@@ -21,8 +21,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from .errors import GranchaosError
-from .integrity import create_checked
+from ..errors import GranchaosError
+from ..integrity import create_checked
 
 CHUNK_STEPS = 100_000
 """Steps advanced and written per chunk (~5 MB of per-step record)."""
@@ -110,7 +110,7 @@ class RecordStream:
     trailing partial bin is held back and never written), appended chunk by chunk."""
 
     def __init__(self, group: h5py.Group, config, bin_steps: int | None):
-        from .observables import observables_for
+        from ..observables import observables_for
 
         self.declared = observables_for(config.lyapunov.vectors)
         self.bin_steps = bin_steps
@@ -138,8 +138,8 @@ class RecordStream:
         if self.bin_steps is None:
             self.rec.append({**series, "t": t_s})
             return
-        from .ensemble_file import bin_times
-        from .stats import block_means
+        from ..ensemble_file import bin_times
+        from ..stats import block_means
 
         for q in self.pending:
             self.pending[q] = np.concatenate([self.pending[q], np.asarray(series[q], float)])
@@ -164,7 +164,7 @@ class SnapshotWriter:
             self._store(first)
 
     def _store(self, snap: dict) -> None:
-        from .io import write_snapshot
+        from .run_file import write_snapshot
 
         write_snapshot(self.group.create_group(f"{self.count:04d}"), snap)
         self.count += 1
@@ -174,9 +174,9 @@ class SnapshotWriter:
 
 
 def _write_run_header(f: h5py.File, config, seed) -> None:
-    """The root attributes of a run file (layout of :mod:`granchaos.io`)."""
-    from .config import small_pair_contact_time
-    from .io import RUN_FORMAT, provenance
+    """The root attributes of a run file (layout of :mod:`granchaos.formats.run_file`)."""
+    from ..config import small_pair_contact_time
+    from .run_file import RUN_FORMAT, provenance
 
     f.attrs["format"] = RUN_FORMAT
     f.attrs["config"] = config.to_json()
@@ -218,7 +218,7 @@ def stream_run(sim, out, duration_s: float, *, seed, bin_steps: int | None = Non
     "samples", "V_end" [m/s], "lambda_mean" [1/s]}."""
     from tqdm.auto import tqdm
 
-    from .io import atomic_path, write_state
+    from .run_file import atomic_path, write_state
 
     out = Path(out)
     config, u = sim.config, sim.model.units

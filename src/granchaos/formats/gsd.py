@@ -1,6 +1,6 @@
 """GSD trajectories (HOOMD-blue's format, schema "hoomd"): streamed, viewable, restartable.
 
-:class:`GSDWriter` is a run writer like :class:`granchaos.trajectory.H5MDWriter`: it appends
+:class:`GSDWriter` is a run writer like :class:`granchaos.formats.h5md.H5MDWriter`: it appends
 one frame at the chunk boundaries of the compiled loop every ``every`` seconds and flushes it,
 so the file holds every complete frame after Ctrl-C (GSD readers see only frames whose index
 entry was written).  The file is written in double precision (``gsd.hoomd.open(...,
@@ -43,9 +43,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import GranchaosError
-from .seeds import seed_record
-from .trajectory import SPECIES, species_codes
+from ..errors import GranchaosError
+from ..seeds import seed_record
+from .h5md import SPECIES, species_codes
 
 TYPES = sorted(SPECIES, key=SPECIES.get)
 """GSD type names by typeid: small = 0, large = 1, wall = 2 (the H5MD species codes)."""
@@ -68,7 +68,7 @@ def _open(path, mode: str):
     (integrity.check_digest) first."""
     import gsd.hoomd
 
-    from .integrity import check_digest
+    from ..integrity import check_digest
 
     if mode == "r" and Path(path).is_file():
         check_digest(path)
@@ -126,7 +126,7 @@ class GSDWriter:
 
     def close(self) -> None:
         """Close the file and write its digest PATH.sha256 (integrity.write_digest)."""
-        from .integrity import write_digest
+        from ..integrity import write_digest
 
         if self._file is not None:
             self._file.close()
@@ -147,8 +147,8 @@ def frame_of(sim, lam: float = float("nan"), speed: float = float("nan"), *, fir
     frame-0 entries (config, seed, provenance, units)."""
     import gsd.hoomd
 
-    from .io import provenance
-    from .trajectory import perturbation_weights
+    from .run_file import provenance
+    from .h5md import perturbation_weights
 
     s, mod = sim.state, sim.model
     u = mod.units
@@ -189,7 +189,7 @@ def frame_of(sim, lam: float = float("nan"), speed: float = float("nan"), *, fir
 def _state_chunks(s) -> dict[str, np.ndarray]:
     """The State's saved fields (:func:`granchaos.state.saved_fields`) as log chunks; the
     positions and velocities are the frame's particles, npairs is stored for older readers."""
-    from .state import STATE_CLOCKS, saved_fields
+    from ..state import STATE_CLOCKS, saved_fields
 
     out = {}
     for name, value in saved_fields(s).items():
@@ -259,9 +259,9 @@ def simulation_from_gsd(path, index: int = -1):
     positions and velocities (float64), the rest of the state, the config, the seed, and the
     tangent vector(s) when the run integrated them (then ``sim.tangent`` is set and the run
     continues lambda(t) too).  A frame from another program is refused in one line."""
-    from .config import Config
-    from .stepping import STATE_ARRAYS, STATE_CLOCKS, STATE_OPTIONAL, Tangent, TangentSet
-    from .simulation import Simulation
+    from ..config import Config
+    from ..stepping import STATE_ARRAYS, STATE_CLOCKS, STATE_OPTIONAL, Tangent, TangentSet
+    from ..simulation import Simulation
 
     traj, frame, _ = _frame(path, index)
     with traj:
@@ -302,11 +302,11 @@ def simulation_from_gsd(path, index: int = -1):
 
 
 def read_gsd_trajectory(path):
-    """Every frame of a granchaos GSD file as a :class:`granchaos.trajectory.Trajectory` (SI:
+    """Every frame of a granchaos GSD file as a :class:`granchaos.formats.h5md.Trajectory` (SI:
     reduced values times the config's unit scales, the same products H5MD stores)."""
-    from .config import Config
-    from .trajectory import Trajectory
-    from .units import reduce_model
+    from ..config import Config
+    from .h5md import Trajectory
+    from ..units import reduce_model
 
     if not Path(path).exists():
         raise GranchaosError(f"cannot open trajectory {path}: no such file")
@@ -337,13 +337,13 @@ def read_gsd_trajectory(path):
 
 
 def write_gsd_trajectory(traj, out) -> None:
-    """Write a :class:`~granchaos.trajectory.Trajectory` (e.g. read from H5MD) as GSD in reduced
+    """Write a :class:`~granchaos.formats.h5md.Trajectory` (e.g. read from H5MD) as GSD in reduced
     units (SI / unit scale, to rounding).  Such a file has no ``log/granchaos/state``: it is for
     viewers and analysis, not for restarts (those need a file written by the run)."""
     import gsd.hoomd
 
-    from .config import Config
-    from .units import reduce_model
+    from ..config import Config
+    from ..units import reduce_model
 
     config = Config.from_json(traj.config)
     u = reduce_model(config.model).units
@@ -371,7 +371,7 @@ def write_gsd_trajectory(traj, out) -> None:
                 f.log[f"{PREFIX}/config"] = gsd_text(json.loads(traj.config))
                 f.log[f"{PREFIX}/seed"] = gsd_text(None)
             fh.append(f)
-    from .integrity import write_digest
+    from ..integrity import write_digest
 
     write_digest(out)
 
