@@ -16,23 +16,22 @@ Pipeline, one function each:
 """
 from __future__ import annotations
 
-import json
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import h5py
 import numpy as np
 
 from .config import Config
 from .errors import GranchaosError
-# The per-run records (drum_events_records) and the figure (drum_events_figure) live in their
-# own modules; their names stay importable from here.
+# The per-run records (drum_events_records), the figure (drum_events_figure) and the files
+# (formats.onset_records, formats.event_results) live in their own modules; their names stay
+# importable from here.
 from .drum_events_figure import plot_result
 from .drum_events_records import (DEFAULT_BIN_S, RECORD_QUANTITIES, RECORDS_FORMAT,  # noqa: F401
-                                  OnsetRecords, _add_run, _dataset, _empty_records,
+                                  OnsetRecords, _add_run, _empty_records,
                                   _records_on_dask, _resumable, compute_records, onset_record,
                                   read_records, write_records)
+from .formats.event_results import RESULT_FORMAT, write_result  # noqa: F401
 
 
 # ------------------------------------------------------------------------------ analysis
@@ -220,75 +219,6 @@ def analyse_records(rec: OnsetRecords, params: DrumEventParams = DrumEventParams
 
 
 # ------------------------------------------------------------------------- file and figure
-
-RESULT_FORMAT = "granchaos-event-averages/1"
-"""Format tag of ``events.h5``."""
-
-def _stat_unit(name: str) -> str:
-    if name.endswith("_defined"):
-        return "1"
-    return "1/s" if name in ("lambda_before", "lambda_after") else "s"
-
-
-def write_result(path, rec: OnsetRecords, result: dict, params: DrumEventParams,
-                 command: str = "") -> None:
-    """Write the triggered averages and events to `path` (HDF5, atomically).
-
-    Root attrs: format, config, ensemble_seed, runs, bin_width [s], params (JSON), command,
-    provenance.  One group per event kind ("onset", "bursts") with datasets lag [s], count [1],
-    {q}_mean, {q}_err, {q}_low, {q}_high for q in lambda [1/s] and V [m/s] (unit in attrs),
-    events/run_index, events/time [s], events/size [m/s]; attrs runs, events, half_width [s],
-    n_boot and each statistic as NAME, NAME_err, NAME_unit."""
-    from dataclasses import asdict
-
-    from .formats.run_file import atomic_path, provenance
-
-    path = Path(path)
-    tmp = atomic_path(path)
-    with h5py.File(tmp, "w") as f:
-        f.attrs.update(format=RESULT_FORMAT, config=rec.config, ensemble_seed=rec.ensemble_seed,
-                       runs=rec.runs, bin_width=rec.bin_s, bin_width_unit="s",
-                       params=json.dumps(asdict(params)), command=command,
-                       skipped=json.dumps(result.get("skipped", {})), **provenance())
-        for kind in ("onset", "bursts"):
-            if kind not in result:
-                continue
-            res = result[kind]
-            avg = res.average
-            g = f.create_group(kind)
-            g.attrs.update(runs=avg.runs, events=avg.events, n_boot=avg.n_boot,
-                           half_width=float(avg.lag[-1]), half_width_unit="s")
-            for name, (value, err) in res.stats.items():
-                g.attrs[name] = value
-                if not name.endswith("_defined"):  # a fraction of replicates has no error
-                    g.attrs[f"{name}_err"] = err
-                g.attrs[f"{name}_unit"] = _stat_unit(name)
-            _dataset(g, "lag", avg.lag, "s", "t - t_event")
-            _dataset(g, "count", avg.count, "1", "events with a sample at this lag")
-            for q, unit in avg.units.items():
-                for part, doc in (("mean", "average over events and runs"),
-                                  ("err", "bootstrap standard error over runs"),
-                                  ("low", "16th percentile of the bootstrap replicates"),
-                                  ("high", "84th percentile of the bootstrap replicates")):
-                    _dataset(g, f"{q}_{part}", getattr(avg, part)[q], unit, f"{q}: {doc}")
-                for part, doc in (("mean", "Eq. (2) moving average of the mean"),
-                                  ("err", "bootstrap standard error of the moving average"),
-                                  ("low", "16th percentile of the smoothed replicates"),
-                                  ("high", "84th percentile of the smoothed replicates")):
-                    d = _dataset(g, f"{q}_smooth_{part}", res.smoothed[q][part], unit,
-                                 f"{q}: {doc}")
-                    d.attrs["width"], d.attrs["width_unit"] = params.smooth, "s"
-            p = g.create_group("profile")
-            _dataset(p, "edges", res.profile["edges"], "s", "lag window edges")
-            _dataset(p, "lambda", res.profile["lambda"], "1/s", "lambda-bar over each lag window")
-            _dataset(p, "lambda_err", res.profile["lambda_err"], "1/s",
-                     "bootstrap standard error over runs")
-            e = g.create_group("events")
-            _dataset(e, "run_index", res.events["run_index"], "1", "run of each event")
-            _dataset(e, "time", res.events["time"], "s", "event time in the onset record")
-            _dataset(e, "size", res.events["size"], "m/s", "amplitude in V")
-    os.replace(tmp, path)
-
 
 # --------------------------------------------------------------------------- the command
 

@@ -29,49 +29,15 @@ Python loop is over renormalisation intervals.  Reduced units inside, SI (s, 1/s
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from .config import Config
+from .formats.finite_records import FINITE_UNITS, FiniteRecord, read_finite, write_finite  # noqa: F401
 from .stepping import State, advance
 from .simulation import Simulation
 
 
-@dataclass
-class FiniteRecord:
-    """Per renormalisation interval k (K intervals of `every` steps; SI units).
-
-    t (K,) [s]: end of interval k since the record started; epsilons (E,) [1, reduced metric];
-    lam_eps (E, K) [1/s]: ln(D_k/eps)/(n dt) over all mobile disks; lam_eps_nr (E, K) [1/s]: the
-    same over the reference's non-rattlers at t_k; lam_tangent_all (K,) [1/s]: the tangent
-    vector's growth over the interval over all mobile disks (mean of lam_all); lam_tangent (K,)
-    [1/s]: mean over the interval's steps of the record lambda (the configured growth rate);
-    V (K,) [m/s]: mean global speed over the interval."""
-
-    every: int
-    dt: float  # s, time step
-    epsilons: np.ndarray
-    t: np.ndarray
-    lam_eps: np.ndarray
-    lam_eps_nr: np.ndarray
-    lam_tangent_all: np.ndarray
-    lam_tangent: np.ndarray
-    V: np.ndarray
-    units: dict = field(default_factory=lambda: dict(FINITE_UNITS))
-
-    def window_mean(self, name: str, start: float, stop: float) -> np.ndarray:
-        """Mean of a series over the intervals ending in [start, stop) s, NaNs skipped (an (E,)
-        array for lam_eps/lam_eps_nr, a scalar array otherwise)."""
-        keep = (self.t >= start) & (self.t < stop)
-        x = getattr(self, name)
-        return np.nanmean(x[..., keep], axis=-1)
-
-
-FINITE_UNITS = {"t": "s", "epsilons": "1", "lam_eps": "1/s", "lam_eps_nr": "1/s",
-                "lam_tangent_all": "1/s", "lam_tangent": "1/s", "V": "m/s", "dt": "s",
-                "every": "1"}
-"""Units of the FiniteRecord fields (stored as dataset attributes)."""
 
 
 def check_finite_options(epsilons, every: int) -> tuple[np.ndarray, int]:
@@ -221,43 +187,3 @@ def finite_onset_run(config: Config, seed, epsilons, every,
     _start_record(sim)
     return finite_perturbation(sim, sim.steps_for(config.protocol.onset_duration), epsilons,
                                every, rotating=True)
-
-
-def write_finite(path, config: Config, seed, records: list[FiniteRecord]) -> None:
-    """An HDF5 file of finite-perturbation records (one group per renormalisation interval
-    length, ``every_<n>``): each dataset with its unit; config, seed and provenance as file
-    attributes."""
-    import h5py
-
-    from .formats.run_file import provenance
-
-    with h5py.File(path, "w") as f:
-        f.attrs["format"] = "granchaos-finite/1"
-        f.attrs["config"] = config.to_json()
-        f.attrs["seed"] = str(seed)
-        f.attrs.update(provenance())
-        for rec in records:
-            g = f.create_group(f"every_{rec.every}")
-            g.attrs["every"] = rec.every
-            g.attrs["dt"] = rec.dt
-            g.attrs["dt_units"] = "s"
-            for name in ("epsilons", "t", "lam_eps", "lam_eps_nr", "lam_tangent_all",
-                         "lam_tangent", "V"):
-                d = g.create_dataset(name, data=getattr(rec, name))
-                d.attrs["units"] = FINITE_UNITS[name]
-
-
-def read_finite(path) -> tuple[dict, list[FiniteRecord]]:
-    """(attrs, records) of a file written by :func:`write_finite`."""
-    import h5py
-
-    out = []
-    with h5py.File(path, "r") as f:
-        attrs = dict(f.attrs)
-        for name in sorted(f):
-            g = f[name]
-            out.append(FiniteRecord(int(g.attrs["every"]), float(g.attrs["dt"]),
-                                    *(g[k][()] for k in ("epsilons", "t", "lam_eps",
-                                                         "lam_eps_nr", "lam_tangent_all",
-                                                         "lam_tangent", "V"))))
-    return attrs, out
