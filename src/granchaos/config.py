@@ -48,6 +48,8 @@ class ModelParams:
     friction: str = "viscous"  # tangential law: "viscous" (Eq. (1)) or "spring" (Cundall-Strack)
     k_t: float = 100.6  # N/m, tangential spring constant ("spring"): 2/7 k_n (Silbert et al. 2001)
     rotation: bool = False  # disks rotate (torque, angular velocity; I = m d^2/8)
+    coulomb_cap: str = "total"  # Eq. (1)'s Coulomb limit: "total" = mu |f_n| (elastic + viscous
+    #   normal force, the default) or "elastic" = mu k_n |delta| (the spring force alone)
 
 
 @dataclass(frozen=True)
@@ -190,6 +192,10 @@ class Config:
         out = dataclasses.asdict(self)
         if self.geometry == GeometryParams():
             del out["geometry"]
+        for key in OMITTED_AT_DEFAULT:  # fields added later: a default config keeps its identity
+            section, name = key.split(".")
+            if out[section][name] == getattr(type(getattr(self, section))(), name):
+                del out[section][name]
         return out
 
     def to_json(self) -> str:
@@ -222,6 +228,16 @@ class Config:
         return dataclasses.replace(self, **sections)
 
 
+OMITTED_AT_DEFAULT = ("model.coulomb_cap",)
+"""Fields that :meth:`Config.to_dict` leaves out while they hold their default, so that the
+dict and JSON (the identity of every stored result) of a config that does not use them are those
+written before they existed (as the default ``geometry`` table)."""
+
+COULOMB_CAPS = ("total", "elastic")
+"""Values of ``model.coulomb_cap``: Eq. (1)'s Coulomb limit mu |f_n| with the whole normal force
+(the default) or mu k_n |delta| with its elastic part alone (docs/model.md)."""
+
+
 def resolved_dict(data: dict) -> dict:
     """A stored configuration (nested dicts, SI) with the current defaults for the fields it lacks,
     as the ensemble files compare configs; returned unchanged if it is not a valid config."""
@@ -249,7 +265,8 @@ FIELD_UNITS = {
               "height": "m", "density": "kg/m^3", "k_n": "N/m", "gamma_n": "kg/s",
               "gamma_t": "kg/s", "mu": "1", "period": "s", "sense": "", "dt": "s",
               "g": "m/s^2", "skin": "m", "drum_diameter": "m", "overlap_limit": "1",
-              "settle_overlap_limit": "1", "friction": "", "k_t": "N/m", "rotation": ""},
+              "settle_overlap_limit": "1", "friction": "", "k_t": "N/m", "rotation": "",
+              "coulomb_cap": ""},
     "settle": {"speed": "m/s", "hold": "s", "max_time": "s", "fill_fraction_max": "1"},
     "protocol": {"equilibration_angle": "deg", "onset_duration": "s", "decay_rotating": "s",
                  "decay_total": "s", "decay_spinup": "s", "block": "s",
@@ -385,6 +402,11 @@ def _validate_model_fields(m: ModelParams) -> None:
         raise ConfigError(f"model.k_t = {m.k_t!r} N/m must be positive")
     if not isinstance(m.rotation, bool):
         raise ConfigError(f"model.rotation = {m.rotation!r} must be true or false")
+    if m.coulomb_cap not in COULOMB_CAPS:
+        raise ConfigError(f"model.coulomb_cap = {m.coulomb_cap!r} must be 'total' or 'elastic'")
+    if m.coulomb_cap != "total" and (m.friction != "viscous" or m.rotation):
+        raise ConfigError(f"model.coulomb_cap = {m.coulomb_cap!r} is available for Eq. (1) only "
+                          "(model.friction = 'viscous', model.rotation = false)")
     if m.sense not in ("clockwise", "counterclockwise"):
         raise ConfigError(f"model.sense = {m.sense!r} must be 'clockwise' or 'counterclockwise'")
     if m.drum_diameter < 0 or not math.isfinite(m.drum_diameter):

@@ -104,7 +104,8 @@ smaller diameter of a pair stops a run (see docs/model.md for why not 10 %)."""
 def packed_params(model: ReducedModel, overlap_limit: float = OVERLAP_LIMIT,
                   renormalize: bool = True, near_reach: float = NEAR_REACH) -> np.ndarray:
     """The kernel's parameter vector (k_n, gamma_n, gamma_t, mu, dt, g, skin, overlap limit,
-    renormalise flag, near-list reach in skins), reduced units.  The near-list reach
+    renormalise flag, near-list reach in skins, Coulomb-cap flag: 1.0 for
+    model.coulomb_cap = "elastic"), reduced units.  The near-list reach
     (kernels/neighbors.py :func:`select_near_pairs`) changes only which out-of-contact pairs the
     pair loop visits, never a result."""
     prm = np.empty(_k.N_PARAMS)
@@ -115,6 +116,7 @@ def packed_params(model: ReducedModel, overlap_limit: float = OVERLAP_LIMIT,
     prm[_k.P_OVERLAP] = overlap_limit
     prm[_k.P_RENORM] = 1.0 if renormalize else 0.0
     prm[_k.P_NEAR] = near_reach
+    prm[_k.P_CAP] = 1.0 if model.elastic_cap else 0.0
     return prm
 
 
@@ -192,7 +194,7 @@ def refresh_forces(state: State, model: ReducedModel) -> None:
     state.ncontact = np.zeros(state.n_disks, np.int64)
     kn, gn, gt, mu = model.contact_params
     accumulate_forces(state.pos, state.vel, state.diam, state.pairs, state.npairs, kn, gn, gt, mu,
-                      state.force, state.ncontact)
+                      state.force, state.ncontact, model.elastic_cap)
 
 
 def zero_tangent(state: State) -> Tangent:
@@ -454,6 +456,9 @@ def _advance_one_vector(state: State, model: ReducedModel, nsteps: int, tangents
 def frictional_params(model: ReducedModel, overlap_limit: float = OVERLAP_LIMIT,
                       renormalize: bool = True, near_reach: float = NEAR_REACH) -> np.ndarray:
     """:func:`packed_params` plus (k_t, spring flag, rotation flag) for the frictional kernels."""
+    if model.elastic_cap:
+        raise SimulationError("coulomb_cap = 'elastic' is available for Eq. (1) only (the "
+                              "frictional kernels cap with mu |F_n|)")
     prm = np.zeros(_fr.N_PARAMS)
     prm[:_k.N_PARAMS] = packed_params(model, overlap_limit, renormalize, near_reach)
     prm[_fr.P_KT] = model.kt

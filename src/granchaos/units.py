@@ -121,6 +121,13 @@ class ReducedModel:
     friction: str = "viscous"  # tangential law: "viscous" (Eq. (1)) or "spring" (with history)
     kt: float = 0.0  # tangential spring constant k_t [m_s g / d_s] (used by "spring")
     rotation: bool = False  # disks rotate (angular velocity and torque per disk)
+    coulomb_cap: str = "total"  # Eq. (1)'s Coulomb limit: mu |f_n| ("total") or mu k_n |delta|
+
+    @property
+    def elastic_cap(self) -> bool:
+        """True when Eq. (1)'s Coulomb limit uses the elastic normal force alone, mu k_n |delta|
+        (config model.coulomb_cap = "elastic")."""
+        return self.coulomb_cap == "elastic"
 
     @property
     def frictional(self) -> bool:
@@ -181,6 +188,7 @@ def reduce_model(model) -> ReducedModel:
         friction=model.friction,
         kt=u.to_reduced(model.k_t, "stiffness"),
         rotation=bool(model.rotation),
+        coulomb_cap=model.coulomb_cap,
     )
 
 

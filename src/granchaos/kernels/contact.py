@@ -9,11 +9,18 @@ tangent t = (-n_y, n_x) span the plane, so Eq. (1) reads, with v = v_i - v_j, v_
     f_ij = f_n n + f_t t    for delta = |r_ij| - (d_i + d_j)/2 <= 0, else 0.
 
 |f_n| is the magnitude of the whole normal force (elastic + viscous, not clamped), and f_t = 0 at
-v_t = 0, as Eq. (1) demands.  The tangent map uses dn = a t, dt = -a n with a = (t.dr)/|r|:
+v_t = 0, as Eq. (1) demands.  With ``elastic_cap`` (config ``model.coulomb_cap = "elastic"``) the
+Coulomb limit is mu |f_e| with the elastic normal force f_e = -k_n delta alone (both the branch
+test and the Coulomb force): write f_c for the force that caps (f_n by default, f_e with
+elastic_cap).  The tangent map uses dn = a t, dt = -a n with a = (t.dr)/|r|:
 
     d f_ij = (d f_n - a f_t) n + (d f_t + a f_n) t,
     d f_n = -k_n (n.dr) - gamma_n (n.dv + a v_t),      d v_t = t.dv - a v_n,
-    d f_t = -gamma_t d v_t  (viscous),   -mu sign(f_n) sign(v_t) d f_n  (Coulomb).
+    d f_t = -gamma_t d v_t  (viscous),   -mu sign(f_c) sign(v_t) d f_c  (Coulomb),
+    d f_c = d f_n,  or  d f_e = -k_n (n.dr)  with elastic_cap.
+
+The default (elastic_cap False) selects f_n itself, so its results are bitwise those from before
+the option existed (f_n is computed as (-k_n delta) - gamma_n v_n either way).
 """
 from __future__ import annotations
 
@@ -45,15 +52,16 @@ def pair_indices(pairs_flat, kk):
 
 
 @njit(cache=True, inline="always")
-def pair_frame(rx, ry, vx, vy, contact_distance, kn, gamma_n, gamma_t, mu):
+def pair_frame(rx, ry, vx, vy, contact_distance, kn, gamma_n, gamma_t, mu, elastic_cap=False):
     """The per-pair quantities of Eq. (1) that its force and its tangent map share.
 
     rx, ry = r_i - r_j; vx, vy = v_i - v_j; contact_distance = (d_i + d_j)/2.  Returns
     (dist, delta, nx, ny, vn, vt, fn, ft, c_ft, branch): |r_ij|, the overlap delta, the unit
     normal, the normal and tangential relative speeds, the normal and tangential forces of the
     module docstring, the slope c_ft of d f_t (d f_t = c_ft d v_t in the viscous branch, c_ft d f_n
-    in the Coulomb branch) and the branch, 0 (no contact: only dist and delta are meaningful),
-    VISCOUS or COULOMB.
+    in the Coulomb branch; d f_e with elastic_cap) and the branch, 0 (no contact: only dist and
+    delta are meaningful), VISCOUS or COULOMB.  elastic_cap: the Coulomb limit is mu |k_n delta|
+    (module docstring).
     """
     dist = math.sqrt(rx * rx + ry * ry)
     delta = dist - contact_distance
@@ -63,23 +71,27 @@ def pair_frame(rx, ry, vx, vy, contact_distance, kn, gamma_n, gamma_t, mu):
     ny = ry / dist
     vn = vx * nx + vy * ny
     vt = -vx * ny + vy * nx
-    fn = -kn * delta - gamma_n * vn
-    cap = mu * abs(fn)
+    fe = -kn * delta
+    fn = fe - gamma_n * vn
+    fc = fe if elastic_cap else fn
+    cap = mu * abs(fc)
     if gamma_t * abs(vt) <= cap:
         return dist, delta, nx, ny, vn, vt, fn, -gamma_t * vt, -gamma_t, VISCOUS
     sign_vt = 1.0 if vt > 0.0 else -1.0
-    sign_fn = 1.0 if fn > 0.0 else -1.0
+    sign_fc = 1.0 if fc > 0.0 else -1.0
     ft = -cap if vt > 0.0 else cap  # = -cap sign(v_t), bitwise
-    return dist, delta, nx, ny, vn, vt, fn, ft, -mu * sign_fn * sign_vt, COULOMB
+    return dist, delta, nx, ny, vn, vt, fn, ft, -mu * sign_fc * sign_vt, COULOMB
 
 
 @njit(cache=True, inline="always")
-def pair_frame_lanes(rx, ry, vx, vy, contact_distance, kn, gamma_n, gamma_t, mu):
+def pair_frame_lanes(rx, ry, vx, vy, contact_distance, kn, gamma_n, gamma_t, mu,
+                     elastic_cap=False):
     """:func:`pair_frame` for W pairs at once, one pair per SIMD lane (kernels/simd.py).
 
     Both branches are computed in every lane and selected, each lane by exactly the IEEE
     operations of :func:`pair_frame`.  Returns (dist, delta, nx, ny, vn, vt, fn, ft, contact,
-    viscous): contact and viscous are masks (contact = not delta > 0, as the scalar
+    viscous, fc): contact and viscous are masks, fc the force that caps (fn, or the elastic
+    -k_n delta with elastic_cap) (contact = not delta > 0, as the scalar
     test; viscous = the branch test, meaningful in contact lanes).  Lanes out of contact hold
     whatever the arithmetic gives (inf or NaN from a zero distance, silently: error_model numpy).
     """
@@ -90,11 +102,13 @@ def pair_frame_lanes(rx, ry, vx, vy, contact_distance, kn, gamma_n, gamma_t, mu)
     ny = ry / dist
     vn = vx * nx + vy * ny
     vt = -vx * ny + vy * nx
-    fn = -kn * delta - gamma_n * vn
-    cap = mu * vabs(fn)
+    fe = -kn * delta
+    fn = fe - gamma_n * vn
+    fc = fe if elastic_cap else fn
+    cap = mu * vabs(fc)
     viscous = vle(gamma_t * vabs(vt), cap)
     ft = vselect(viscous, -gamma_t * vt, vselect(vgt(vt, 0.0), -cap, cap))
-    return dist, delta, nx, ny, vn, vt, fn, ft, contact, viscous
+    return dist, delta, nx, ny, vn, vt, fn, ft, contact, viscous, fc
 
 
 @njit(cache=True, inline="always")
@@ -104,26 +118,30 @@ def frame_force(nx, ny, fn, ft):
 
 
 @njit(cache=True, inline="always")
-def tangent_force(drx, dry, dvx, dvy, dist, nx, ny, vn, vt, fn, ft, c_ft, viscous, kn, gamma_n):
+def tangent_force(drx, dry, dvx, dvy, dist, nx, ny, vn, vt, fn, ft, c_ft, viscous, kn, gamma_n,
+                  elastic_cap=False):
     """Directional derivative (dfx, dfy) of the pair force along (dr_ij, dv_ij) (module
     docstring), from the quantities of :func:`pair_frame` (viscous: its branch is VISCOUS).
     Written with + - * /, unary minus and simd.where only, so dr, dv may be SIMD lanes of several
     tangent vectors (kernels/simd.py), or all arguments lanes of several pairs (viscous then a
-    mask, :func:`pair_frame_lanes`), each lane computed by exactly the scalar IEEE operations."""
+    mask, :func:`pair_frame_lanes`), each lane computed by exactly the scalar IEEE operations.
+    elastic_cap: the Coulomb branch's d f_t is c_ft d f_e, d f_e = -k_n (n.dr)."""
     a = (-drx * ny + dry * nx) / dist
     d_delta = drx * nx + dry * ny
     d_vn = dvx * nx + dvy * ny + a * vt
     d_vt = -dvx * ny + dvy * nx - a * vn
-    d_fn = -kn * d_delta - gamma_n * d_vn
-    d_ft = c_ft * where(viscous, d_vt, d_fn)
+    d_fe = -kn * d_delta
+    d_fn = d_fe - gamma_n * d_vn
+    d_ft = c_ft * where(viscous, d_vt, d_fe if elastic_cap else d_fn)
     d_normal = d_fn - a * ft
     d_tangent = d_ft + a * fn
     return d_normal * nx - d_tangent * ny, d_normal * ny + d_tangent * nx
 
 
 @njit(cache=True, inline="always")
-def pair_force(rx, ry, vx, vy, contact_distance, kn, gamma_n, gamma_t, mu):
-    """Force (fx, fy) of Eq. (1) on disk i from disk j, the overlap delta and the branch.
+def pair_force(rx, ry, vx, vy, contact_distance, kn, gamma_n, gamma_t, mu, elastic_cap=False):
+    """Force (fx, fy) of Eq. (1) on disk i from disk j, the overlap delta and the branch
+    (elastic_cap: Coulomb limit mu |k_n delta|, module docstring).
 
     rx, ry = r_i - r_j; vx, vy = v_i - v_j; contact_distance = (d_i + d_j)/2.  Returns
     (fx, fy, delta, branch) with branch 0 (no contact), VISCOUS or COULOMB.
@@ -138,8 +156,9 @@ def pair_force(rx, ry, vx, vy, contact_distance, kn, gamma_n, gamma_t, mu):
     ny = ry / dist
     vn = vx * nx + vy * ny
     vt = -vx * ny + vy * nx
-    fn = -kn * delta - gamma_n * vn
-    cap = mu * abs(fn)
+    fe = -kn * delta
+    fn = fe - gamma_n * vn
+    cap = mu * abs(fe if elastic_cap else fn)
     if gamma_t * abs(vt) <= cap:
         ft = -gamma_t * vt
         branch = VISCOUS
@@ -150,18 +169,20 @@ def pair_force(rx, ry, vx, vy, contact_distance, kn, gamma_n, gamma_t, mu):
 
 
 @njit(cache=True, inline="always")
-def pair_force_jvp(rx, ry, vx, vy, drx, dry, dvx, dvy, contact_distance, kn, gamma_n, gamma_t, mu):
-    """Eq. (1) force on i and its directional derivative along (dr_ij, dv_ij).
+def pair_force_jvp(rx, ry, vx, vy, drx, dry, dvx, dvy, contact_distance, kn, gamma_n, gamma_t, mu,
+                   elastic_cap=False):
+    """Eq. (1) force on i and its directional derivative along (dr_ij, dv_ij) (elastic_cap:
+    Coulomb limit mu |k_n delta|).
 
     Returns (fx, fy, dfx, dfy, delta, branch); see the module docstring for the formulae.
     """
     dist, delta, nx, ny, vn, vt, fn, ft, c_ft, branch = pair_frame(
-        rx, ry, vx, vy, contact_distance, kn, gamma_n, gamma_t, mu)
+        rx, ry, vx, vy, contact_distance, kn, gamma_n, gamma_t, mu, elastic_cap)
     if branch == 0:
         return 0.0, 0.0, 0.0, 0.0, delta, 0
     fx, fy = frame_force(nx, ny, fn, ft)
     dfx, dfy = tangent_force(drx, dry, dvx, dvy, dist, nx, ny, vn, vt, fn, ft, c_ft,
-                             branch == VISCOUS, kn, gamma_n)
+                             branch == VISCOUS, kn, gamma_n, elastic_cap)
     return fx, fy, dfx, dfy, delta, branch
 
 
@@ -247,7 +268,8 @@ def contact_distance_arrays(diam, pairs, npairs):
 
 
 @njit(cache=True, error_model="numpy")
-def accumulate_forces(pos, vel, diam, pairs, npairs, kn, gamma_n, gamma_t, mu, force, ncontact):
+def accumulate_forces(pos, vel, diam, pairs, npairs, kn, gamma_n, gamma_t, mu, force, ncontact,
+                      elastic_cap=False):
     """Sum Eq. (1) over the pair list into force (M, 2) and per-disk contact counts ncontact (M,).
 
     Each pair is computed once and applied to both disks (Newton's third law).  Arrays are
@@ -256,12 +278,12 @@ def accumulate_forces(pos, vel, diam, pairs, npairs, kn, gamma_n, gamma_t, mu, f
     """
     cd, md = contact_distance_arrays(diam, pairs, npairs)
     return accumulate_forces_w(pos, vel, cd, md, pairs, npairs, kn, gamma_n, gamma_t, mu, force,
-                               ncontact, PAIR_TOKEN)
+                               ncontact, PAIR_TOKEN, elastic_cap)
 
 
 @njit(cache=True, error_model="numpy")
 def accumulate_forces_w(pos, vel, cd, md, pairs, npairs, kn, gamma_n, gamma_t, mu, force,
-                        ncontact, token):
+                        ncontact, token, elastic_cap=False):
     """:func:`accumulate_forces` with the pairs' contact distances cd and smaller diameters md
     given ((>= npairs,), :func:`pair_contact_distances`), W = len(token) pairs at a time in SIMD
     lanes.
@@ -295,8 +317,8 @@ def accumulate_forces_w(pos, vel, cd, md, pairs, npairs, kn, gamma_n, gamma_t, m
             vx = vinsert(vx, lane, vlane(u, 0))
             vy = vinsert(vy, lane, vlane(u, 1))
         kb = np.uint64(k0)
-        dist, delta, nx, ny, vn, vt, fn, ft, contact, viscous = pair_frame_lanes(
-            rx, ry, vx, vy, vload_lanes(cd, kb, token), kn, gamma_n, gamma_t, mu)
+        dist, delta, nx, ny, vn, vt, fn, ft, contact, viscous, _ = pair_frame_lanes(
+            rx, ry, vx, vy, vload_lanes(cd, kb, token), kn, gamma_n, gamma_t, mu, elastic_cap)
         fx, fy = frame_force(nx, ny, fn, ft)
         overlap = -delta / vload_lanes(md, kb, token)
         better = contact & vgt(overlap, worst)  # worst only grows within the block
@@ -315,7 +337,7 @@ def accumulate_forces_w(pos, vel, cd, md, pairs, npairs, kn, gamma_n, gamma_t, m
         i, j, xi, xj = pair_indices(pr, kk)
         fx, fy, delta, branch = pair_force(
             p[xi] - p[xj], p[xi + U1] - p[xj + U1], v[xi] - v[xj], v[xi + U1] - v[xj + U1],
-            cd[kk], kn, gamma_n, gamma_t, mu)
+            cd[kk], kn, gamma_n, gamma_t, mu, elastic_cap)
         if branch == 0:
             continue
         f[xi] += fx
@@ -335,19 +357,20 @@ def accumulate_forces_w(pos, vel, cd, md, pairs, npairs, kn, gamma_n, gamma_t, m
 
 @njit(cache=True, error_model="numpy")
 def accumulate_forces_jvp(pos, vel, dpos, dvel, diam, pairs, npairs, kn, gamma_n, gamma_t, mu,
-                          force, dforce, ncontact, branch_count):
+                          force, dforce, ncontact, branch_count, elastic_cap=False):
     """As :func:`accumulate_forces`, plus the tangent force dforce (M, 2) along (dpos, dvel)
     ((M, 2) each): the JVP of Eq. (1) of the paper (reduced units).
 
     branch_count (3,) receives the number of pairs out of contact, viscous and Coulomb.
     """
     return accumulate_forces_jvp_w(pos, vel, dpos, dvel, diam, pairs, npairs, kn, gamma_n,
-                                   gamma_t, mu, force, dforce, ncontact, branch_count, PAIR_TOKEN)
+                                   gamma_t, mu, force, dforce, ncontact, branch_count, PAIR_TOKEN,
+                                   elastic_cap)
 
 
 @njit(cache=True, error_model="numpy")
 def accumulate_forces_jvp_w(pos, vel, dpos, dvel, diam, pairs, npairs, kn, gamma_n, gamma_t, mu,
-                            force, dforce, ncontact, branch_count, token):
+                            force, dforce, ncontact, branch_count, token, elastic_cap=False):
     """:func:`accumulate_forces_jvp` with W = len(token) pairs at a time in SIMD lanes: packs
     the inputs into temporary records, runs :func:`accumulate_forces_jvp_packed` and copies its
     force record back into force and dforce."""
@@ -357,14 +380,14 @@ def accumulate_forces_jvp_w(pos, vel, dpos, dvel, diam, pairs, npairs, kn, gamma
     cd, md = contact_distance_arrays(diam, pairs, npairs)
     g = np.empty((m, FORCE_RECORD))
     stats = accumulate_forces_jvp_packed(q, cd, md, pairs, npairs, kn, gamma_n, gamma_t, mu, g,
-                                         ncontact, branch_count, token)
+                                         ncontact, branch_count, token, elastic_cap)
     unpack_forces(g, force, dforce)
     return stats
 
 
 @njit(cache=True, error_model="numpy")
 def accumulate_forces_jvp_packed(q, cd, md, pairs, npairs, kn, gamma_n, gamma_t, mu, g, ncontact,
-                                 branch_count, token):
+                                 branch_count, token, elastic_cap=False):
     """Eq. (1) of the paper and its JVP summed over the first npairs Verlet pairs, on packed
     records (reduced units): q (M, 8) disk records (x, y, vx, vy, dx, dy, dvx, dvy)
     (:func:`pack_disks`), cd, md (>= npairs,) the pair contact distances (d_i + d_j)/2 and
@@ -378,7 +401,8 @@ def accumulate_forces_jvp_packed(q, cd, md, pairs, npairs, kn, gamma_n, gamma_t,
     inputs of :func:`pair_frame_lanes` / :func:`tangent_force`; its outputs, one <4 x double>
     (fx, fy, dfx, dfy), are added to g[i] and subtracted from g[j] pair by pair in pair order
     (each lane the scalar addition), so every sum is bitwise the scalar one; the npairs % W last
-    pairs run through the scalar :func:`pair_force_jvp`.
+    pairs run through the scalar :func:`pair_force_jvp`.  elastic_cap: the Coulomb limit
+    mu |k_n delta| (module docstring).
     """
     qf, gf, pr = _flat(q), _flat(g), _flat(pairs)
     gf[:] = 0.0
@@ -415,15 +439,15 @@ def accumulate_forces_jvp_packed(q, cd, md, pairs, npairs, kn, gamma_n, gamma_t,
             dvx = vinsert(dvx, lane, vlane(c, 2))
             dvy = vinsert(dvy, lane, vlane(c, 3))
         kb = np.uint64(k0)
-        dist, delta, nx, ny, vn, vt, fn, ft, contact, viscous = pair_frame_lanes(
-            rx, ry, vx, vy, vload_lanes(cd, kb, token), kn, gamma_n, gamma_t, mu)
+        dist, delta, nx, ny, vn, vt, fn, ft, contact, viscous, fc = pair_frame_lanes(
+            rx, ry, vx, vy, vload_lanes(cd, kb, token), kn, gamma_n, gamma_t, mu, elastic_cap)
         one = vsplat(1.0, token)
         sign_vt = vselect(vgt(vt, 0.0), one, -one)
-        sign_fn = vselect(vgt(fn, 0.0), one, -one)
-        c_ft = vselect(viscous, vsplat(-gamma_t, token), -mu * sign_fn * sign_vt)
+        sign_fc = vselect(vgt(fc, 0.0), one, -one)
+        c_ft = vselect(viscous, vsplat(-gamma_t, token), -mu * sign_fc * sign_vt)
         fx, fy = frame_force(nx, ny, fn, ft)
         dfx, dfy = tangent_force(drx, dry, dvx, dvy, dist, nx, ny, vn, vt, fn, ft, c_ft,
-                                 viscous, kn, gamma_n)
+                                 viscous, kn, gamma_n, elastic_cap)
         overlap = -delta / vload_lanes(md, kb, token)
         better = contact & vgt(overlap, worst)  # worst only grows within the block
         for lane in range(w):
@@ -449,7 +473,7 @@ def accumulate_forces_jvp_packed(q, cd, md, pairs, npairs, kn, gamma_n, gamma_t,
         fx, fy, dfx, dfy, delta, branch = pair_force_jvp(
             vlane(a, 0), vlane(a, 1), vlane(a, 2), vlane(a, 3),
             vlane(c, 0), vlane(c, 1), vlane(c, 2), vlane(c, 3),
-            cd[kk], kn, gamma_n, gamma_t, mu)
+            cd[kk], kn, gamma_n, gamma_t, mu, elastic_cap)
         if branch == 0:
             n_open += 1
             continue

@@ -49,9 +49,10 @@ from .frictional_lanes import (accumulate_spring_jvp_lanes, accumulate_spring_la
 from .neighbors import build_pairs
 from .spring_law import FRAME_EPSILON, SLIP, STICK, pair_contact  # noqa: F401 (re-exported)
 
-# Packed parameters beyond kernels.integrate's first ten (its near-list reach unused here).
-P_KT, P_SPRING, P_ROT = 10, 11, 12
-N_PARAMS = 13
+# Packed parameters beyond kernels.integrate's first eleven (its near-list reach and Coulomb-cap
+# flag unused here: config refuses model.coulomb_cap = "elastic" with friction or rotation).
+P_KT, P_SPRING, P_ROT = 11, 12, 13
+N_PARAMS = 14
 
 @njit(cache=True, inline="always", error_model="numpy")
 def _accumulate(pos, vel, omg, dpos, dvel, domg, diam, pairs, npairs, hist, dhist, prm,

@@ -34,7 +34,8 @@ from .simd import vgt, vinsert, vlane, vload, vpair, vquad, vselect, vsplat, vst
 # Indices into the packed parameter vector `prm`.
 P_KN, P_GN, P_GT, P_MU, P_DT, P_G, P_SKIN, P_OVERLAP, P_RENORM = 0, 1, 2, 3, 4, 5, 6, 7, 8
 P_NEAR = 9  # near-list reach, in skins
-N_PARAMS = 10
+P_CAP = 10  # Coulomb cap of Eq. (1): 0.0 = mu |f_n| (total normal force), 1.0 = mu k_n |delta|
+N_PARAMS = 11
 
 # How far (in near-list reaches) a disk may move before the near list is selected again: two
 # disks then close a gap by at most 0.9 reach, so a pair left out keeps a gap of at least 0.1
@@ -239,13 +240,15 @@ def compute_forces(pos, vel, diam, force, q, cd, md, pairs, npairs, prm, fdf, nc
     """Contact forces of Eq. (1) from the pair list and its per-pair contact distances cd and
     smaller diameters md: with tangent_on, forces and tangent forces on the packed records of
     kernels/contact.py (disk records q (M, 8), force records fdf (M, 4), written); without,
-    forces from pos, vel into force (M, 2)."""
+    forces from pos, vel into force (M, 2).  prm[P_CAP] != 0 caps with the elastic normal
+    force (config model.coulomb_cap = "elastic", kernels/contact.py)."""
+    elastic_cap = prm[P_CAP] != 0.0
     if tangent_on:
         return accumulate_forces_jvp_packed(q, cd, md, pairs, npairs, prm[P_KN], prm[P_GN],
                                             prm[P_GT], prm[P_MU], fdf, ncontact, branch_count,
-                                            PAIR_TOKEN)
+                                            PAIR_TOKEN, elastic_cap)
     return accumulate_forces_w(pos, vel, cd, md, pairs, npairs, prm[P_KN], prm[P_GN], prm[P_GT],
-                               prm[P_MU], force, ncontact, PAIR_TOKEN)
+                               prm[P_MU], force, ncontact, PAIR_TOKEN, elastic_cap)
 
 
 @njit(cache=True, inline="always", error_model="numpy")

@@ -54,10 +54,10 @@ from numba import njit
 
 from .contact import (U1, U2, VISCOUS, frame_force, pair_frame, pair_indices,
                       tangent_force)
-from .integrate import (P_DT, P_G, P_GN, P_GT, P_KN, P_MU, P_NEAR, P_OVERLAP, P_SKIN,
-                        STATUS_NAN, STATUS_OK, STATUS_OVERLAP, drum_frame_term, first_bad_disk,
-                        growth_rate, participation_ratio, place_walls_rotated, refresh_lists,
-                        start_near_list, walls_moved)
+from .integrate import (P_CAP, P_DT, P_G, P_GN, P_GT, P_KN, P_MU, P_NEAR, P_OVERLAP,
+                        P_SKIN, STATUS_NAN, STATUS_OK, STATUS_OVERLAP, drum_frame_term,
+                        first_bad_disk, growth_rate, participation_ratio, place_walls_rotated,
+                        refresh_lists, start_near_list, walls_moved)
 from .simd import lanes_token, vload, vstore
 
 
@@ -140,14 +140,15 @@ def lane_layout(token, nl):
 
 @njit(cache=True, error_model="numpy")
 def accumulate_forces_lanes(pos, vel, dp, dv, df, token, diam, pairs, npairs, kn, gamma_n,
-                            gamma_t, mu, force, ncontact):
+                            gamma_t, mu, force, ncontact, elastic_cap=False):
     """Contact forces (M, 2) and the tangent forces df of the vectors (dp, dv), flat (2 M L,)
     views of the (M, 2, L) layout, in blocks of W lanes (:func:`lane_layout`).
 
     The arithmetic is that of :func:`granchaos.kernels.contact.accumulate_forces_jvp`, from the
     same functions (contact.pair_frame once per pair, contact.tangent_force lane by lane), so
     every vector's tangent force is bitwise the one-vector engine's for that vector.  Returns as
-    :func:`granchaos.kernels.contact.accumulate_forces`.
+    :func:`granchaos.kernels.contact.accumulate_forces`.  elastic_cap: Eq. (1)'s Coulomb limit
+    mu k_n |delta| (config model.coulomb_cap = "elastic").
     """
     width, nl = lane_layout(token, dp.size // pos.size)
     p = pos.reshape(pos.size)
@@ -165,7 +166,7 @@ def accumulate_forces_lanes(pos, vel, dp, dv, df, token, diam, pairs, npairs, kn
         i, j, xi, xj = pair_indices(pr, k)
         dist, delta, nx, ny, vn, vt, fn, ft, c_ft, branch = pair_frame(
             p[xi] - p[xj], p[xi + U1] - p[xj + U1], v[xi] - v[xj], v[xi + U1] - v[xj + U1],
-            0.5 * (diam[i] + diam[j]), kn, gamma_n, gamma_t, mu)
+            0.5 * (diam[i] + diam[j]), kn, gamma_n, gamma_t, mu, elastic_cap)
         if branch == 0:
             continue
         viscous = branch == VISCOUS
@@ -186,7 +187,7 @@ def accumulate_forces_lanes(pos, vel, dp, dv, df, token, diam, pairs, npairs, kn
                 vload(dp, yi_, token) - vload(dp, yj_, token),
                 vload(dv, xi_, token) - vload(dv, xj_, token),
                 vload(dv, yi_, token) - vload(dv, yj_, token),
-                dist, nx, ny, vn, vt, fn, ft, c_ft, viscous, kn, gamma_n)
+                dist, nx, ny, vn, vt, fn, ft, c_ft, viscous, kn, gamma_n, elastic_cap)
             vstore(df, xi_, vload(df, xi_, token) + dfx)
             vstore(df, yi_, vload(df, yi_, token) + dfy)
             vstore(df, xj_, vload(df, xj_, token) - dfx)
@@ -461,7 +462,8 @@ def run_steps_k(pos, vel, force, dpos, dvel, dforce, nvec, token, diam, is_wall,
                 n_rebuilds += 1
         worst, wi, wj, contacts = accumulate_forces_lanes(pos, vel, dp, dv, df, token, diam,
                                                           near, nnear, prm[P_KN], prm[P_GN],
-                                                          prm[P_GT], prm[P_MU], force, ncontact)
+                                                          prm[P_GT], prm[P_MU], force, ncontact,
+                                                          prm[P_CAP] != 0.0)
         gram_now = qr_now and nvec > 1
         if gram_now:
             gram[:] = 0.0
