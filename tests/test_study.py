@@ -300,3 +300,37 @@ def test_session_cost_reports_the_latest_computing_session_alone(tmp_path):
     assert c["latest"]["git_commit"] == "bbb"                  # the merge computed nothing
     assert c["latest"]["core_s_per_run"] == pytest.approx(30.0)
     assert c["latest"]["core_hours_per_100_runs"] == pytest.approx(100 * 30.0 / 3600)
+
+
+def test_planned_variant_without_its_file_is_not_yet_computed(study):
+    """Variant h (model.coulomb_cap = 'elastic', issue 26 item 4) is planned; not given, the page
+    lists it as not yet computed instead of failing.  The pair variant a carries its decay sign
+    change (onset-only d none)."""
+    _, s, md = study
+    assert [v["name"] for v in s["pending_variants"]] == ["h"]
+    assert ("- variant h (model.coulomb_cap = 'elastic', pair ensemble, "
+            "`studies/reproduction/variants/h-elastic-cap.toml`): not yet computed") in md
+    a, d = s["variants"]
+    assert d["decay_sign_change"] is None and d["decay_difference_from_reference"] is None
+    if a["decay_sign_change"] is not None:
+        assert "| a | protocol.perturb_at = 'record_start' | 4 |" in md
+
+
+def test_elastic_cap_pair_variant_is_a_trajectory_variant(files, tmp_path):
+    """Variant h computed as a pair ensemble (onset and decay) on the reference's seeds: its
+    trajectories differ (not paired), it is no longer pending, and its change is named."""
+    tables = {**SMALL_ENSEMBLE, "model": {**SMALL_ENSEMBLE["model"], "coulomb_cap": "elastic"}}
+    toml = write_toml(tmp_path / "h.toml", tables)
+    h_path = tmp_path / "h.h5"
+    assert cli_main(["ensemble", "pair", "--runs", "3", "--seed", "0", "--bin", str(BIN), "--config",
+                     str(toml), "--out", str(h_path), "--scheduler", "serial", "--quiet"]) == 0
+    out = tmp_path / "rep"
+    assert cli_main(["study", "reproduction", "--reference", str(files["ref"]), "--out", str(out),
+                     "--variant", f"h={h_path}", *TINY]) == 0
+    s = json.loads((out / "study.json").read_text())
+    (v,) = s["variants"]
+    assert v["change"] == "model.coulomb_cap = 'elastic'" and v["paired"] is None
+    assert v["kind"] == "pair" and s["pending_variants"] == []
+    with h5py.File(files["ref"]) as a, h5py.File(h_path) as b:
+        assert not np.array_equal(a["onset/blocks/V"][:3], b["onset/blocks/V"][...])
+        assert "decay" in b

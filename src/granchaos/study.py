@@ -59,6 +59,12 @@ PAIRED_OBSERVABLES = {"lambda_si": "f: metric in SI units, m and m/s (observable
 """Tangent-only variants measured in the same runs as lambda (observables lambda_si, lambda_all), when a
 file stores their per-run blocks; otherwise as ensembles with lyapunov.growth_rate (below)."""
 
+PLANNED_VARIANTS = {"h": {"change": "model.coulomb_cap = 'elastic'", "kind": "pair",
+                          "config": "studies/reproduction/variants/h-elastic-cap.toml"}}
+"""Variants whose configs and commands exist (studies/reproduction/README.md) but whose ensemble
+may not be computed yet: a planned variant not given as --variant is listed on the page as "not
+yet computed" (summary["pending_variants"]), not an error."""
+
 GROWTH_RATE_OF = {"lambda_si": "si_metric", "lambda_all": "all_disks"}
 """The lyapunov.growth_rate that makes each observable the record lambda of a variant file."""
 
@@ -204,7 +210,21 @@ def _variant(name: str, path: Path, ref, ref_path: Path, ref_summary: dict, p: S
     v = {"name": name, "file": str(path), "kind": ens.kind, "seed": ens.seed,
          "runs": int(ens.runs_done.size), "change": _config_change(ref.config_dict, ens.config_dict),
          "onset_sign_change": None, "avalanche_onset": None, "difference_from_reference": None,
-         "paired": None, "cost": session_cost(path), "speed_bins": None}
+         "paired": None, "cost": session_cost(path), "speed_bins": None,
+         "decay_sign_change": None, "decay_difference_from_reference": None}
+    dec, rdec = summ.get("decay") or {}, ref_summary.get("decay") or {}
+    if dec.get("present") and dec["sign_change"]["t_s"] is not None:  # a pair variant
+        a = {"value": dec["sign_change"]["t_s"], "err": dec["sign_change"]["err_s"]}
+        a["in_fit_window"] = root_in_window(a["value"], a["err"], p.decay_fit)
+        v["decay_sign_change"] = a
+        if rdec.get("present") and rdec["sign_change"]["t_s"] is not None:
+            r = rdec["sign_change"]
+            err = (math.hypot(a["err"], r["err_s"]) if a["err"] is not None and r["err_s"] is not None
+                   else None)
+            v["decay_difference_from_reference"] = {
+                "value": a["value"] - r["t_s"], "err": err,
+                "z": (a["value"] - r["t_s"]) / err if err else None,
+                "comparable": a["in_fit_window"] and root_in_window(r["t_s"], r["err_s"], p.decay_fit)}
     if on.get("present"):
         v["speed_bins"] = speed_bins(ens.records["onset"], p.vbar_bin_s, p.vbar_until_s)
         v["onset_sign_change"] = {"value": on["sign_change"]["t_s"], "err": on["sign_change"]["err_s"]}
@@ -377,7 +397,9 @@ def run_study(reference, out_dir, *, variants: dict | None = None, markdown=None
                "cost": session_cost(ref_path), "variants": var_results,
                "observables": _observable_pairs(
                    [("reference", ref_path, ref)] + [(n, path, read_ensemble(path)) for n, path in variants.items()], p),
-               "figures": figures, "markdown": str(md_path), "offsets": offsets}
+               "figures": figures, "markdown": str(md_path), "offsets": offsets,
+               "pending_variants": [{"name": k, **v} for k, v in PLANNED_VARIANTS.items()
+                                    if k not in variants]}
     from .report import _jsonable
 
     summary = _jsonable(summary)

@@ -254,6 +254,24 @@ def _variant_lines(s: dict) -> list[str]:
               "its difference from the default is not a shift of the sign change.", ""]
     else:
         L += ["No variant files were given (`--variant NAME=FILE`); see studies/reproduction/README.md.", ""]
+    decay = [v for v in s["variants"] if v.get("decay_sign_change")]
+    if decay:
+        L += ["Decay sign change of the pair variants (their decay/ record):", "",
+              "| variant | change | runs | decay sign change [s] | − default [s] | z |", "|---|---|---|---|---|---|"]
+        for v in decay:
+            sc, d = v["decay_sign_change"], v["decay_difference_from_reference"] or {}
+            z = "—" if d.get("z") is None else f"{d['z']:.2g}"
+            dagger = "" if sc.get("in_fit_window", True) or sc.get("value") is None else " †"
+            if not d.get("comparable", True):
+                z += " †"
+            L.append(f"| {v['name']} | {v['change']} | {v['runs']} | {fmt(sc.get('value'), sc.get('err'))}{dagger} | "
+                     f"{fmt(d.get('value'), d.get('err'))} | {z} |")
+        L.append("")
+    for v in s.get("pending_variants", []):
+        L.append(f"- variant {v['name']} ({v['change']}, {v['kind']} ensemble, `{v['config']}`): "
+                 "not yet computed (command in studies/reproduction/README.md).")
+    if s.get("pending_variants"):
+        L.append("")
     return L
 
 
