@@ -13,6 +13,10 @@
 #   bash scripts/reference.sh variant X CONFIG FIRST LAST [SIZE]   # onset chunks of variant X
 #   bash scripts/reference.sh merge-variant X             # fold its finished chunks into
 #                                                         # data/chunks/variants/onset-X-seed0.h5
+#   bash scripts/reference.sh pair-variant X CONFIG FIRST LAST [SIZE]  # pair (onset + decay)
+#                                                         # chunks of variant X (e.g. h)
+#   bash scripts/reference.sh merge-pair-variant X        # fold them into
+#                                                         # data/chunks/variants/pair-X-seed0.h5
 #
 # One copy of each datum (docs/data.md): chunks live in data/chunks/pair-seed0/ only until they
 # are folded in (committed as they finish: each is a valid, resumable ensemble file); the merged
@@ -72,9 +76,9 @@ merge)
     ;;
 report)
     variants=()
-    for f in data/chunks/variants/onset-?-seed0.h5; do   # merged variant ensembles, if any
-        [ -f "$f" ] || continue
-        v=${f#data/chunks/variants/onset-}; variants+=(--variant "${v%%-*}=$f")
+    for f in data/chunks/variants/onset-?-seed0.h5 data/chunks/variants/pair-?-seed0.h5; do
+        [ -f "$f" ] || continue                          # merged variant ensembles, if any
+        v=${f#data/chunks/variants/*-}; variants+=(--variant "${v%%-*}=$f")
     done
     granchaos study reproduction --out docs/reproduction/ "${variants[@]}"
     python3 scripts/readme_results.py
@@ -95,9 +99,26 @@ merge-variant)
     x=${2:?X}
     fold_finished "data/chunks/variants/onset-$x-seed0.h5" data/chunks/variants/onset-"$x"-seed0-runs*.h5
     ;;
+pair-variant)
+    x=${2:?X}; config=${3:?CONFIG}; first=${4:?FIRST}; last=${5:?LAST}; size=${6:-10}
+    mkdir -p data/chunks/variants
+    for ((i = first; i < last; i += size)); do
+        f=$(printf 'data/chunks/variants/pair-%s-seed0-runs%05d-%05d.h5' "$x" "$i" "$((i + size - 1))")
+        if folded "data/chunks/variants/pair-$x-seed0.h5" "$i" ||
+            { [ -f "$f" ] && chunk_complete "$f"; }; then continue; fi
+        resume=(); [ -f "$f" ] && resume=(--resume)
+        nice -n 10 granchaos ensemble pair --seed 0 --first "$i" --runs "$size" --bin 0.01 \
+            --config "$config" --workers 1 --quiet --out "$f" "${resume[@]}"
+    done
+    ;;
+merge-pair-variant)
+    x=${2:?X}
+    fold_finished "data/chunks/variants/pair-$x-seed0.h5" data/chunks/variants/pair-"$x"-seed0-runs*.h5
+    ;;
 *)
     echo "usage: bash scripts/reference.sh compute FIRST LAST [SIZE] | merge | report |" \
-         "variant X CONFIG FIRST LAST [SIZE] | merge-variant X" >&2
+         "variant X CONFIG FIRST LAST [SIZE] | merge-variant X |" \
+         "pair-variant X CONFIG FIRST LAST [SIZE] | merge-pair-variant X" >&2
     exit 2
     ;;
 esac
