@@ -263,3 +263,26 @@ def test_packed_parameter():
 
     assert packed_params(M)[k.P_CAP] == 0.0
     assert packed_params(dataclasses.replace(M, coulomb_cap="elastic"))[k.P_CAP] == 1.0
+
+
+def test_public_contact_forces_take_the_cap():
+    """granchaos.contact_forces / contact_force_jvp(coulomb_cap=...): the kernels' law; the default
+    is the total cap; a bad name is a one-line ValueError."""
+    from granchaos import contact_force_jvp, contact_forces
+
+    pos, vel, diam, pairs = _pair_lattice(9, 6)
+    rng = np.random.default_rng(2)
+    dpos, dvel = rng.normal(size=pos.shape), rng.normal(size=pos.shape)
+    prm = {"kn": KN, "gamma_n": GN, "gamma_t": GT, "mu": MU}
+    m = pos.shape[0]
+    for cap, flag in (("total", False), ("elastic", True)):
+        f, df, nc = np.zeros((m, 2)), np.zeros((m, 2)), np.zeros(m, np.int64)
+        accumulate_forces_jvp(pos, vel, dpos, dvel, diam, pairs, len(pairs), KN, GN, GT, MU, f, df,
+                              nc, np.zeros(3, np.int64), flag)
+        assert np.array_equal(contact_forces(pos, vel, diam, params=prm, coulomb_cap=cap), f)
+        assert np.array_equal(contact_force_jvp(pos, vel, diam, dpos, dvel, params=prm,
+                                                coulomb_cap=cap), df)
+    assert np.array_equal(contact_forces(pos, vel, diam, params=prm),
+                          contact_forces(pos, vel, diam, params=prm, coulomb_cap="total"))
+    with pytest.raises(ValueError, match="must be 'total' or 'elastic'"):
+        contact_forces(pos, vel, diam, params=prm, coulomb_cap="spring")

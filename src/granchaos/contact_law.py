@@ -80,23 +80,26 @@ def _prepare(positions, velocities, diameters, is_wall):
     return pos, vel, diam, pairs, npairs
 
 
-def contact_forces(positions, velocities, diameters, *, is_wall=None, params=None) -> np.ndarray:
+def contact_forces(positions, velocities, diameters, *, is_wall=None, params=None,
+                   coulomb_cap: str = "total") -> np.ndarray:
     """Contact forces of Eq. (1) on every disk, reduced units [m_s g], shape (N, 2).
 
     positions (N, 2) [d_s], velocities (N, 2) [sqrt(g d_s)], diameters (N,) [d_s]; is_wall (N,)
     bool marks disks whose mutual pairs are skipped; params: ContactParams, dict or None (Table 1).
     No gravity is included.  Disks do not rotate, so only translational velocities enter.
+    coulomb_cap: "total" (mu |f_n|, the default) or "elastic" (mu k_n |delta|), as the config
+    field model.coulomb_cap.
     """
     pos, vel, diam, pairs, npairs = _prepare(positions, velocities, diameters, is_wall)
     force = np.zeros_like(pos)
     kn, gn, gt, mu = _as_params(params)
     accumulate_forces(pos, vel, diam, pairs, npairs, kn, gn, gt, mu, force,
-                      np.zeros(pos.shape[0], np.int64))
+                      np.zeros(pos.shape[0], np.int64), _elastic(coulomb_cap))
     return force
 
 
 def contact_force_jvp(positions, velocities, diameters, dpositions, dvelocities, *,
-                      is_wall=None, params=None) -> np.ndarray:
+                      is_wall=None, params=None, coulomb_cap: str = "total") -> np.ndarray:
     """Directional derivative dF = dF/dr . dr + dF/dv . dv of :func:`contact_forces`, shape (N, 2).
 
     Reduced units [m_s g per unit of the direction].  dpositions, dvelocities (N, 2) perturb every
@@ -111,5 +114,11 @@ def contact_force_jvp(positions, velocities, diameters, dpositions, dvelocities,
     dforce = np.zeros_like(pos)
     kn, gn, gt, mu = _as_params(params)
     accumulate_forces_jvp(pos, vel, dpos, dvel, diam, pairs, npairs, kn, gn, gt, mu, force, dforce,
-                          np.zeros(m, np.int64), np.zeros(3, np.int64))
+                          np.zeros(m, np.int64), np.zeros(3, np.int64), _elastic(coulomb_cap))
     return dforce
+
+
+def _elastic(coulomb_cap: str) -> bool:
+    if coulomb_cap not in ("total", "elastic"):
+        raise ValueError(f"coulomb_cap = {coulomb_cap!r} must be 'total' or 'elastic'")
+    return coulomb_cap == "elastic"
