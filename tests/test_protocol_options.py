@@ -123,12 +123,14 @@ def test_variant_configs_load_and_change_only_what_they_say():
                 "d-no-equilibration.toml": {("protocol", "equilibration_angle")},
                 "e-drop-rotating.toml": {("protocol", "start")},
                 "f-si-metric.toml": {("lyapunov", "growth_rate")},
-                "g-all-disks.toml": {("lyapunov", "growth_rate")}}
+                "g-all-disks.toml": {("lyapunov", "growth_rate")},
+                "h-elastic-cap.toml": {("model", "coulomb_cap")}}
     assert sorted(p.name for p in VARIANTS.glob("*.toml")) == sorted(expected)
     for name, fields in expected.items():
         cfg = load_config(VARIANTS / name)
         got = cfg.to_dict()
-        changed = {(s, k) for s in got for k in got[s] if got[s][k] != default[s][k]}
+        # .get: fields left out of a default config's dict (config.OMITTED_AT_DEFAULT)
+        changed = {(s, k) for s in got for k in got[s] if got[s][k] != default[s].get(k)}
         assert changed == fields, name
         steps_per_bin(0.01, cfg.model.dt)  # --bin 0.01 must be whole steps
         steps_per_bin(cfg.protocol.block, cfg.model.dt)
