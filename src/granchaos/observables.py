@@ -95,6 +95,14 @@ RUN_OBSERVABLES: tuple[Observable, ...] = (
                "global speed sqrt(sum_i |v_i - omega z x (r_i - c)|^2) over the mobile disks in "
                "the frame turning with the drum (= V with the drum at rest)",
                blocks=True, added=True),
+    Observable("T_ring0", "T_ring0", "N*m", "N^2*m^2", "f8", "torque_0", "torque", True,
+               "z-torque about the centre exerted by the mobile disks on wall ring 0 (the "
+               "drum's wall; a couette cell's inner ring), forces at the wall-disk centres "
+               "(NaN where the loop does not compute it: spring/rotation, k > 1 vectors)",
+               blocks=True, added=True),
+    Observable("T_ring1", "T_ring1", "N*m", "N^2*m^2", "f8", "torque_1", "torque", True,
+               "z-torque about the centre exerted by the mobile disks on wall ring 1 (a couette "
+               "cell's outer ring; NaN with one ring)", blocks=True, added=True),
 )
 """The per-step observables of every run, in storage order (after the time axis t [s])."""
 

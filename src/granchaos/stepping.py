@@ -36,11 +36,16 @@ KERNEL_FIELDS: tuple[tuple[str, str], ...] = tuple(
 observable of :data:`granchaos.observables.RUN_OBSERVABLES`, in its order, then lam_sel (the
 growth rate of lyapunov.metric/exclusion, a source of lambda rather than an observable)."""
 
+NAN_FIELDS = frozenset({"lam_sel", "torque_0", "torque_1"})
+"""Kernel fields that start NaN in :meth:`StepRecord.empty`: the loops that do not compute them
+(lam_sel: all but the Eq. (1) one-vector loop with a selection; the ring torques: the
+spring/rotation and k-vector loops) leave them so."""
+
 
 def _empty_record(cls, n: int, **extra):
     """Uninitialised (n,) arrays of every kernel field's dtype (lam_sel NaN: a loop that does not
     select a growth rate leaves it so), plus `extra` (e.g. ``local=`` of a SpectrumStepRecord)."""
-    arrays = {name: np.full(n, np.nan) if name == "lam_sel" else np.empty(n, dtype)
+    arrays = {name: np.full(n, np.nan) if name in NAN_FIELDS else np.empty(n, dtype)
               for name, dtype in KERNEL_FIELDS}
     return cls(**arrays, **extra)
 
@@ -63,7 +68,10 @@ StepRecord.__doc__ = """Per-step observables of one :func:`advance` call, reduce
     lam_sel the growth rate [1/sqrt(d_s/g)] of the metric and exclusion chosen by
     :func:`growth_selection` (NaN when none is chosen, and in the spectrum and frictional
     loops); speed_drum: V_drum = sqrt(sum_i |v_i - omega z x (r_i - c)|^2), the global speed in
-    the frame turning with the drum [sqrt(g d_s)] (= speed with the drum at rest).
+    the frame turning with the drum [sqrt(g d_s)] (= speed with the drum at rest); torque_0,
+    torque_1: the z-torques [m_s g d_s] about the centre exerted by the mobile disks on wall
+    ring 0 and ring 1 (kernels/integrate.py :func:`ring_torques`; NaN for a missing ring and in
+    the spring/rotation and k-vector loops).
     ``StepRecord.empty(n, **extra)``: uninitialised arrays for n steps."""
 
 
@@ -285,7 +293,7 @@ def _run_eq1(state: State, t: Tangent, prm: np.ndarray, nsteps: int, tangent_on:
         state.pairs, state.npairs, state.pos_at_build, nsteps, tangent_on,
         out.speed, out.contacts, out.lam, out.rattlers, out.max_overlap, state.ncontact,
         metric, out.pr, out.lam_all, out.lam_si, growth, out.lam_sel, int(renorm_phase),
-        out_local, out.speed_drum)
+        out_local, out.speed_drum, out.torque_0, out.torque_1)
     return status, done, bad, other, rebuilds, renorm_phase
 
 

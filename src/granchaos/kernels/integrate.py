@@ -445,7 +445,7 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
               pairs, npairs, pos_at_build, nsteps, tangent_on,
               out_speed, out_contacts, out_lambda, out_rattlers, out_overlap, ncontact,
               metric, out_pr, out_lambda_all, out_lambda_si, growth, out_lambda_sel,
-              renorm_phase, out_local, out_speed_drum):
+              renorm_phase, out_local, out_speed_drum, out_torque_0, out_torque_1):
     """Advance state (and tangent when tangent_on) by nsteps; record per-step observables.
 
     Arrays (M = all disks): pos, vel, force, dpos, dvel, dforce (M, 2) float64, updated in place;
@@ -462,7 +462,10 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     lambda (NaN when the tangent is off or no non-rattler carries perturbation), rattler count,
     largest overlap -delta / min(d_i, d_j) of any pair; out_speed_drum the global speed in the
     drum's rotating frame (:func:`drum_frame_speed`, summed in the second half kick's pass);
-    ncontact (M,) int64 holds the last step's per-disk contact counts.  The run stops early on a
+    out_torque_0, out_torque_1 the z-torques [m_s g d_s] about center exerted by the mobile disks
+    on the wall disks of ring 0 and ring 1 (:func:`ring_torques`, from the step's contact forces;
+    out_torque_1 NaN with one ring); ncontact (M,) int64 holds the last step's per-disk contact
+    counts.  The run stops early on a
     non-finite speed or an overlap beyond prm[P_OVERLAP] times the smaller diameter of a pair.
 
     Localisation and metric variants of the tangent vector (all NaN when the tangent is off), from
@@ -630,6 +633,9 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
         norm2 = project_out_rattlers(dp, dv, ff, ncontact, n_mobile) if project else total
         out_speed[k] = math.sqrt(v2)
         out_speed_drum[k] = math.sqrt(v2_drum)
+        tq0, tq1 = ring_torques(p, f, ff, tangent_on, n_mobile, wall_group, center)
+        out_torque_0[k] = tq0
+        out_torque_1[k] = math.nan if one_ring else tq1
         out_contacts[k] = contacts
         out_rattlers[k] = rattlers
         out_overlap[k] = worst
@@ -660,6 +666,37 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
             return STATUS_OVERLAP, k, wi, wj, pairs, npairs, n_rebuilds, renorm_phase
     finish_tangent(fdf, force, dpos, dvel, dforce, n_mobile, scale, tangent_on)
     return STATUS_OK, nsteps, -1, -1, pairs, npairs, n_rebuilds, renorm_phase
+
+
+@njit(cache=True, error_model="numpy")
+def ring_torques(p, f, ff, tangent_on, n_mobile, wall_group, center):
+    """(T_0, T_1): the z-torques [m_s g d_s] about center (2,) [d_s] of the contact forces on
+    the wall disks of ring 0 and of ring 1 (wall_group (M - n_mobile,) int64), each force
+    applied at its wall disk's centre: T_g = sum_{k in g} (x_k - c_x) F_y,k - (y_k - c_y) F_x,k,
+    summed wall disk by wall disk in disk order.  Walls never touch walls (the pair list has no
+    wall-wall pair), so F_k is the force the mobile disks exert on wall disk k.  p: flat (2M,)
+    positions; the forces are read from the force records ff (flat (4M,), (fx, fy, dfx, dfy))
+    with the tangent, else from f (flat (2M,)).  Reads only: every other result of the loop
+    is unchanged.  Rings g >= 2 are not summed."""
+    cx = center[0]
+    cy = center[1]
+    t0 = 0.0
+    t1 = 0.0
+    m = p.shape[0] // 2
+    for i in range(n_mobile, m):
+        if tangent_on:
+            fx = ff[4 * i]
+            fy = ff[4 * i + 1]
+        else:
+            fx = f[2 * i]
+            fy = f[2 * i + 1]
+        tau = (p[2 * i] - cx) * fy - (p[2 * i + 1] - cy) * fx
+        g = wall_group[i - n_mobile]
+        if g == 0:
+            t0 += tau
+        elif g == 1:
+            t1 += tau
+    return t0, t1
 
 
 @njit(cache=True, inline="always")
