@@ -11,6 +11,7 @@ except PackageNotFoundError:  # running from a source tree without installation
     __version__ = "0.2.0+source"
 
 from . import couette, drum  # noqa: E402,F401 (register the geometries: granchaos.geometry)
+from . import cell_protocols  # noqa: E402,F401 (register the cell's protocols: granchaos.protocols)
 from .config import Config, load_config  # noqa: E402
 from .contact_law import ContactParams, contact_force_jvp, contact_forces  # noqa: E402
 from .errors import ConfigError, GranchaosError, SimulationError  # noqa: E402

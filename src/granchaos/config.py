@@ -169,6 +169,14 @@ class GeometryParams:
     outer_omega: float = 0.0  # rad/s, outer ring angular velocity
     outer_start: float = 0.0  # s, time the outer ring starts turning
     outer_stop: float = NEVER  # s, time it stops; -1 = never
+    compress_stages: int = 20  # 1, growth stages of the preparation (rings.compress)
+    compress_overlap: float = 1e-3  # 1, largest overlap / smaller diameter at the end of the
+    #   preparation (and of each stage); a packing above jamming needs more
+    compress_kinetic: float = 1e-10  # J, kinetic energy per mobile disk at the end of the
+    #   preparation (1.1e-6 m_s g d_s with Table 1's disks)
+    compress_max_time: float = 20.0  # s, simulated quench time allowed per stage
+    shear_lead_in: float = 20.0  # s, shear protocol: constant shear before the record (steady)
+    shear_duration: float = 20.0  # s, shear protocol: the record's duration
 
 
 @dataclass(frozen=True)
@@ -276,7 +284,9 @@ FIELD_UNITS = {
     "geometry": {"kind": "", "r_inner": "m", "r_outer": "m", "d_wall": "m", "phi": "1",
                  "small_fraction": "1", "fill_phi": "1", "gravity": "m/s^2",
                  "inner_omega": "rad/s", "inner_start": "s", "inner_stop": "s",
-                 "outer_omega": "rad/s", "outer_start": "s", "outer_stop": "s"},
+                 "outer_omega": "rad/s", "outer_start": "s", "outer_stop": "s",
+                 "compress_stages": "1", "compress_overlap": "1", "compress_kinetic": "J",
+                 "compress_max_time": "s", "shear_lead_in": "s", "shear_duration": "s"},
 }
 
 
@@ -378,6 +388,7 @@ def validate(cfg: Config) -> None:
     _validate_protocol(cfg.protocol, cfg.model)
     _validate_geometry(cfg.geometry, cfg.model)
     _validate_lyapunov(cfg.lyapunov, cfg.model)
+    _validate_cell_run(cfg)
 
 
 def _validate_model_fields(m: ModelParams) -> None:
@@ -520,6 +531,36 @@ def _validate_growth_choice(ly: LyapunovParams, m: ModelParams) -> None:
         raise ConfigError(f"lyapunov.metric = {ly.metric!r}, lyapunov.exclusion = "
                           f"{ly.exclusion!r} needs lyapunov.vectors = 1 (the spectrum computes "
                           "only the growth_rate aliases)")
+
+
+def _validate_cell_run(cfg: Config) -> None:
+    """What a couette cell's run loop can do: several rings move in the Eq. (1) one-vector loop
+    only, and its preparation (rings.compress) replaces the settling; its preparation and shear
+    fields are positive."""
+    geo = cfg.geometry
+    if geo.kind != "couette":
+        return
+    m = cfg.model
+    if m.friction != "viscous" or m.rotation:
+        raise ConfigError(f"geometry.kind = 'couette' runs Eq. (1) only (model.friction = "
+                          f"{m.friction!r}, model.rotation = {str(m.rotation).lower()}: the "
+                          "spring/rotation loops move one ring)")
+    if cfg.lyapunov.vectors > 1:
+        raise ConfigError(f"geometry.kind = 'couette' needs lyapunov.vectors = 1 (got "
+                          f"{cfg.lyapunov.vectors}: the k-vector spectrum loop moves one ring)")
+    if cfg.protocol.start != "settled":
+        raise ConfigError(f"protocol.start = {cfg.protocol.start!r}: a couette cell is prepared "
+                          "by compression (geometry.compress_*), use protocol.start = 'settled'")
+    stages = geo.compress_stages
+    if isinstance(stages, bool) or not isinstance(stages, int) or stages < 1:
+        raise ConfigError(f"geometry.compress_stages = {stages!r} must be an integer >= 1")
+    for key in ("compress_overlap", "compress_kinetic", "compress_max_time", "shear_lead_in",
+                "shear_duration"):
+        value = getattr(geo, key)
+        ok = value >= 0 if key == "shear_lead_in" else value > 0
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and ok):
+            raise ConfigError(f"geometry.{key} = {value!r} {FIELD_UNITS['geometry'][key]} must "
+                              f"be {'>= 0' if key == 'shear_lead_in' else 'positive'}")
 
 
 def annulus_bounds(geo: GeometryParams) -> tuple[float, float]:

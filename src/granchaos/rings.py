@@ -15,8 +15,9 @@ velocities in rad per sqrt(d_s/g)).  The clock is the step count: t = step * dt.
 only: the spring/rotation loops and the k-vector spectrum refuse states with several rings.
 :func:`compress` is the preparation step: it grows the fill's disks from their fill diameters
 to their targets in stages and relaxes them (docs/geometry.md, "The fill and its compression").
-What is not here: a :class:`granchaos.simulation.Simulation` of a cell (config-level runs,
-protocols, shear records).
+A :class:`granchaos.simulation.Simulation` of a cell calls these: its ``from_seed`` builds the
+state (:func:`state_from_geometry`), its ``settle`` is :func:`compress`, its runs are
+:func:`advance_schedule`.
 """
 from __future__ import annotations
 
@@ -147,14 +148,16 @@ def schedule_pieces(geometry: Geometry, dt: float, step: int, nsteps: int):
 
 def advance_schedule(state: State, model: ReducedModel, geometry: Geometry, nsteps: int,
                      tangent: Tangent | None = None, overlap_limit: float = OVERLAP_LIMIT,
-                     renormalize: bool = True, near_reach: float = NEAR_REACH) -> StepRecord:
+                     renormalize: bool = True, near_reach: float = NEAR_REACH,
+                     growth: np.ndarray | None = None) -> StepRecord:
     """Advance a state of :func:`state_from_geometry` by nsteps with every ring on its
     schedule (Eq. (1), gravity from the geometry), in place; returns the per-step record of
     :func:`granchaos.stepping.advance` (speed_drum is the lab-frame V with several rings).
 
     The steps are split at the schedules' breakpoints (:func:`schedule_pieces`); each piece is
     one compiled call with its own segment start, so the ring angles are the schedule's exact
-    angles to rounding, with no drift over the calls."""
+    angles to rounding, with no drift over the calls.  growth: the selected growth rate and
+    rattler projection of :func:`granchaos.stepping.growth_selection` (None: neither)."""
     if state.ring_theta is None:
         raise ValueError("the state has no ring clocks: build it with state_from_geometry")
     if model.frictional:
@@ -168,10 +171,10 @@ def advance_schedule(state: State, model: ReducedModel, geometry: Geometry, nste
         state.ring_omega = omega.copy()
         state.segment_step = 0
         records.append(advance(state, run_model, n, omega, tangent, overlap_limit,
-                               renormalize, near_reach))
+                               renormalize, near_reach, growth))
     if not records:
         return advance(state, run_model, 0, state.ring_omega, tangent, overlap_limit,
-                       renormalize, near_reach)
+                       renormalize, near_reach, growth)
     if len(records) == 1:
         return records[0]
     return StepRecord(**{f.name: np.concatenate([getattr(r, f.name) for r in records])

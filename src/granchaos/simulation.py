@@ -151,12 +151,20 @@ class Simulation:
     """
 
     def __init__(self, config: Config, state: State, seed=None):
-        if config.geometry.kind != "drum":
-            raise ConfigError(f"geometry.kind = {config.geometry.kind!r} cannot be simulated yet: "
-                              "Simulation runs the drum only; a state of its rings runs through "
-                              "granchaos.rings (docs/geometry.md)")
         self.config = config
         self.model = reduce_model(config.model)
+        # geometry.kind = "couette": the cell (granchaos.couette), its rings on their schedules
+        # (granchaos.rings); None for the drum, whose path is the one it always was
+        self.cell = None
+        self._targets: np.ndarray | None = None  # a fresh fill's target diameters [d_s]
+        if config.geometry.kind != "drum":
+            from .geometry import geometry_for
+
+            self.cell = geometry_for(config)
+            if state.ring_theta is None:
+                raise ConfigError(f"geometry.kind = {config.geometry.kind!r}: the state has no "
+                                  "ring clocks (build it with Simulation.from_seed or "
+                                  "granchaos.rings.state_from_geometry)")
         self.state = state
         self.tangent: Tangent | None = None
         # k > 1 vectors (config lyapunov.vectors): the set, with self.tangent its vector 0 (a
@@ -174,8 +182,26 @@ class Simulation:
         seq = as_seed_sequence(seed)
         model = reduce_model(config.model)
         rng = np.random.default_rng(child_seed(seq, 0))
+        if config.geometry.kind != "drum":
+            return cls._cell_from_fill(config, model, rng, seq)
         pos, diam = drum.random_fill(model, rng)
         return cls(config, new_state(model, pos, diam), seq)
+
+    @classmethod
+    def _cell_from_fill(cls, config: Config, model, rng, seq) -> "Simulation":
+        """A couette cell's random fill (``CouetteCell.fill``, child 0 of the seed): the disks
+        at their fill diameters, masses those of their targets, the rings at t = 0; its
+        :meth:`settle` is the compression to the targets (:func:`granchaos.rings.compress`)."""
+        from .geometry import geometry_for
+        from .rings import state_from_geometry
+
+        cell = geometry_for(config)
+        fill = cell.fill(rng)
+        state = state_from_geometry(model, cell, fill.positions, fill.fill_diameters,
+                                    masses_from=fill.diameters)
+        sim = cls(config, state, seq)
+        sim._targets = fill.diameters
+        return sim
 
     @classmethod
     def from_arrays(cls, config: Config, positions, diameters, velocities=None, *,
@@ -254,6 +280,8 @@ class Simulation:
         ``model.settle_overlap_limit`` (50 %) of a diameter: with the paper's soft k_n a disk
         dropped across the drum (~4 m/s) overlaps ~35 % of d_s on impact, physically and briefly.
         """
+        if self.cell is not None:
+            return self._compress()
         s = self.config.settle
         u = self.model.units
         threshold = u.to_reduced(s.speed, "velocity")
@@ -282,6 +310,31 @@ class Simulation:
             bar.close()
         return SettleResult(u.to_si(done * self.model.dt, "time"), done, v_last)
 
+    def _compress(self) -> SettleResult:
+        """A couette cell's preparation (:func:`granchaos.rings.compress`, gravity 0, rings at
+        rest): grow a fresh fill's disks to their targets in ``geometry.compress_stages``
+        stages to ``geometry.compress_overlap`` and ``geometry.compress_kinetic`` [J per disk],
+        at most ``geometry.compress_max_time`` [s] of quench per stage; the clock then restarts
+        at t = 0 of the ring schedules.  Returns the quench time [s] and steps, and V [m/s]
+        after it.  A state that is not a fresh fill (already compressed) is left as it is."""
+        from .rings import COMPRESS_BLOCK, compress
+
+        u = self.model.units
+        if self._targets is None:
+            return SettleResult(0.0, 0, u.to_si(float(np.sqrt(np.sum(
+                self.state.vel[:self.state.n_mobile] ** 2))), "velocity"))
+        geo = self.config.geometry
+        blocks = max(1, self.steps_for(geo.compress_max_time) // COMPRESS_BLOCK)
+        done = compress(self.state, self.model, self.cell, self._targets,
+                        stages=geo.compress_stages, block=COMPRESS_BLOCK,
+                        overlap_tol=geo.compress_overlap, stage_overlap=geo.compress_overlap,
+                        kinetic_tol=u.to_reduced(geo.compress_kinetic, "energy"),
+                        max_blocks=blocks)
+        self._targets = None
+        v = float(np.sqrt(np.sum(self.state.vel[:self.state.n_mobile] ** 2)))
+        return SettleResult(u.to_si(done.steps * self.model.dt, "time"), done.steps,
+                            u.to_si(v, "velocity"))
+
     def init_perturbation(self, fraction: float | None = None) -> Tangent:
         """Start the tangent vector as in Section II.3 (child 1 of the run's seed).
 
@@ -305,7 +358,13 @@ class Simulation:
 
     def _advance(self, k: int, omega: float, limit: float):
         """One compiled call: the one-vector loop, or the k-vector loop when tangents are set;
-        limit is the blow-up overlap limit (a fraction of the smaller diameter)."""
+        limit is the blow-up overlap limit (a fraction of the smaller diameter).  A couette
+        cell runs every ring on its schedule (:func:`granchaos.rings.advance_schedule`)."""
+        if self.cell is not None:
+            from .rings import advance_schedule
+
+            return advance_schedule(self.state, self.model, self.cell, k, self.tangent,
+                                    overlap_limit=limit, growth=self._growth_selection())
         if self.tangents is not None:
             return advance_k(self.state, self.model, k, omega, self.tangents,
                              self.config.lyapunov.qr_every, overlap_limit=limit)
@@ -353,6 +412,10 @@ class Simulation:
         n = self.steps_for(duration) if steps is None else int(steps)
         if n < 0:
             raise ValueError(f"steps = {n} must be >= 0")
+        if self.cell is not None and not rotating:
+            raise SimulationError("a couette cell runs its rings on their schedules "
+                                  "(geometry.*_omega, *_start, *_stop): rotating=False is "
+                                  "not available; set a ring's stop time instead")
         omega = self.model.omega if rotating else 0.0
         limit = self.config.model.overlap_limit if overlap_limit is None else overlap_limit
         every = None if snapshot_every is None else max(1, self.steps_for(snapshot_every))
