@@ -68,11 +68,13 @@ def test_first_and_bin_store_runs_of_the_range_binned(cfg, toml, runs, tmp_path,
                 mean = np.where(ok, truth, 0).sum(axis=0) / np.maximum(n, 1)
                 var = np.where(ok, (truth - mean) ** 2, 0).sum(axis=0) / np.maximum(n, 1)
                 scale = np.abs(mean) + np.sqrt(var) + 1e-300
-                assert np.all(np.abs(g[f"{q}_mean"][()] - mean) <= 1e-12 * scale), (name, q)
-                assert np.all(np.abs(g[f"{q}_var"][()] - var) <= 1e-12 * scale ** 2), (name, q)
+                # a sample no run has a value of (T_ring1 of the drum: no second ring) is NaN
+                mean, var = np.where(n > 0, mean, np.nan), np.where(n > 0, var, np.nan)
+                assert _close(g[f"{q}_mean"][()], mean, 1e-12 * scale), (name, q)
+                assert _close(g[f"{q}_var"][()], var, 1e-12 * scale ** 2), (name, q)
                 assert g[f"{q}_mean"].attrs["units"] == OBSERVABLES[q].unit
-                count = g["lambda_count" if q == "lambda" else "count"][()]
-                assert np.array_equal(count, n)
+                count = g[f"{q}_count" if f"{q}_count" in g else "count"][()]
+                assert np.array_equal(count, n), (name, q)  # its own count where it has one
             # bin times are the mean times of their steps; blocks bit for bit as run alone
             t_steps = runs[2].records[name].t
             assert np.allclose(g["t"][()], block_means(t_steps, 250), rtol=0, atol=1e-12)
@@ -139,6 +141,15 @@ def _sha(path):
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+def _close(a, b, tol) -> bool:
+    """|a - b| <= tol where b is finite, and a NaN exactly where b is (a sample that no run has a
+    value of, e.g. the drum's T_ring1 or a torque of the k-vector loop, is NaN in every file)."""
+    a, b = np.asarray(a), np.asarray(b)
+    missing = np.isnan(b)
+    return bool(np.array_equal(np.isnan(a), missing)
+                and np.all(np.abs(a - b)[~missing] <= np.broadcast_to(tol, b.shape)[~missing]))
+
+
 def _assert_same_statistics(a_path, b_path, rtol=1e-12):
     """Same runs and counts; blocks bitwise (rows sorted by run index); per-sample means and
     variances of every observable to rtol relative to |mean| + std."""
@@ -152,8 +163,8 @@ def _assert_same_statistics(a_path, b_path, rtol=1e-12):
             for q in json.loads(ga.attrs["observables"]):
                 mean, var = ga[f"{q}_mean"][()], ga[f"{q}_var"][()]
                 s = np.nan_to_num(np.abs(mean)) + np.sqrt(np.nan_to_num(var))
-                assert np.all(np.abs(mean - gb[f"{q}_mean"][()]) <= rtol * s), (name, q)
-                assert np.all(np.abs(var - gb[f"{q}_var"][()]) <= rtol * s * s), (name, q)
+                assert _close(gb[f"{q}_mean"][()], mean, rtol * s), (name, q)
+                assert _close(gb[f"{q}_var"][()], var, rtol * s * s), (name, q)
             ia, ib = np.argsort(ga["blocks/run_index"][()]), np.argsort(gb["blocks/run_index"][()])
             for key in ("lambda", "V"):
                 assert np.array_equal(ga["blocks"][key][()][ia], gb["blocks"][key][()][ib], equal_nan=True)
@@ -193,22 +204,25 @@ def test_merged_chunks_equal_the_single_ensemble(chunks, capsys):
 
 
 LYAPUNOV_EXTRAS = ("PR", "lambda_all", "lambda_si")
+LATER_BLOCKS = ("V_drum", "T_ring0", "T_ring1")
+"""Observables with block averages declared after the shipped chunks (V_drum, the ring torques)."""
 
 
 def _strip_to_legacy(src, dst):
     """A copy of a binned ensemble file as written before PR, lambda_all and lambda_si existed
-    (the shipped reference chunks): their datasets (and V_drum's, added later) removed, the
-    observables attribute of then."""
+    (the shipped reference chunks): their datasets (and those of V_drum and the ring torques,
+    added later) removed, the observables attribute of then."""
     import shutil
 
     shutil.copy(src, dst)
     with h5py.File(dst, "r+") as f:
         for name in ("onset", "decay"):
             g = f[name]
-            for q in (*LYAPUNOV_EXTRAS, "V_drum"):
+            for q in (*LYAPUNOV_EXTRAS, *LATER_BLOCKS):
                 for suffix in ("mean", "var", "m2", "count"):
                     del g[f"{q}_{suffix}"]
-            del g["blocks"]["V_drum"]
+            for q in LATER_BLOCKS:
+                del g["blocks"][q]
             g.attrs["observables"] = json.dumps(["lambda", "V", "rattlers", "max_overlap", "contacts"])
     return dst
 
@@ -603,7 +617,7 @@ def test_analyze_draws_the_localisation_figure_when_present(chunks, tmp_path):
 
     d, whole, a, b = chunks
     rec = read_ensemble(whole).records["onset"]
-    assert set(rec.extra) == {"PR", "lambda_all", "lambda_si", "V_drum"}
+    assert set(rec.extra) == {"PR", "lambda_all", "lambda_si", "V_drum", "T_ring0", "T_ring1"}
     pr = rec.extra["PR"]["mean"]
     assert np.all((pr > 0) & (pr <= 1)) and np.array_equal(rec.extra["PR"]["count"], rec.count)
     new = analyze_ensemble(whole, tmp_path / "new", **LOCALISATION_ANALYSIS)

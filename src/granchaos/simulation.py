@@ -10,6 +10,11 @@ Example (SI in, SI out)::
 
 Everything random comes from one ``numpy.random.SeedSequence`` per run: child 0 draws the fill,
 child 1 the perturbation, so a run is reproducible bit for bit from its seed.
+
+A config with ``geometry.kind = "couette"`` gives a couette cell through the same operations
+(docs/shear-cell.md): ``from_seed`` fills it, ``settle`` compresses the fill to phi
+(:func:`granchaos.rings.compress`), ``run`` turns every ring on its schedule
+(:func:`granchaos.rings.advance_schedule`), the recording holds the ring torques.
 """
 from __future__ import annotations
 
@@ -43,7 +48,10 @@ class Recording:
     the largest overlap of any pair as a fraction of its smaller diameter; pr [1] the
     participation ratio of the (first) tangent vector, lam_all [1/s] its growth rate over all
     mobile disks, lam_si [1/s] its growth rate in the SI metric (NaN without perturbation);
-    V_drum [m/s] the global speed in the frame turning with the drum (V with the drum at rest);
+    V_drum [m/s] the global speed in the frame turning with the drum (V with the drum at rest;
+    the lab-frame V with several rings); T_ring0, T_ring1 [N m] the z-torques about the centre
+    exerted by the mobile disks on wall ring 0 (the drum's wall, a cell's inner ring) and ring 1
+    (a cell's outer ring; NaN with one ring), NaN in the spring/rotation and k-vector loops;
     local, running (K, k) [1/s]: with k > 1 tangent vectors the local exponents lambda_1..k from
     QR (NaN on steps without a QR) and their running time averages ((K, 0) otherwise);
     snapshots: list of dicts from :meth:`Simulation.snapshot`.  ``series`` holds the per-step
@@ -144,10 +152,13 @@ class SettleResult:
 
 
 class Simulation:
-    """A drum of the paper (Section II): state, optional tangent vector and the config that made it.
+    """A drum of the paper (Section II), or a couette cell (``geometry.kind = "couette"``,
+    ``cell`` its :class:`granchaos.couette.CouetteCell`; None for the drum): state, optional
+    tangent vector and the config that made it.
 
     All public inputs and outputs are SI; the state itself is kept in reduced units
-    (:class:`granchaos.stepping.State`).
+    (:class:`granchaos.stepping.State`).  A cell's state must carry ring clocks
+    (:func:`granchaos.rings.state_from_geometry`; ConfigError otherwise).
     """
 
     def __init__(self, config: Config, state: State, seed=None):
