@@ -324,11 +324,18 @@ def test_geometry_fields_have_units():
     assert set(FIELD_UNITS["geometry"]) == {f.name for f in dataclasses.fields(GeometryParams)}
 
 
-def test_a_couette_config_is_refused_by_the_simulation_until_the_loop_moves_its_rings():
-    """Never a silent drum run for a cell config: one-line ConfigError."""
+def test_a_couette_config_is_never_a_silent_drum_run():
+    """A cell config gives a cell (its fill, two rings), and a drum state under a cell config is
+    refused in one line (it has no ring clocks)."""
     from granchaos import Simulation
     from granchaos.errors import ConfigError
 
-    cfg = Config.from_dict({"geometry": {"kind": "couette"}})
-    with pytest.raises(ConfigError, match="cannot be simulated yet"):
-        Simulation.from_seed(cfg, 0)
+    geo = {"kind": "couette", "r_inner": 0.03, "r_outer": 0.084, "d_wall": 0.012}
+    cfg = Config.from_dict({"geometry": geo})
+    sim = Simulation.from_seed(cfg, 0)
+    assert sim.cell is not None and sim.state.n_groups == 2
+    assert sim.state.n_mobile == sim.cell.n_mobile != cfg.model.n_mobile
+    drum = Simulation.from_seed(Config(), 0).state
+    with pytest.raises(ConfigError, match="no ring clocks") as e:
+        Simulation(cfg, drum)
+    assert "\n" not in str(e.value)
