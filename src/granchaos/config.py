@@ -19,7 +19,9 @@ from pathlib import Path
 from typing import Any
 
 from .errors import ConfigError
-from .units import STANDARD_GRAVITY, angular_velocity, circumradius  # noqa: F401 (re-exported)
+from .units import (STANDARD_GRAVITY, angular_velocity, circumradius,  # noqa: F401 (re-exported)
+                    contact_frequency, effective_mass, fill_fraction, mass_of_disk,
+                    small_pair_contact_time)
 
 
 @dataclass(frozen=True)
@@ -344,40 +346,6 @@ def load_config(path: str | Path | None) -> Config:
     if path is None:
         return Config()
     return Config.from_dict(read_toml(path))
-
-
-def mass_of_disk(diameter: float, model: ModelParams) -> float:
-    """Mass [kg] of a disk of `diameter` [m]: rho * pi * (d/2)^2 * h."""
-    return model.density * math.pi * (0.5 * diameter) ** 2 * model.height
-
-
-def effective_mass(m_i: float, m_j: float) -> float:
-    """Reduced mass m_ij = m_i m_j / (m_i + m_j) of a contact (any mass unit)."""
-    return m_i * m_j / (m_i + m_j)
-
-
-def contact_frequency(k_n: float, gamma_n: float, m_ij: float) -> float:
-    """Damped normal-contact angular frequency omega = sqrt(k_n/m_ij - gamma_n^2/(4 m_ij^2)).
-
-    Section II.2.  Units follow the inputs (SI: rad/s).  Returns NaN for an overdamped contact.
-    """
-    arg = k_n / m_ij - gamma_n**2 / (4.0 * m_ij**2)
-    return math.sqrt(arg) if arg > 0 else math.nan
-
-
-def small_pair_contact_time(model: ModelParams) -> float:
-    """Contact time tau = pi/omega [s] of two small disks, the shortest of all pairs (Section II.2)."""
-    m_s = mass_of_disk(model.d_small, model)
-    return math.pi / contact_frequency(model.k_n, model.gamma_n, effective_mass(m_s, m_s))
-
-
-def fill_fraction(model: ModelParams) -> float:
-    """Area fraction of the mobile disks in the free interior of the drum (radius R - d_w/2)."""
-    n_small = model.n_mobile - model.n_mobile // 2
-    n_large = model.n_mobile // 2
-    area = math.pi / 4 * (n_small * model.d_small**2 + n_large * model.d_large**2)
-    inner = circumradius(model) - 0.5 * model.d_wall
-    return area / (math.pi * inner**2)
 
 
 def validate(cfg: Config) -> None:

@@ -158,6 +158,40 @@ def circumradius(model) -> float:
     return model.d_wall / (2.0 * math.sin(math.pi / model.n_wall))
 
 
+def mass_of_disk(diameter: float, model) -> float:
+    """Mass [kg] of a disk of `diameter` [m]: rho * pi * (d/2)^2 * h."""
+    return model.density * math.pi * (0.5 * diameter) ** 2 * model.height
+
+
+def effective_mass(m_i: float, m_j: float) -> float:
+    """Reduced mass m_ij = m_i m_j / (m_i + m_j) of a contact (any mass unit)."""
+    return m_i * m_j / (m_i + m_j)
+
+
+def contact_frequency(k_n: float, gamma_n: float, m_ij: float) -> float:
+    """Damped normal-contact angular frequency omega = sqrt(k_n/m_ij - gamma_n^2/(4 m_ij^2)).
+
+    Section II.2.  Units follow the inputs (SI: rad/s).  Returns NaN for an overdamped contact.
+    """
+    arg = k_n / m_ij - gamma_n**2 / (4.0 * m_ij**2)
+    return math.sqrt(arg) if arg > 0 else math.nan
+
+
+def small_pair_contact_time(model) -> float:
+    """Contact time tau = pi/omega [s] of two small disks, the shortest of all pairs (Section II.2)."""
+    m_s = mass_of_disk(model.d_small, model)
+    return math.pi / contact_frequency(model.k_n, model.gamma_n, effective_mass(m_s, m_s))
+
+
+def fill_fraction(model) -> float:
+    """Area fraction of the mobile disks in the free interior of the drum (radius R - d_w/2)."""
+    n_small = model.n_mobile - model.n_mobile // 2
+    n_large = model.n_mobile // 2
+    area = math.pi / 4 * (n_small * model.d_small**2 + n_large * model.d_large**2)
+    inner = circumradius(model) - 0.5 * model.d_wall
+    return area / (math.pi * inner**2)
+
+
 def angular_velocity(model) -> float:
     """Signed drum angular velocity [rad/s] of a :class:`granchaos.config.ModelParams`: 2 pi / T,
     negative for clockwise rotation."""
