@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from granchaos.avalanche_onset import drum_frame_onset, robust_upcrossing, smooth, smoothing_samples
+from granchaos.avalanche_onset import (drum_frame_onset, flowing_state, robust_upcrossing, smooth,
+                                       smoothing_samples)
 
 PERIODS = (900.0, 450.0, 225.0, 112.5, 56.25)
 BLOCK_S = 0.1
@@ -116,3 +117,22 @@ def test_smoothing_samples_is_the_odd_sample_count_of_the_window():
         assert smoothing_samples(0.5, t) == want
         assert smoothing_samples(0.5, t) % 2 == 1
     assert smoothing_samples(0.5, [3.0]) == 1
+
+
+def test_flowing_state_averages_the_last_window_per_run():
+    """Blocks of 0.1 s over 25 s: V = 1, V_drum = 1.5 (run 0) and 1.3 (run 1) over the last 5 s
+    and 0.1 before, lambda = 2 and 4 there (-1 before): R = 1.4 +- 0.1, lambda = 3 +- 1 (mean and
+    standard error over the two runs); the blocks before the window do not enter."""
+    t = 0.05 + 0.1 * np.arange(250)
+    late = t >= t[-1] - 5.0
+    v = np.ones((2, t.size))
+    v_drum = np.where(late, np.array([[1.5], [1.3]]), 0.1)
+    lam = np.where(late, np.array([[2.0], [4.0]]), -1.0)
+    f = flowing_state(t, v_drum, v, lam)
+    assert f["runs"] == 2 and f["window_s"] == 5.0
+    assert f["ratio"]["value"] == pytest.approx(1.4, rel=1e-12)
+    assert f["ratio"]["err"] == pytest.approx(0.1, rel=1e-12)
+    assert f["lambda"]["value"] == pytest.approx(3.0, rel=1e-12)
+    assert f["lambda"]["err"] == pytest.approx(1.0, rel=1e-12)
+    one = flowing_state(t, v_drum[:1], v[:1], lam[:1])
+    assert one["ratio"]["value"] == pytest.approx(1.5) and math.isnan(one["ratio"]["err"])

@@ -19,6 +19,10 @@ does so over the same drum angle (docs/rotation-speed.md). The rule:
   sweep's Eq. (2) window) crosses 0 upwards and stays >= 0 for the same angle;
 * **lag** t_l - t_a [s], also as a drum angle omega (t_l - t_a) [deg].
 
+The **flowing state** the onset leads to (:func:`flowing_state`): the per-run ratio of the block
+means of V_drum and V, and the mean lambda, over the last :data:`FLOWING_WINDOW_S` of the record
+(mean and standard error over runs), so that a sweep shows how the continuous avalanche changes.
+
 Both crossings are linear interpolations between block centres; neither needs a fit window.
 Errors are the standard deviation over a bootstrap of runs (the same resampled runs for t_a and
 t_l, so the lag's error holds their correlation), with N >= 3. Runs computed before V_drum
@@ -39,6 +43,9 @@ SENSITIVITY_LEVELS = (0.3, 0.5, 0.7)
 HOLD_DEG = 1.0
 """Drum angle [deg] for which R >= R* (and lambda-bar >= 0) must hold after a crossing."""
 
+FLOWING_WINDOW_S = 5.0
+"""Width [s] of the window at the end of the onset record that :func:`flowing_state` averages."""
+
 MIN_BOOTSTRAP_RUNS = 3
 """Fewest runs with V_drum for a bootstrap error."""
 
@@ -54,6 +61,26 @@ def robust_upcrossing(t, y, level: float, hold_s: float) -> float | None:
         if t[-1] >= t[i] + hold_s and np.all(ok[stretch] & (y[stretch] >= 0)):
             return float(t[i - 1] - y[i - 1] * (t[i] - t[i - 1]) / (y[i] - y[i - 1]))
     return None
+
+
+def flowing_state(block_t, v_drum, v, lam, window_s: float = FLOWING_WINDOW_S) -> dict:
+    """The state after the onset, over the blocks whose centres lie in the last window_s [s] of
+    the record: per run R_run = mean(V_drum) / mean(V) [1] and lambda_run = mean(lambda) [1/s];
+    returns {"runs", "window_s", "ratio": {"value", "err"}, "lambda": {"value", "err"}} with the
+    mean over runs and its standard error (NaN with one run).  block_t (B,) [s]; v_drum, v [m/s]
+    and lam [1/s] (R, B), runs with V_drum only."""
+    t = np.asarray(block_t, float)
+    keep = t >= t[-1] - window_s
+    v_drum, v, lam = (np.asarray(a, float)[:, keep] for a in (v_drum, v, lam))
+    per_run = {"ratio": v_drum.mean(axis=1) / v.mean(axis=1), "lambda": lam.mean(axis=1)}
+    n = v.shape[0]
+
+    def estimate(x):
+        err = float(np.std(x, ddof=1) / math.sqrt(n)) if n > 1 else math.nan
+        return {"value": float(np.mean(x)), "err": err}
+
+    return {"runs": int(n), "window_s": float(window_s),
+            **{k: estimate(x) for k, x in per_run.items()}}
 
 
 def smoothing_samples(window_s: float, block_t) -> int:

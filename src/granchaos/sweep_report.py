@@ -185,8 +185,8 @@ def drum_frame_row(rec, omega: float, spec: Spec, seed) -> tuple[dict | None, di
     every level of :data:`granchaos.avalanche_onset.SENSITIVITY_LEVELS` ({"levels": {R*: estimates},
     "level": R*}), and its curve for the figure ({"t" [s], "ratio" [1], "lambda_bar" [1/s]});
     (None, None) when no run recorded V_drum."""
-    from .avalanche_onset import (RATIO_LEVEL, SENSITIVITY_LEVELS, drum_frame_onset, smooth,
-                                  smoothing_samples)
+    from .avalanche_onset import (RATIO_LEVEL, SENSITIVITY_LEVELS, drum_frame_onset,
+                                  flowing_state, smooth, smoothing_samples)
 
     v_drum = rec.blocks["V_drum"]  # NaN rows for runs (and files) from before V_drum
     if not np.isfinite(v_drum).all(axis=1).any():
@@ -202,7 +202,8 @@ def drum_frame_row(rec, omega: float, spec: Spec, seed) -> tuple[dict | None, di
                                   smoothing_samples(spec.rule.window_s, rec.block_t)),
              "blocks": {"omega": omega, "t": rec.block_t, "V": rec.block_V[rows],
                         "V_drum": v_drum[rows], "lambda": rec.block_lambda[rows]}}
-    return {"level": f"{RATIO_LEVEL:g}", "levels": levels}, curve
+    flowing = flowing_state(rec.block_t, v_drum[rows], rec.block_V[rows], rec.block_lambda[rows])
+    return {"level": f"{RATIO_LEVEL:g}", "levels": levels, "flowing": flowing}, curve
 
 
 def speed_collapse(rows: list[dict], curves: dict, spec: Spec) -> dict | None:
@@ -452,7 +453,7 @@ def drum_frame_lines(r: dict, rel) -> list[str]:
     L = ["## The avalanche onset in the drum's frame", "",
          "R(t) = ⟨V_drum⟩ / ⟨V⟩ (means over the runs that recorded V_drum, of their 0.1 s block "
          "averages) rises at every speed from about 0.1, the pile carried round with the drum, to "
-         "about 1, the continuous avalanche. Avalanche onset t_a: the first up-crossing of "
+         "a plateau, the flowing state (last column). Avalanche onset t_a: the first up-crossing of "
          f"R* = {main} that holds for {HOLD_DEG:g}° of rotation; sign change t_l: the first "
          f"up-crossing of λ̄ = 0 (Eq. (2) window {r['rule']['window_s']:g} s) that holds as long; "
          "lag t_l − t_a, in seconds and as a drum angle. No fit window; errors: bootstrap over "
@@ -460,15 +461,20 @@ def drum_frame_lines(r: dict, rel) -> list[str]:
          f"R* = {' and '.join(others)} shows how much of the lag is the choice of level "
          "(granchaos.avalanche_onset).", "",
          f"| {r['parameter']} | runs with V_drum | t_a at R* = {main} | t_l | lag t_l − t_a | "
-         + " | ".join(f"t_a at R* = {x}" for x in others) + " | lag at R* = " + " / ".join(others) + " |",
-         "|---:|---:|---:|---:|---:|" + "---:|" * (len(others) + 1)]
+         + " | ".join(f"t_a at R* = {x}" for x in others) + " | lag at R* = " + " / ".join(others)
+         + " | flowing: R, λ̄ [1/s] |", "|---:|---:|---:|---:|---:|" + "---:|" * (len(others) + 2)]
     for v in rows:
         lv = v["drum_frame"]["levels"]
         m = lv[main]
         L.append(f"| {v['label']} | {m['runs']} | {_angle_cell(m['onset'])} | {_angle_cell(m['sign_change'])} | "
                  f"{_angle_cell(m['lag'])} | " + " | ".join(_angle_cell(lv[x]["onset"]) for x in others)
-                 + " | " + " / ".join(_angle_cell(lv[x]["lag"]) for x in others) + " |")
-    L += ["", "Its verdicts on the paper's statement are under Verdicts below."]
+                 + " | " + " / ".join(_angle_cell(lv[x]["lag"]) for x in others) + " | "
+                 + (", ".join(estimate_cell(fl[k], 3) for k in ("ratio", "lambda"))
+                    if (fl := v["drum_frame"].get("flowing")) else "—") + " |")
+    L += ["", "Flowing: the state the onset leads to, over the last 5 s of the record (per run "
+          "mean V_drum / mean V, and mean λ; mean ± standard error over runs; "
+          "granchaos.avalanche_onset.flowing_state).", "",
+          "Its verdicts on the paper's statement are under Verdicts below."]
     L += _collapse_lines(r.get("collapse"))
     if "drum_frame" in r["figures"]:
         L += ["", f"![R and λ̄ against the drum angle, λ̄ against V̄_drum]({rel(r['figures']['drum_frame'])})"]
