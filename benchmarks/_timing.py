@@ -4,6 +4,7 @@ and the one way results are written (JSON).  Imported by the scripts of this fol
 from __future__ import annotations
 
 import json
+import statistics
 import os
 import platform
 import subprocess
@@ -17,6 +18,19 @@ def timed(fn) -> float:
     t0 = time.perf_counter()
     fn()
     return time.perf_counter() - t0
+
+
+def interleaved_times(fns: dict, repeats: int, steps: int) -> tuple[dict, dict, dict]:
+    """Call every fn of ``fns`` once (compile, warm up), then ``repeats`` rounds of one call
+    each in order; returns (times, median, min), each {name: ...} in microseconds per step."""
+    for fn in fns.values():
+        fn()
+    times = {name: [] for name in fns}
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            times[name].append(timed(fn) / steps * 1e6)
+    return (times, {k: statistics.median(v) for k, v in times.items()},
+            {k: min(v) for k, v in times.items()})
 
 
 def cpu_name() -> str:

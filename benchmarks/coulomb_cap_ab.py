@@ -21,11 +21,11 @@ import importlib
 import json
 import statistics
 import sys
-import time
 
 import numpy as np
 
 import granchaos
+from _timing import interleaved_times
 
 
 def settled_sim(pkg):
@@ -54,12 +54,6 @@ def cases(pkg, sim, steps: int, label: str) -> dict:
             f"{label} tangent": lambda: adv(sim.state.copy(), m, steps, m.omega, t.copy())}
 
 
-def timed(fn) -> float:
-    t0 = time.perf_counter()
-    fn()
-    return time.perf_counter() - t0
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -82,14 +76,7 @@ def main(argv=None) -> int:
         fns[f"other {kind}"] = c_other[f"other {kind}"]
         fns[f"branch {kind}"] = c_branch[f"branch {kind}"]
         fns[f"elastic {kind}"] = c_elastic[f"elastic {kind}"]
-    for fn in fns.values():  # compile and warm up
-        fn()
-    times = {name: [] for name in fns}
-    for _ in range(a.repeats):
-        for name, fn in fns.items():
-            times[name].append(timed(fn) / a.steps * 1e6)
-    med = {k: statistics.median(v) for k, v in times.items()}
-    low = {k: min(v) for k, v in times.items()}
+    times, med, low = interleaved_times(fns, a.repeats, a.steps)
     ratios = {}
     for kind in ("state", "tangent"):
         for num, den in (("branch", "other"), ("elastic", "branch")):

@@ -23,12 +23,11 @@ the git commit of the package timed.
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
 
 import numpy as np
 
-from _timing import cpu_name, numba_target, timed, write_json
+from _timing import cpu_name, interleaved_times, numba_target, write_json
 from granchaos import Config, Simulation
 from granchaos.config import ModelParams
 from granchaos.stepping import (SpectrumStepRecord, advance, advance_k, packed_params,
@@ -112,14 +111,7 @@ def main(argv=None) -> int:
     settled = Simulation.from_seed(Config(), a.seed)
     settled.settle()
     fns = cases(settled, a.cases, a.steps)
-    for fn in fns.values():  # compile and warm up
-        fn()
-    times = {name: [] for name in fns}
-    for _ in range(a.repeats):
-        for name, fn in fns.items():
-            times[name].append(timed(fn) / a.steps * 1e6)
-    med = {name: statistics.median(t) for name, t in times.items()}
-    low = {name: min(t) for name, t in times.items()}
+    times, med, low = interleaved_times(fns, a.repeats, a.steps)
     ratios = {}
     for label, (num, den, bound) in TARGETS.items():
         if num in med and den in med:

@@ -28,7 +28,7 @@ extensions = [
 source_suffix = {".md": "markdown", ".rst": "restructuredtext"}
 root_doc = "index"
 exclude_patterns = ["_build", "reproduction/**", "friction-ensembles/**", "figures/**",
-                    "rotation-speed/**", "tangential-damping/**", "events/**",
+                    "rotation-speed/**", "rotation-fast/**", "tangential-damping/**", "events/**",
                     "tutorial/README.rst", "examples/README.rst", "**/sg_execution_times.rst",
                     "sg_execution_times.rst"]
 myst_enable_extensions = ["dollarmath", "colon_fence"]

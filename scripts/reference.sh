@@ -43,6 +43,21 @@ with h5py.File(sys.argv[1], "r") as f:
 
 # fold_finished TARGET CHUNK...: the finished chunks folded into TARGET (made from them if it does
 # not exist yet), then deleted; unfinished chunks stay to be resumed.
+# variant_chunks KIND X CONFIG FIRST LAST [SIZE]: the KIND (onset | pair) ensemble of variant X,
+# runs FIRST..LAST-1 in chunks of SIZE (10), skipping folded and finished chunks, resuming the rest.
+variant_chunks() {
+    local kind=$1 x=${2:?X} config=${3:?CONFIG} first=${4:?FIRST} last=${5:?LAST} size=${6:-10} i f
+    mkdir -p data/chunks/variants
+    for ((i = first; i < last; i += size)); do
+        f=$(printf 'data/chunks/variants/%s-%s-seed0-runs%05d-%05d.h5' "$kind" "$x" "$i" "$((i + size - 1))")
+        if folded "data/chunks/variants/$kind-$x-seed0.h5" "$i" ||
+            { [ -f "$f" ] && chunk_complete "$f"; }; then continue; fi
+        local resume=(); [ -f "$f" ] && resume=(--resume)
+        nice -n 10 granchaos ensemble "$kind" --seed 0 --first "$i" --runs "$size" --bin 0.01 \
+            --config "$config" --workers 1 --quiet --out "$f" "${resume[@]}"
+    done
+}
+
 fold_finished() {
     local target=$1; shift
     local files=()
@@ -84,32 +99,14 @@ report)
     python3 scripts/readme_results.py
     ;;
 variant)
-    x=${2:?X}; config=${3:?CONFIG}; first=${4:?FIRST}; last=${5:?LAST}; size=${6:-10}
-    mkdir -p data/chunks/variants
-    for ((i = first; i < last; i += size)); do
-        f=$(printf 'data/chunks/variants/onset-%s-seed0-runs%05d-%05d.h5' "$x" "$i" "$((i + size - 1))")
-        if folded "data/chunks/variants/onset-$x-seed0.h5" "$i" ||
-            { [ -f "$f" ] && chunk_complete "$f"; }; then continue; fi
-        resume=(); [ -f "$f" ] && resume=(--resume)
-        nice -n 10 granchaos ensemble onset --seed 0 --first "$i" --runs "$size" --bin 0.01 \
-            --config "$config" --workers 1 --quiet --out "$f" "${resume[@]}"
-    done
+    variant_chunks onset "${@:2}"
     ;;
 merge-variant)
     x=${2:?X}
     fold_finished "data/chunks/variants/onset-$x-seed0.h5" data/chunks/variants/onset-"$x"-seed0-runs*.h5
     ;;
 pair-variant)
-    x=${2:?X}; config=${3:?CONFIG}; first=${4:?FIRST}; last=${5:?LAST}; size=${6:-10}
-    mkdir -p data/chunks/variants
-    for ((i = first; i < last; i += size)); do
-        f=$(printf 'data/chunks/variants/pair-%s-seed0-runs%05d-%05d.h5' "$x" "$i" "$((i + size - 1))")
-        if folded "data/chunks/variants/pair-$x-seed0.h5" "$i" ||
-            { [ -f "$f" ] && chunk_complete "$f"; }; then continue; fi
-        resume=(); [ -f "$f" ] && resume=(--resume)
-        nice -n 10 granchaos ensemble pair --seed 0 --first "$i" --runs "$size" --bin 0.01 \
-            --config "$config" --workers 1 --quiet --out "$f" "${resume[@]}"
-    done
+    variant_chunks pair "${@:2}"
     ;;
 merge-pair-variant)
     x=${2:?X}
