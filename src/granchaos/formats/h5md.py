@@ -161,23 +161,9 @@ class H5MDWriter:
     # -- fixed content ------------------------------------------------------------------------
     @staticmethod
     def _write_metadata(f: h5py.File, sim, author: str | None) -> None:
-        h = f.create_group("h5md")
-        h.attrs["version"] = np.array(H5MD_VERSION, dtype=np.int32)
-        h.create_group("author").attrs["name"] = author or os.environ.get("USER", "unknown")
-        creator = h.create_group("creator")
-        creator.attrs["name"] = "granchaos"
-        creator.attrs["version"] = __version__
-        units = h.create_group("modules/units")
-        units.attrs["version"] = np.array([1, 0], dtype=np.int32)
-        units.attrs["system"] = "SI"
-        p = f.create_group("parameters")
-        p.attrs["config"] = sim.config.to_json()
-        p.attrs["seed"] = "none" if sim.seed is None else json.dumps(seed_record(sim.seed))
-        p.attrs.update(provenance())
         u = sim.model.units
-        p.attrs["reduced_length_m"] = u.length
-        p.attrs["reduced_mass_kg"] = u.mass
-        p.attrs["reduced_time_s"] = u.time
+        seed = "none" if sim.seed is None else json.dumps(seed_record(sim.seed))
+        p = _write_header(f, sim.config.to_json(), seed, author, (u.length, u.mass, u.time))
         p.attrs["dt_s"] = sim.config.model.dt
         p.attrs["n_mobile"] = sim.state.n_mobile
 
@@ -326,6 +312,30 @@ def _metres(ds: h5py.Dataset, n: int | None = None) -> np.ndarray:
     return nm_to_metres(values) if ds.attrs.get("unit") == "nm" else values
 
 
+def _write_header(f: h5py.File, config_json: str, seed: str, author: str | None,
+                  reduced_units: tuple[float, float, float]) -> h5py.Group:
+    """The fixed content of a granchaos H5MD file: the h5md group (version, author -- $USER when
+    None --, creator, units module "SI") and /parameters with the config (canonical JSON),
+    the seed record, provenance and the reduced units (length [m], mass [kg], time [s]);
+    returns /parameters."""
+    h = f.create_group("h5md")
+    h.attrs["version"] = np.array(H5MD_VERSION, dtype=np.int32)
+    h.create_group("author").attrs["name"] = author or os.environ.get("USER", "unknown")
+    creator = h.create_group("creator")
+    creator.attrs["name"] = "granchaos"
+    creator.attrs["version"] = __version__
+    units = h.create_group("modules/units")
+    units.attrs["version"] = np.array([1, 0], dtype=np.int32)
+    units.attrs["system"] = "SI"
+    p = f.create_group("parameters")
+    p.attrs["config"] = config_json
+    p.attrs["seed"] = seed
+    p.attrs.update(provenance())
+    for name, value in zip(("reduced_length_m", "reduced_mass_kg", "reduced_time_s"), reduced_units):
+        p.attrs[name] = value
+    return p
+
+
 def write_h5md_trajectory(traj: Trajectory, out) -> None:
     """Write a :class:`Trajectory` (e.g. read from GSD) as H5MD in the layout of
     :class:`H5MDWriter` (lengths in nm, from its SI values)."""
@@ -333,22 +343,8 @@ def write_h5md_trajectory(traj: Trajectory, out) -> None:
 
     m = traj.positions.shape[1]
     with h5py.File(out, "w", libver="latest") as f:
-        h = f.create_group("h5md")
-        h.attrs["version"] = np.array(H5MD_VERSION, dtype=np.int32)
-        h.create_group("author").attrs["name"] = os.environ.get("USER", "unknown")
-        creator = h.create_group("creator")
-        creator.attrs["name"] = "granchaos"
-        creator.attrs["version"] = __version__
-        units = h.create_group("modules/units")
-        units.attrs["version"] = np.array([1, 0], dtype=np.int32)
-        units.attrs["system"] = "SI"
-        p = f.create_group("parameters")
-        p.attrs["config"] = Config.from_json(traj.config).to_json()
-        p.attrs["seed"] = "none"
-        p.attrs.update(provenance())
-        p.attrs["reduced_length_m"] = traj.length_m
-        p.attrs["reduced_mass_kg"] = traj.mass_kg
-        p.attrs["reduced_time_s"] = traj.time_s
+        p = _write_header(f, Config.from_json(traj.config).to_json(), "none", None,
+                          (traj.length_m, traj.mass_kg, traj.time_s))
         p.attrs["dt_s"] = traj.dt_s
         p.attrs["n_mobile"] = int((traj.species != SPECIES["wall"]).sum())
         part = f.create_group(f"particles/{GROUP}")
