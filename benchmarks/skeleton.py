@@ -30,7 +30,7 @@ import numpy as np
 from _timing import cpu_name, interleaved_times, numba_target, write_json
 from granchaos import Config, Simulation
 from granchaos.config import ModelParams
-from granchaos.stepping import (SpectrumStepRecord, advance, advance_k, packed_params,
+from granchaos.stepping import (_ring_arrays, SpectrumStepRecord, advance, advance_k, packed_params,
                                  refresh_forces, si_metric)
 from granchaos.lyapunov import random_tangent_set
 
@@ -71,7 +71,7 @@ def run_steps_k_direct(state, model, nsteps, tangents) -> None:
         work.append(w)
     run_steps_k(state.pos, state.vel, state.force, *work, k, token_for(k), state.diam,
                 state.is_wall, state.inv_mass, state.n_mobile, state.wall_radius,
-                state.wall_phase, state.center, state.segment_theta, state.omega,
+                state.wall_phase, *_ring_arrays(state),
                 state.segment_step, packed_params(model), state.pairs, state.npairs,
                 state.pos_at_build, nsteps, 1, tangents.qr_phase, out.speed, out.contacts,
                 out.lam, out.rattlers, out.max_overlap, out.local, state.ncontact,

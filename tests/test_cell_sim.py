@@ -18,6 +18,10 @@ Checked here:
   torques alone do not balance (here their sum is ~10 % of T_0; the test asserts that too);
 * the Simulation of a cell: the preparation reaches phi, the rings follow their schedules;
   the shear protocol runs end to end into an ensemble file that reads back with the torques;
+* k tangent vectors in a cell (the spectrum loop moving every ring): the trajectory and vector
+  0's lambda bitwise those of the one-vector loop, the k vectors orthonormal after a QR step,
+  vector 0's local exponent its growth rate over all mobile disks;
+* two trajectories (finite perturbations) in a cell agree with the tangent at small eps;
 * one-line errors for what a cell cannot do.
 """
 from __future__ import annotations
@@ -212,10 +216,60 @@ def test_shear_protocol_end_to_end(tmp_path):
     assert np.mean(rec.extra["T_ring0"]["mean"]) < 0 < np.mean(rec.extra["T_ring1"]["mean"])
 
 
+def test_k_vectors_in_a_cell_match_the_one_vector_loop(sheared):
+    """The k-vector loop (kernels/spectrum.py run_steps_k) on a cell's two rings: with QR every
+    step vector 0 is only normalised, so the state and lambda must be bitwise those of the
+    one-vector loop from the same state and vector; the set stays orthonormal (to 1e-10 in the
+    reduced metric) and vector 0's local exponent ln R_00 / dt is lambda_all."""
+    import copy
+
+    from granchaos.lyapunov import random_tangent_set
+
+    one = copy.deepcopy(sheared)
+    many = copy.deepcopy(sheared)
+    many.config = many.config.replace(lyapunov=LyapunovParams(vectors=3, qr_every=1))
+    many.tangents = random_tangent_set(many.state, np.random.default_rng(4), 3)
+    for a, b in zip((many.tangents.dpos, many.tangents.dvel, many.tangents.dforce),
+                    (one.tangent.dpos, one.tangent.dvel, one.tangent.dforce)):
+        a[0] = b
+    many.tangent = None
+    r1 = one._advance(400, 0.0, 0.25)
+    rk = many._advance(400, 0.0, 0.25)
+    assert np.array_equal(one.state.pos, many.state.pos)
+    assert np.array_equal(one.state.vel, many.state.vel)
+    assert np.array_equal(r1.lam, rk.lam) and np.array_equal(r1.speed, rk.speed)
+    n = many.state.n_mobile
+    u = np.concatenate([many.tangents.dpos[:, :n].reshape(3, -1),
+                        many.tangents.dvel[:, :n].reshape(3, -1)], axis=1)
+    assert np.allclose(u @ u.T, np.eye(3), atol=1e-10)
+    # vector 0's local exponent ln R_00 / dt is the growth of its whole norm (lambda_all)
+    assert np.allclose(rk.local[:, 0], rk.lam_all, rtol=1e-9, atol=1e-9)
+
+
+def test_finite_perturbation_in_a_cell(sheared):
+    """Two trajectories in a cell (granchaos.finite_lyapunov): the copies turn their rings on the
+    cell's schedules, so at eps = 1e-8 the separation grows as the tangent vector does (per
+    interval of 10 steps the median difference is below 1e-4 of the typical |lambda|, as on the
+    drum) and the reference stays bitwise a plain run of the cell in the same calls (a cell's
+    call starts its ring segments at the schedule's exact angle, so call boundaries move its
+    walls by rounding, rings.advance_schedule)."""
+    import copy
+
+    from granchaos.finite_lyapunov import finite_perturbation
+
+    sim, plain = copy.deepcopy(sheared), copy.deepcopy(sheared)
+    (rec,) = finite_perturbation(sim, 2000, [1e-8], 10)
+    for _ in range(200):
+        plain.run(steps=10)
+    assert np.array_equal(sim.state.pos, plain.state.pos)
+    assert np.array_equal(sim.tangent.dpos, plain.tangent.dpos)
+    diff = np.abs(rec.lam_eps[0] - rec.lam_tangent_all)
+    assert np.median(diff) <= 1e-4 * np.median(np.abs(rec.lam_tangent_all))
+
+
 def test_one_line_errors():
     msgs = []
     for kw in (dict(model=ModelParams(friction="spring")), dict(model=ModelParams(rotation=True)),
-               dict(lyapunov=LyapunovParams(vectors=2)),
                dict(protocol=ProtocolParams(start="drop_rotating"))):
         with pytest.raises(ConfigError) as e:
             Config(geometry=GeometryParams(**CELL), **kw)

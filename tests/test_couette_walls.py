@@ -177,14 +177,20 @@ def test_saved_cell_state_continues_bit_for_bit(model, shear, pile):
 
 
 def test_one_ring_loops_refuse_two_rings(model, pile):
-    """The spring/rotation loops, the k-vector spectrum and the drum's wall placement refuse a
-    state with two rings instead of moving it as a drum."""
+    """The spring/rotation loops and the drum's wall placement refuse a state with two rings
+    instead of moving it as a drum; the k-vector spectrum moves both rings (its walls end where
+    the one-vector loop puts them, bitwise)."""
     s = pile.copy()
     spring = dataclasses.replace(model, friction="spring", kt=model.kn)
     with pytest.raises(SimulationError, match="one wall ring"):
         advance(s, spring, 1, s.ring_omega)
-    with pytest.raises(SimulationError, match="one wall ring"):
-        advance_k(s, model, 1, s.ring_omega, random_tangent_set(s, np.random.default_rng(0), 2))
+    k, one = pile.copy(), pile.copy()
+    omega = np.array([0.3, -0.2])  # rad per sqrt(d_s/g): both rings turn
+    advance_k(k, model, 5, omega, random_tangent_set(k, np.random.default_rng(0), 2))
+    advance(one, model, 5, omega)
+    n = one.n_mobile
+    assert not np.array_equal(k.pos[n:], pile.pos[n:])
+    assert np.array_equal(k.pos[n:], one.pos[n:]) and np.array_equal(k.vel[n:], one.vel[n:])
     with pytest.raises(SimulationError, match="one wall ring"):
         place_walls(s, 0.0, 0.0)
     with pytest.raises(ValueError, match="one angular velocity per ring"):

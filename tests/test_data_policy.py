@@ -20,7 +20,7 @@ from ieee import assert_ieee_equal
 SEED = 3
 ROOT = Path(__file__).resolve().parents[1]
 DATA_DIRS = (ROOT / "data", ROOT / "src" / "granchaos" / "data")
-DATA_LIMIT_MB = 40.0
+DATA_LIMIT_MB = 50.0  # the budget per study: docs/data.md, "Growth"
 # Attributes that say when and by which command a file was written: not data.
 PROVENANCE = {"created", "command", "inputs", "sessions", "git_commit", "package_version",
               "toolchain", "numba_version", "llvmlite_version", "numpy_version",

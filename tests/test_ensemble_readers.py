@@ -109,12 +109,12 @@ def test_an_extra_observable_in_blocks_is_read_with_its_unit(files, tmp_path):
     shutil.copy(files["bin"], path)
     with h5py.File(path, "r+") as f:
         g = f["onset/blocks"]
-        g.create_dataset("lambda_all", data=g["lambda"][...] + 0.5).attrs["units"] = "1/s"
+        g.create_dataset("lambda_si", data=g["lambda"][...] + 0.5).attrs["units"] = "1/s"
     rec = read_ensemble(path).records["onset"]
-    assert np.array_equal(rec.blocks["lambda_all"], rec.block_lambda + 0.5, equal_nan=True)
+    assert np.array_equal(rec.blocks["lambda_si"], rec.block_lambda + 0.5, equal_nan=True)
     with h5py.File(path, "r+") as f:
-        f["onset/blocks/lambda_all"].attrs["units"] = "m/s"
-    with pytest.raises(EnsembleFileError, match="blocks/lambda_all has units 'm/s', expected '1/s'"):
+        f["onset/blocks/lambda_si"].attrs["units"] = "m/s"
+    with pytest.raises(EnsembleFileError, match="blocks/lambda_si has units 'm/s', expected '1/s'"):
         read_ensemble(path)
 
 

@@ -127,6 +127,15 @@ def test_bursts_false_rate_in_pure_noise_is_below_the_analytic_bound():
     assert abs(found3.count - mean3) < 5 * np.sqrt(mean3) + 0.05 * mean3
 
 
+def test_bursts_of_a_series_without_any_burst_is_empty():
+    """Gaussian noise with k = 50 spreads (a crossing is impossible in 2000 samples): no burst,
+    an empty Events (not an error)."""
+    rng = np.random.default_rng(8)
+    t = _times(2000)
+    found = ev.bursts(t, rng.normal(size=t.size), k=50.0)
+    assert found.count == 0 and found.times.size == 0 and found.ends.size == 0
+
+
 def test_bursts_refractory_time_merges_close_pulses():
     rng = np.random.default_rng(7)
     t, x = _pulse_train(rng, [10.0, 10.3, 20.0], [15.0, 15.0, 15.0], 3000, drift=False)

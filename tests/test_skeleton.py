@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from granchaos import Config, Simulation
-from granchaos.stepping import (SpectrumStepRecord, advance, advance_k, packed_params,
+from granchaos.stepping import (_ring_arrays, SpectrumStepRecord, advance, advance_k, packed_params,
                                  si_metric)
 from granchaos.kernels.spectrum import lanes_per_row, run_steps_k, token_for
 from granchaos.lyapunov import random_tangent_set
@@ -42,8 +42,8 @@ def _advance_k_reference(state, model, nsteps, omega, tangents, qr_every):
         work.append(w)
     (status, done, _, _, state.pairs, state.npairs, rebuilds, tangents.qr_phase) = run_steps_k(
         state.pos, state.vel, state.force, *work, k, token_for(k), state.diam, state.is_wall,
-        state.inv_mass, state.n_mobile, state.wall_radius, state.wall_phase, state.center,
-        state.segment_theta, state.omega, state.segment_step, packed_params(model),
+        state.inv_mass, state.n_mobile, state.wall_radius, state.wall_phase, *_ring_arrays(state),
+        state.segment_step, packed_params(model),
         state.pairs, state.npairs, state.pos_at_build, nsteps, qr_every, tangents.qr_phase,
         out.speed, out.contacts, out.lam, out.rattlers, out.max_overlap, out.local,
         state.ncontact, si_metric(model), out.pr, out.lam_all, out.lam_si, out.speed_drum)

@@ -148,10 +148,11 @@ def test_the_tangent_only_variant_is_paired_and_the_other_is_not(study, files):
     assert d["paired"] is None and d["change"] == "protocol.equilibration_angle = 0.0"
     assert d["runs"] == 3 and d["kind"] == "onset"
     assert "variant a (protocol.perturb_at = 'record_start')" in md
-    # f, g: the observables are not in these files, said in one line each
-    for obs in ("lambda_all", "lambda_si"):
-        assert s["observables"][obs]["present"] is False
-        assert sum(f"onset/blocks/{obs}" in line for line in md.splitlines()) == 1
+    # f: lambda_si is not stored as blocks, said in one line; g: lambda_all is (ensembles
+    # store its blocks), so the study pairs it
+    assert s["observables"]["lambda_si"]["present"] is False
+    assert sum("onset/blocks/lambda_si" in line for line in md.splitlines()) == 1
+    assert s["observables"]["lambda_all"]["present"] is True
 
 
 def test_verdicts():
@@ -211,26 +212,25 @@ def test_missing_reference_is_a_one_line_error(tmp_path, monkeypatch, capsys):
 
 
 def test_an_observable_in_the_file_is_paired_with_lambda(files, tmp_path):
-    """f/g: a file holding onset/blocks/lambda_all (here lambda + 0.5 1/s, written by hand) gives
+    """f/g: a file holding onset/blocks/lambda_si (here lambda + 0.5 1/s, written by hand) gives
     a paired difference of exactly 0.5 1/s in every window, with zero error."""
     import shutil
 
-    ref = tmp_path / "ref-with-lambda-all.h5"
+    ref = tmp_path / "ref-with-lambda-si.h5"
     shutil.copy(files["ref"], ref)
     with h5py.File(ref, "a") as f:
         g = f["onset/blocks"]
-        g.create_dataset("lambda_all", data=g["lambda"][...] + 0.5).attrs["units"] = "1/s"
+        g.create_dataset("lambda_si", data=g["lambda"][...] + 0.5).attrs["units"] = "1/s"
     out = tmp_path / "rep"
     assert cli_main(["study", "reproduction", "--reference", str(ref), "--out", str(out), *TINY]) == 0
     s = json.loads((out / "study.json").read_text())
-    o = s["observables"]["lambda_all"]
+    o = s["observables"]["lambda_si"]
     assert o["present"] and o["file_label"] == "reference" and o["runs"] == 4
     filled = [w for w in o["windows"] if w["difference"] is not None]
     assert filled and all(w["difference"] == pytest.approx(0.5, abs=1e-12) for w in filled)
     assert all(w["err"] == pytest.approx(0.0, abs=1e-12) for w in filled if w["err"] is not None)
-    assert s["observables"]["lambda_si"]["present"] is False
     md = (tmp_path / "rep.md").read_text()
-    assert "g: no rattler exclusion (observable lambda_all), in the reference file" in md
+    assert "f: metric in SI units, m and m/s (observable lambda_si), in the reference file" in md
 
 
 def test_run_ranges():
@@ -280,7 +280,7 @@ def test_growth_rate_variant_is_paired_and_named(files, tmp_path):
         assert w["difference"] == pytest.approx(np.nanmean(np.nanmean(diff[:, inside], axis=1)), rel=1e-9)
     assert ("- f: metric in SI units, m and m/s (observable lambda_si): measured as variant f above "
             "(lyapunov.growth_rate = 'si_metric').") in md
-    assert "- g: no rattler exclusion (observable lambda_all): not measured" in md
+    assert "g: no rattler exclusion (observable lambda_all), in the reference file" in md
 
 
 def test_session_cost_reports_the_latest_computing_session_alone(tmp_path):

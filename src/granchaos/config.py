@@ -502,8 +502,8 @@ def _validate_growth_choice(ly: LyapunovParams, m: ModelParams) -> None:
 
 
 def _validate_cell_run(cfg: Config) -> None:
-    """What a couette cell's run loop can do: several rings move in the Eq. (1) one-vector loop
-    only, and its preparation (rings.compress) replaces the settling; its preparation and shear
+    """What a couette cell's run loop can do: several rings move in the Eq. (1) loops only (one
+    vector or k), and its preparation (rings.compress) replaces the settling; its preparation and shear
     fields are positive."""
     geo = cfg.geometry
     if geo.kind != "couette":
@@ -513,9 +513,6 @@ def _validate_cell_run(cfg: Config) -> None:
         raise ConfigError(f"geometry.kind = 'couette' runs Eq. (1) only (model.friction = "
                           f"{m.friction!r}, model.rotation = {str(m.rotation).lower()}: the "
                           "spring/rotation loops move one ring)")
-    if cfg.lyapunov.vectors > 1:
-        raise ConfigError(f"geometry.kind = 'couette' needs lyapunov.vectors = 1 (got "
-                          f"{cfg.lyapunov.vectors}: the k-vector spectrum loop moves one ring)")
     if cfg.protocol.start != "settled":
         raise ConfigError(f"protocol.start = {cfg.protocol.start!r}: a couette cell is prepared "
                           "by compression (geometry.compress_*), use protocol.start = 'settled'")

@@ -222,6 +222,8 @@ def _merge_ends(starts, ends, keep) -> np.ndarray:
     """End sample of each kept burst: the end of the last excursion before the next kept start
     (excursions inside a refractory time belong to the burst that opened it)."""
     kept = np.nonzero(keep)[0]
+    if kept.size == 0:  # no burst at all
+        return np.zeros(0, dtype=np.int64)
     nxt = np.append(kept[1:], starts.size)
     return np.array([ends[n - 1] for n in nxt], dtype=np.int64)
 

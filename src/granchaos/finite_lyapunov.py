@@ -35,6 +35,7 @@ import numpy as np
 from .config import Config
 from .formats.finite_records import FINITE_UNITS, FiniteRecord, read_finite, write_finite  # noqa: F401
 from .stepping import State, advance
+from .rings import advance_schedule
 from .simulation import Simulation
 
 
@@ -88,7 +89,9 @@ def finite_perturbation(sim: Simulation, steps: int, epsilons, every,
     epsilon and per interval length n in `every` (an int or a list of ints, steps), each copy
     renormalised every n steps (module docstring); steps is rounded down to a whole number of
     the longest interval.  sim's state and tangent end as after sim.run(steps=...) (the
-    reference trajectory is sim's own, bitwise).  Returns one FiniteRecord (SI) per n."""
+    reference trajectory is sim's own, bitwise).  A couette cell's copies turn their rings on
+    the cell's schedules, as the reference (rotating is then unused).  Returns one
+    FiniteRecord (SI) per n."""
     everies = sorted({check_finite_options(epsilons, n)[1] for n in np.atleast_1d(every)})
     eps = check_finite_options(epsilons, everies[0])[0]
     if sim.tangent is None or sim.tangents is not None:
@@ -111,7 +114,7 @@ def finite_perturbation(sim: Simulation, steps: int, epsilons, every,
         stretch = np.array([part.lam_all.sum(), lam[finite].sum(), finite.sum()])
         speed = part.speed.sum()
         for grp in groups:
-            grp.advance(model, base, omega, limit, stretch, speed)
+            grp.advance(model, base, omega, limit, stretch, speed, sim.cell)
             if done % grp.every == 0:
                 grp.renormalise(ref)
     u = model.units
@@ -133,9 +136,12 @@ class _CopyGroup:
         self.sums = np.zeros((intervals, 4))  # lam_all sum, record lambda sum and count, speed
         self.span = 0.0
 
-    def advance(self, model, steps, omega, limit, stretch, speed):
+    def advance(self, model, steps, omega, limit, stretch, speed, cell=None):
         for c in self.copies:
-            advance(c, model, steps, omega, overlap_limit=limit)
+            if cell is None:
+                advance(c, model, steps, omega, overlap_limit=limit)
+            else:  # a couette cell: every ring on its schedule, as the reference
+                advance_schedule(c, model, cell, steps, overlap_limit=limit)
         self.sums[self.k, :3] += stretch
         self.sums[self.k, 3] += speed
         self.span = self.every * model.dt

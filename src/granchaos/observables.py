@@ -87,7 +87,8 @@ RUN_OBSERVABLES: tuple[Observable, ...] = (
                added=True),
     Observable("lambda_all", "lam_all", "1/s", "1/s^2", "f8", "lam_all", "rate", True,
                "growth rate of the first tangent vector over all mobile disks (no rattler "
-               "exclusion)", added=True),
+               "exclusion; its time average is the largest global exponent)", blocks=True,
+               added=True),
     Observable("lambda_si", "lam_si", "1/s", "1/s^2", "f8", "lam_si", "rate", True,
                "growth rate over the non-rattlers with the metric in SI units (m, m/s)",
                added=True),

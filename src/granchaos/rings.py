@@ -28,10 +28,10 @@ import numpy as np
 
 from .errors import SimulationError
 from .geometry import Geometry
-from .stepping import (OVERLAP_LIMIT, StepRecord, advance, refresh_forces)
+from .stepping import (OVERLAP_LIMIT, StepRecord, advance, advance_k, refresh_forces)
 from .kernels import integrate as _k
 from .kernels.neighbors import NEAR_REACH
-from .state import State, Tangent
+from .state import State, Tangent, TangentSet
 from .units import ReducedModel
 
 
@@ -149,10 +149,13 @@ def schedule_pieces(geometry: Geometry, dt: float, step: int, nsteps: int):
 def advance_schedule(state: State, model: ReducedModel, geometry: Geometry, nsteps: int,
                      tangent: Tangent | None = None, overlap_limit: float = OVERLAP_LIMIT,
                      renormalize: bool = True, near_reach: float = NEAR_REACH,
-                     growth: np.ndarray | None = None) -> StepRecord:
+                     growth: np.ndarray | None = None, tangents: TangentSet | None = None,
+                     qr_every: int = 1) -> StepRecord:
     """Advance a state of :func:`state_from_geometry` by nsteps with every ring on its
     schedule (Eq. (1), gravity from the geometry), in place; returns the per-step record of
-    :func:`granchaos.stepping.advance` (speed_drum is the lab-frame V with several rings).
+    :func:`granchaos.stepping.advance` (speed_drum is the lab-frame V with several rings), or
+    with `tangents` (k vectors, QR every `qr_every` steps) the SpectrumStepRecord of
+    :func:`granchaos.stepping.advance_k` (tangent, renormalize and growth are then unused).
 
     The steps are split at the schedules' breakpoints (:func:`schedule_pieces`); each piece is
     one compiled call with its own segment start, so the ring angles are the schedule's exact
@@ -164,21 +167,27 @@ def advance_schedule(state: State, model: ReducedModel, geometry: Geometry, nste
         raise ValueError("a geometry's rings run on the Eq. (1) loop only "
                          "(model.friction = 'viscous', model.rotation = false)")
     run_model = geometry_model(model, geometry)
+
+    def piece(n: int, omega: np.ndarray) -> StepRecord:
+        if tangents is not None:
+            return advance_k(state, run_model, n, omega, tangents, qr_every, overlap_limit,
+                             near_reach)
+        return advance(state, run_model, n, omega, tangent, overlap_limit, renormalize,
+                       near_reach, growth)
+
     records = []
     for n, theta, omega in schedule_pieces(geometry, model.dt, state.step, nsteps):
         state.ring_segment_theta = theta.copy()
         state.ring_theta = theta.copy()
         state.ring_omega = omega.copy()
         state.segment_step = 0
-        records.append(advance(state, run_model, n, omega, tangent, overlap_limit,
-                               renormalize, near_reach, growth))
+        records.append(piece(n, omega))
     if not records:
-        return advance(state, run_model, 0, state.ring_omega, tangent, overlap_limit,
-                       renormalize, near_reach, growth)
+        return piece(0, state.ring_omega)
     if len(records) == 1:
         return records[0]
-    return StepRecord(**{f.name: np.concatenate([getattr(r, f.name) for r in records])
-                         for f in dataclasses.fields(StepRecord)})
+    return type(records[0])(**{f.name: np.concatenate([getattr(r, f.name) for r in records])
+                               for f in dataclasses.fields(records[0])})
 
 
 COMPRESS_STAGES = 20

@@ -375,7 +375,9 @@ class Simulation:
             from .rings import advance_schedule
 
             return advance_schedule(self.state, self.model, self.cell, k, self.tangent,
-                                    overlap_limit=limit, growth=self._growth_selection())
+                                    overlap_limit=limit, growth=self._growth_selection(),
+                                    tangents=self.tangents,
+                                    qr_every=self.config.lyapunov.qr_every)
         if self.tangents is not None:
             return advance_k(self.state, self.model, k, omega, self.tangents,
                              self.config.lyapunov.qr_every, overlap_limit=limit)

@@ -392,7 +392,9 @@ def advance_k(state: State, model: ReducedModel, nsteps: int, omega: float,
     orthonormalised in the reduced metric over the mobile disks' (dr, dv).  Updated in place.
     near_reach as for :func:`advance` (speed only; every result bitwise the same).  K = 1 runs on
     the one-vector loop of :func:`advance` (:func:`_advance_one_vector`), K >= 2 on
-    kernels/spectrum.py :func:`run_steps_k`; local exponents in 1/sqrt(d_s/g).
+    kernels/spectrum.py :func:`run_steps_k`; local exponents in 1/sqrt(d_s/g).  A state with
+    several wall rings takes omega as a (G,) array, as :func:`advance`
+    (:func:`granchaos.rings.advance_schedule` drives them from a geometry's schedules).
     """
     from .kernels.spectrum import lanes_per_row, run_steps_k, token_for
 
@@ -405,8 +407,6 @@ def advance_k(state: State, model: ReducedModel, nsteps: int, omega: float,
     if model.frictional:
         raise ValueError("the Lyapunov spectrum (advance_k) supports Eq. (1) only, not "
                          "model.friction = 'spring' or model.rotation = true")
-    if tangents.k > 1:
-        _one_ring_only(state, "the k-vector spectrum loop (kernels/spectrum.py)")
     _start_segment(state, omega)
     k = tangents.k
     out = SpectrumStepRecord.empty(nsteps, local=np.empty((nsteps, k)))
@@ -426,7 +426,7 @@ def advance_k(state: State, model: ReducedModel, nsteps: int, omega: float,
      tangents.qr_phase) = run_steps_k(
         state.pos, state.vel, state.force, *work, k, token_for(k),
         state.diam, state.is_wall, state.inv_mass, state.n_mobile, state.wall_radius,
-        state.wall_phase, state.center, state.segment_theta, state.omega, state.segment_step,
+        state.wall_phase, *_ring_arrays(state), state.segment_step,
         packed_params(model, overlap_limit, near_reach=near_reach), state.pairs, state.npairs,
         state.pos_at_build,
         nsteps, int(qr_every), int(tangents.qr_phase), out.speed, out.contacts, out.lam,

@@ -52,10 +52,12 @@ SWEEP_FORMAT = "granchaos-sweep/1"
 """Value of `format` in the report's sweep.json."""
 
 KIND = "pair"
-"""Every sweep ensemble is a pair ensemble: onset and decay from one trajectory per run."""
+"""The default ``sweep.kind``: pair ensembles analysed by the window rule.  Another registered
+protocol (e.g. ``"shear"``, :mod:`granchaos.cell_study`) is chunked and folded alike, with its
+own analysis and no window rule."""
 
 SPEC_KEYS = {"name", "title", "description", "parameter", "values", "runs", "chunk", "seed", "bin",
-             "out", "config", "reuse", "analysis"}
+             "out", "config", "reuse", "analysis", "kind", "report"}
 ANALYSIS_KEYS = {"reference_period", "onset_fit", "onset_V_fit", "decay_fit", "window",
                  "narrow_window", "bootstrap", "bootstrap_seed"}
 
@@ -103,6 +105,8 @@ class Spec:
     configs: dict[str, Config] = field(default_factory=dict)
     title: str = ""
     description: str = ""
+    kind: str = KIND
+    report: dict = field(default_factory=dict)  # sweep.report: a non-pair kind's report options
 
     @property
     def field_name(self) -> str:
@@ -268,11 +272,14 @@ def _check_parameter(parameter: str) -> None:
                          "sweep's window rule (docs/sweep.md); sweep another field")
 
 
-def value_config(base_data: dict, base: Config, parameter: str, value, rule: WindowRule) -> Config:
+def value_config(base_data: dict, base: Config, parameter: str, value,
+                 rule: WindowRule | None) -> Config:
     """The config of one value: the base config (nested dict `base_data`) with `parameter` set to
-    `value`, then the record durations of the window rule at its period; ConfigError if the
-    config rejects it."""
+    `value`, then the record durations of the window rule at its period (none when rule is None:
+    a sweep of another kind than pair); ConfigError if the config rejects it."""
     cfg = Config.from_dict(_with_field(base_data, parameter, value))
+    if rule is None:
+        return cfg
     records = rule.records(base, cfg.model.period)
     if records == {k: getattr(cfg.protocol, k) for k in records}:
         return cfg
@@ -318,6 +325,7 @@ def load_spec(path) -> Spec:
     out = _near(here, _need(table, "out", str, "folder of the chunk files, relative to the spec"))
     base, base_data = _base_config(raw, table, here)
     rule, n_boot, bseed = _rule(table.get("analysis", {}))
+    kind = _kind(table)
     labels, configs = [], {}
     for i, value in enumerate(values):
         label = value_label(value)
@@ -327,10 +335,10 @@ def load_spec(path) -> Spec:
             raise SweepError(f"sweep.values[{i}] = {value!r} repeats value {label} "
                              f"(sweep.values[{labels.index(label)}])")
         try:
-            cfg = value_config(base_data, base, parameter, value, rule)
+            cfg = value_config(base_data, base, parameter, value, rule if kind == KIND else None)
         except ConfigError as exc:
             raise SweepError(f"sweep.values[{i}] = {value!r}: {' '.join(str(exc).split())}") from None
-        _check_bin(cfg, bin_s, f"sweep.values[{i}] = {value!r}")
+        _check_bin(kind, cfg, bin_s, f"sweep.values[{i}] = {value!r}")
         labels.append(label)
         configs[label] = cfg
     text = {key: table.get(key, "") for key in ("title", "description")}
@@ -338,16 +346,44 @@ def load_spec(path) -> Spec:
         if not isinstance(value, str):
             raise SweepError(f"sweep.{key} = {value!r} must be a string")
     spec = Spec(path, name, parameter, list(values), labels, int(runs), int(chunk), int(seed),
-                float(bin_s), out, base, rule, {}, n_boot, bseed, configs, **text)
+                float(bin_s), out, base, rule, {}, n_boot, bseed, configs, **text, kind=kind,
+                report=_report_table(table, kind))
     for label, file in (table.get("reuse") or {}).items():
         key = value_label(_parse_value(label))
         if key not in configs:
             raise SweepError(f"sweep.reuse: {label!r} is not one of sweep.values ({', '.join(labels)})")
         spec.reuse[key] = _near(here, str(file))
         _check_reused(spec, key)
-    for label in labels:
+    for label in labels if kind == KIND else ():
         _check_windows(spec, label)
     return spec
+
+
+def _report_table(table: dict, kind: str) -> dict:
+    report = table.get("report", {})
+    if not isinstance(report, dict):
+        raise SweepError(f"sweep.report = {report!r} must be a table")
+    if report and kind == KIND:
+        raise SweepError("sweep.report holds the options of a non-pair sweep's report; a pair "
+                         "sweep is reported by its window rule (sweep.analysis)")
+    return dict(report)
+
+
+def _kind(table: dict) -> str:
+    """sweep.kind: a registered protocol (default pair); sweep.analysis only for pair."""
+    from .protocols import UnknownProtocolError, get_protocol
+
+    kind = table.get("kind", KIND)
+    if not isinstance(kind, str):
+        raise SweepError(f"sweep.kind = {kind!r} must be a protocol name")
+    try:
+        get_protocol(kind)
+    except UnknownProtocolError as exc:
+        raise SweepError(f"sweep.kind: {' '.join(str(exc).split())}") from None
+    if kind != KIND and "analysis" in table:
+        raise SweepError(f"sweep.analysis is the window rule of pair sweeps; a {kind} sweep "
+                         "has its own analysis (remove the table)")
+    return kind
 
 
 def _near(here: Path, text: str) -> Path:
@@ -362,12 +398,12 @@ def _parse_value(text: str):
         return {"true": True, "false": False}.get(text, text)
 
 
-def _check_bin(cfg: Config, bin_s: float, what: str) -> None:
+def _check_bin(kind: str, cfg: Config, bin_s: float, what: str) -> None:
     from .ensemble import _check_bin_fits
     from .ensemble_file import steps_per_bin
 
     try:
-        _check_bin_fits(KIND, cfg, steps_per_bin(bin_s, cfg.model.dt))
+        _check_bin_fits(kind, cfg, steps_per_bin(bin_s, cfg.model.dt))
     except GranchaosError as exc:
         raise SweepError(f"sweep.bin with {what}: {' '.join(str(exc).split())}") from None
 
@@ -396,8 +432,8 @@ def _identity_mismatch(spec: Spec, label: str, ident: dict, first: int | None) -
     from .ensemble_file import config_diff, steps_per_bin
 
     cfg = spec.configs[label]
-    if ident["kind"] != KIND:
-        return f"it holds a {ident['kind']} ensemble, not {KIND}"
+    if ident["kind"] != spec.kind:
+        return f"it holds a {ident['kind']} ensemble, not {spec.kind}"
     if ident["seed"] != spec.seed:
         return f"it was made with seed {ident['seed']}, not {spec.seed}"
     if ident["config"] != cfg.to_json():
@@ -515,7 +551,7 @@ def run_sweep(spec: Spec, *, labels=None, max_chunks: int | None = None,
         if chunk_state(c)["state"] == "done":
             prog.chunks_skipped += 1
             continue
-        res = run_ensemble(KIND, spec.configs[c.label], spec.seed, c.runs, c.path,
+        res = run_ensemble(spec.kind, spec.configs[c.label], spec.seed, c.runs, c.path,
                            resume=c.path.exists(), scheduler=scheduler, n_workers=n_workers,
                            batch_size=batch_size, progress=progress, max_batches=max_batches,
                            first=c.first, bin_s=spec.bin_s, command=command)

@@ -30,7 +30,7 @@ def first_robust_upcrossing(t, lam_bar, t_from: float, hold_s: float = HOLD_POSI
     return robust_upcrossing(t[after], y[after], 0.0, hold_s)
 
 
-def _ensemble_of(spec: Spec, label: str, tmp: Path) -> tuple[Path | None, list[Path]]:
+def value_ensemble(spec: Spec, label: str, tmp: Path) -> tuple[Path | None, list[Path]]:
     """One file holding every run of the value so far: the reused file, the single chunk file,
     or the chunk files merged into tmp (exact); (None, []) without any."""
     from .ensemble_file import merge_files
@@ -53,7 +53,8 @@ def _runs_done(path: Path) -> int:
     return describe_file(path)["runs_done"]
 
 
-def _cost(files: list[Path]) -> dict:
+def run_cost(files: list[Path]) -> dict:
+    """{"runs_timed", "compute_s" [s], "runs_per_core_hour"} over the sessions of `files`."""
     from .ensemble_file import session_cost
 
     runs, sec = 0, 0.0
@@ -150,7 +151,7 @@ def _value_row(spec: Spec, label: str, value, path: Path, files: list[Path], out
                          "decay_total": cfg.protocol.decay_total},
            "equilibration_deg": cfg.protocol.equilibration_angle,
            "speed_scale": speed_scale(ens, omega),
-           "summary": str(keep / "summary.json"), **_cost(files)}
+           "summary": str(keep / "summary.json"), **run_cost(files)}
     seeds = seed.spawn(3)
     row["drum_frame"], drum_curve = drum_frame_row(ens.records["onset"], omega, spec, seeds[2])
     curves = {"drum_frame": drum_curve}
@@ -327,7 +328,7 @@ def sweep_report(spec: Spec, out_dir, *, markdown=None, command: str = "") -> di
     seeds = dict(zip(spec.labels, np.random.SeedSequence(spec.bootstrap_seed).spawn(len(spec.labels))))
     with tempfile.TemporaryDirectory() as tmp:
         for label, value in zip(spec.labels, spec.values):
-            path, files = _ensemble_of(spec, label, Path(tmp))
+            path, files = value_ensemble(spec, label, Path(tmp))
             if path is None:
                 continue
             row, curves[label] = _value_row(spec, label, value, path, files, out_dir, seeds[label])

@@ -76,6 +76,8 @@ def cmd_sweep_report(args) -> int:
 
     _check_markdown(args.markdown, _check_out_dir(args.out, "sweep report"))
     spec = load_spec(args.spec)
+    if spec.kind == "shear":
+        return _cell_report(spec, args)
     r = sweep_report(spec, args.out, markdown=args.markdown, command=getattr(args, "command_line", ""))
     for v in r["values"]:
         lag = v["onset"]["lag"]
@@ -86,6 +88,24 @@ def cmd_sweep_report(args) -> int:
     against = "speed" if r["parameter"] == "model.period" else r["parameter"]
     print(f"onset lag against {against}: {r['trend']['onset']['verdict']}")
     print(f"wrote {r['markdown']} and {Path(args.out) / 'sweep.json'}, summary.md, "
+          f"{', '.join(Path(p).name for p in r['figures'].values())}")
+    return 0
+
+
+def _cell_report(spec, args) -> int:
+    """The report of a shear sweep (granchaos.cell_study_page): exponents, crossing, events."""
+    from ..cell_study_page import cell_report
+
+    r = cell_report(spec, args.out, markdown=args.markdown,
+                    command=getattr(args, "command_line", ""))
+    for g in r["global"]:
+        lam = g["lambda_1"]
+        print(f"phi = {g['label']:>6s}: {g['runs']:4d} runs ({g['sheared']} sheared), lambda_1 "
+              f"{lam['value']:+.4g} +- {lam['err'] or float('nan'):.2g} 1/s")
+    c = r["crossing"]["lambda_1"]
+    print("lambda_1 crosses zero at phi* = " + (f"{c['value']:.4g} +- {c['err'] or float('nan'):.2g}"
+                                                if c["value"] is not None else "(no sign change)"))
+    print(f"wrote {r['markdown']}, {Path(args.out) / 'cell.json'} and "
           f"{', '.join(Path(p).name for p in r['figures'].values())}")
     return 0
 

@@ -258,15 +258,16 @@ class _Reader:
         data = {key: self.dataset(group, key, unit, key not in OPTIONAL_RECORD_DATASETS)
                 for key, unit in RECORD_UNITS.items()}
         t = np.asarray(data["t"], dtype=float)
-        if t.ndim != 1 or t.size < 2:
-            self.fail(f"/{name}/t must be a 1-D array of at least 2 times, got shape {t.shape}")
+        least = 1 if as_str(group.attrs.get("sampling")) == "bin" else 2  # one bin: a record mean
+        if t.ndim != 1 or t.size < least:
+            self.fail(f"/{name}/t must be a 1-D array of at least {least} times, got shape {t.shape}")
         for key, value in data.items():
             if value is not None and value.shape != t.shape:
                 self.fail(f"/{name}/{key} has shape {value.shape}, expected {t.shape} like /{name}/t")
         if not np.all(np.isfinite(t)):
             self.fail(f"/{name}/t holds non-finite times")
         steps = np.diff(t)
-        if np.max(np.abs(steps - dt)) > 1e-6 * dt + 4 * np.finfo(float).eps * np.max(np.abs(t)):
+        if steps.size and np.max(np.abs(steps - dt)) > 1e-6 * dt + 4 * np.finfo(float).eps * np.max(np.abs(t)):
             self.fail(f"/{name}/t is not uniformly spaced by dt = {dt} s "
                       f"(steps range over [{steps.min():.6g}, {steps.max():.6g}] s)")
         if "blocks" not in group:

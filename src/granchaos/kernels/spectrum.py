@@ -56,8 +56,9 @@ from .contact import (U1, U2, VISCOUS, frame_force, pair_frame, pair_indices,
                       tangent_force)
 from .integrate import (P_CAP, P_DT, P_G, P_GN, P_GT, P_KN, P_MU, P_NEAR, P_OVERLAP,
                         P_SKIN, STATUS_NAN, STATUS_OK, STATUS_OVERLAP, drum_frame_term,
-                        first_bad_disk, growth_rate, participation_ratio, place_walls_rotated,
-                        refresh_lists, start_near_list, walls_moved)
+                        first_bad_disk, growth_rate, participation_ratio, place_ring_walls,
+                        place_walls_rotated, refresh_lists, start_near_list, walls_moved,
+                        wall_rotation_lanes)
 from .simd import lanes_token, vload, vstore
 
 
@@ -346,14 +347,18 @@ def qr_fallback(dp, dv, df, n_mobile, q0, nvec, nl, tmat, log_r, token):
 
 @njit(cache=True, error_model="numpy")
 def run_steps_k(pos, vel, force, dpos, dvel, dforce, nvec, token, diam, is_wall, inv_mass, n_mobile,
-                wall_radius, wall_phase, center, theta_start, omega, segment_step, prm,
-                pairs, npairs, pos_at_build, nsteps, qr_every, qr_phase,
+                wall_radius, wall_phase, wall_group, center, theta_start, omega, segment_step,
+                prm, pairs, npairs, pos_at_build, nsteps, qr_every, qr_phase,
                 out_speed, out_contacts, out_lambda, out_rattlers, out_overlap, out_local,
                 ncontact, metric, out_pr, out_lambda_all, out_lambda_si, out_speed_drum):
     """Advance the state and nvec = K tangent vectors by nsteps; QR every qr_every steps.
 
     dpos, dvel, dforce: (M, 2, L) C-contiguous, L = :func:`lanes_per_row` (K), token =
     :func:`token_for` (K) (vector q of disk i at [i, :, q]; wall rows and vectors q >= K zero).
+    Walls: G rings, wall_group (M - n_mobile,) int64, theta_start and omega (G,) [rad, rad per
+    sqrt(d_s/g)] as :func:`granchaos.kernels.integrate.run_steps`; the drum (G = 1) places its
+    ring with :func:`place_walls_rotated`, several rings use :func:`place_ring_walls` (the
+    couette cell), each at the arithmetic of the one-vector loop.
     The last QR step's V T is applied before returning.  Other arguments as
     :func:`granchaos.kernels.integrate.run_steps`; qr_phase is the number of steps since the
     last QR when the call starts (so a run split into calls orthonormalises on the same steps;
@@ -378,7 +383,18 @@ def run_steps_k(pos, vel, force, dpos, dvel, dforce, nvec, token, diam, is_wall,
     Returns (status, steps_done, bad_disk, other_disk, pairs, npairs, n_rebuilds, qr_phase).
     """
     dt = prm[P_DT]
-    turning = omega != 0.0  # V_drum differs from V only while the drum turns
+    one_ring = theta_start.shape[0] == 1
+    turning = False  # V_drum differs from V only while the drum turns
+    for gg in range(theta_start.shape[0]):
+        if omega[gg] != 0.0:
+            turning = True
+    # the drum's frame for V_drum: its one ring; with several rings the lab frame
+    omega_frame = omega[0] if one_ring else 0.0
+    frame = turning and one_ring
+    rot_cs, _ = wall_rotation_lanes(wall_phase)
+    ring_ct = np.cos(theta_start)
+    ring_st = np.sin(theta_start)
+    no_pack = np.zeros(0)
     g = prm[P_G]
     skin = prm[P_SKIN]
     limit = 0.25 * skin * skin
@@ -445,14 +461,25 @@ def run_steps_k(pos, vel, force, dpos, dvel, dforce, nvec, token, diam, is_wall,
                 vstore(dp, bx + o, vload(dp, bx + o, token) + dt * ux)
                 vstore(dp, by + o, vload(dp, by + o, token) + dt * uy)
         pending = False
-        theta = theta_start + omega * dt * (segment_step + k + 1)
-        place_walls_rotated(pos, vel, n_mobile, wall_radius, cos_phase, sin_phase, center, theta,
-                            omega)
-        if not moved:
-            moved = walls_moved(p, pb, n_mobile, n_wall, limit)
         near_moved = far > limit_near
-        if not near_moved and (k == 0 or omega != 0.0):
-            near_moved = walls_moved(p, pn, n_mobile, n_wall, limit_near)
+        if one_ring:
+            theta = theta_start[0] + omega[0] * dt * (segment_step + k + 1)
+            place_walls_rotated(pos, vel, n_mobile, wall_radius, cos_phase, sin_phase, center,
+                                theta, omega[0])
+            if not moved:
+                moved = walls_moved(p, pb, n_mobile, n_wall, limit)
+            if not near_moved and (k == 0 or omega[0] != 0.0):
+                near_moved = walls_moved(p, pn, n_mobile, n_wall, limit_near)
+        else:
+            for gg in range(theta_start.shape[0]):
+                theta = theta_start[gg] + omega[gg] * dt * (segment_step + k + 1)
+                ring_ct[gg] = math.cos(theta)
+                ring_st[gg] = math.sin(theta)
+            walls, walls_near = place_ring_walls(p, v, pb, pn, no_pack, n_mobile, wall_radius,
+                                                 rot_cs, wall_group, center, ring_ct, ring_st,
+                                                 omega, limit, limit_near, False)
+            moved = moved or walls
+            near_moved = near_moved or walls_near
         if moved or near_moved:
             (pairs, npairs, near, cd, md, nnear, limit_near, wide,
              selected_at) = refresh_lists(pos, diam, is_wall, skin, reach, pairs, npairs,
@@ -484,8 +511,8 @@ def run_steps_k(pos, vel, force, dpos, dvel, dforce, nvec, token, diam, is_wall,
             v[x] += w * f[x]
             v[x + U1] += w * f[x + U1] - half * g
             v2 += v[x] ** 2 + v[x + U1] ** 2
-            if turning:
-                v2_drum += drum_frame_term(v[x], v[x + U1], pos[ii, 0], pos[ii, 1], omega,
+            if frame:
+                v2_drum += drum_frame_term(v[x], v[x + U1], pos[ii, 0], pos[ii, 1], omega_frame,
                                            center[0], center[1])
             if ncontact[i] <= 1:
                 rattlers += 1
@@ -507,7 +534,7 @@ def run_steps_k(pos, vel, force, dpos, dvel, dforce, nvec, token, diam, is_wall,
             if gram_now:
                 gram_update(gram, dp, dv, bx, by, nvec, nl, token)
         out_speed[k] = math.sqrt(v2)
-        out_speed_drum[k] = math.sqrt(v2_drum if turning else v2)
+        out_speed_drum[k] = math.sqrt(v2_drum if frame else v2)
         out_contacts[k] = contacts
         out_rattlers[k] = rattlers
         out_overlap[k] = worst
