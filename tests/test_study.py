@@ -130,21 +130,26 @@ def test_cost_comes_from_the_sessions_attribute(study, files):
     assert s["cost"]["core_hours_per_100_runs"] == pytest.approx(100 * compute / runs / 3600, rel=1e-9)
 
 
+def _assert_paired_on_blocks(ref_path, variant_path, paired) -> None:
+    """The two files hold the same trajectories (V blocks bitwise equal), and the first paired
+    window difference is the mean over runs of each run's mean block difference of lambda."""
+    with h5py.File(ref_path) as f, h5py.File(variant_path) as g:
+        bt = f["onset/blocks/t"][...]
+        diff = g["onset/blocks/lambda"][...] - f["onset/blocks/lambda"][...]
+        assert np.array_equal(g["onset/blocks/V"][...], f["onset/blocks/V"][...])
+    w = paired["windows"][0]
+    inside = (bt >= w["window_s"][0]) & (bt < w["window_s"][1])
+    if inside.any():
+        assert w["difference"] == pytest.approx(np.nanmean(np.nanmean(diff[:, inside], axis=1)), rel=1e-9)
+
+
 def test_the_tangent_only_variant_is_paired_and_the_other_is_not(study, files):
     _, s, md = study
     a, d = s["variants"]
     assert a["name"] == "a" and a["change"] == "protocol.perturb_at = 'record_start'"
     assert a["paired"]["same_trajectories"] and a["paired"]["runs"] == 4
     assert len(a["paired"]["windows"]) == 6
-    # the paired window differences are the mean of per-run differences of the blocks
-    with h5py.File(files["ref"]) as f, h5py.File(files["a"]) as g:
-        bt = f["onset/blocks/t"][...]
-        diff = g["onset/blocks/lambda"][...] - f["onset/blocks/lambda"][...]
-        assert np.array_equal(g["onset/blocks/V"][...], f["onset/blocks/V"][...])
-    w = a["paired"]["windows"][0]
-    inside = (bt >= w["window_s"][0]) & (bt < w["window_s"][1])
-    if inside.any():
-        assert w["difference"] == pytest.approx(np.nanmean(np.nanmean(diff[:, inside], axis=1)), rel=1e-9)
+    _assert_paired_on_blocks(files["ref"], files["a"], a["paired"])
     assert d["paired"] is None and d["change"] == "protocol.equilibration_angle = 0.0"
     assert d["runs"] == 3 and d["kind"] == "onset"
     assert "variant a (protocol.perturb_at = 'record_start')" in md
@@ -270,14 +275,7 @@ def test_growth_rate_variant_is_paired_and_named(files, tmp_path):
     md = (tmp_path / "rep.md").read_text()
     (v,) = s["variants"]
     assert v["change"] == "lyapunov.growth_rate = 'si_metric'" and v["paired"]["runs"] == 4
-    with h5py.File(files["ref"]) as a, h5py.File(f_path) as b:
-        assert np.array_equal(a["onset/blocks/V"][...], b["onset/blocks/V"][...])
-        diff = b["onset/blocks/lambda"][...] - a["onset/blocks/lambda"][...]
-        bt = a["onset/blocks/t"][...]
-    w = v["paired"]["windows"][0]
-    inside = (bt >= w["window_s"][0]) & (bt < w["window_s"][1])
-    if inside.any():
-        assert w["difference"] == pytest.approx(np.nanmean(np.nanmean(diff[:, inside], axis=1)), rel=1e-9)
+    _assert_paired_on_blocks(files["ref"], f_path, v["paired"])
     assert ("- f: metric in SI units, m and m/s (observable lambda_si): measured as variant f above "
             "(lyapunov.growth_rate = 'si_metric').") in md
     assert "g: no rattler exclusion (observable lambda_all), in the reference file" in md
