@@ -95,6 +95,14 @@ class CellRecords:
     def runs(self) -> int:
         return int(self.run_index.size)
 
+    def bump_averaged_stress(self) -> np.ndarray:
+        """(runs, B) |T_ring0| [N m] averaged over one bump period (:func:`period_average`;
+        unchanged when bump_period is 0), computed once and kept."""
+        if getattr(self, "_smooth", None) is None:
+            dt = float(self.t[1] - self.t[0]) if self.t.size > 1 else 1.0
+            self._smooth = period_average(self.series["stress"], self.bump_period / dt)
+        return self._smooth
+
 
 def bump_period(config) -> float:
     """2 pi / (n |omega_in|) [s]: the time in which the inner ring's n wall disks
@@ -171,8 +179,7 @@ def run_averages(rec: CellRecords) -> dict[str, np.ndarray]:
     one bump period ("stress_cv_smooth") [1]."""
     raw = rec.series["stress"]
     stress = np.nanmedian(raw, axis=1)
-    dt = float(rec.t[1] - rec.t[0]) if rec.t.size > 1 else 1.0
-    smooth = period_average(raw, rec.bump_period / dt)
+    smooth = rec.bump_averaged_stress()
     with np.errstate(invalid="ignore", divide="ignore"):
         cv, cv_smooth = np.nanstd(raw, axis=1) / stress, np.nanstd(smooth, axis=1) / stress
     return {"lambda_1": np.nanmean(rec.series["lambda_all"], axis=1),
@@ -279,8 +286,7 @@ def detect_cell_events(rec: CellRecords, params: CellEventParams) -> dict[str, l
 
     a = run_averages(rec)
     span = (rec.t[0] + params.skip, rec.t[-1])
-    dt = float(rec.t[1] - rec.t[0]) if rec.t.size > 1 else 1.0
-    stress = period_average(rec.series["stress"], rec.bump_period / dt)
+    stress = rec.bump_averaged_stress()
     out = {"slips": [], "slip_size": [], "bursts": [], "burst_size": []}
     none = np.zeros(0)
     for r in range(rec.runs):
@@ -327,8 +333,7 @@ def cell_events(rec: CellRecords, params: CellEventParams = CellEventParams()) -
         except ev.EventError as exc:
             skipped[kind] = str(exc)
     if "slips" in out:
-        dt = float(rec.t[1] - rec.t[0])
-        smooth = period_average(rec.series["stress"], rec.bump_period / dt)
+        smooth = rec.bump_averaged_stress()
         avg = ev.triggered_average(rec.t, {"stress": smooth, "lambda_all": rec.series["lambda_all"]},
                                    found["slips"], params.half_width, n_boot=params.n_boot,
                                    seed=params.bootstrap_seed,
