@@ -154,3 +154,143 @@ def test_cli_bad_option_is_a_one_line_error(args, needle, tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: ") and needle in err and "\n" not in err
     assert not out.exists()
+
+
+# ------------------------------------------------ copies on a protocol's records, the runs file
+
+PAIR_EVERY = [10, 25]
+
+
+@pytest.fixture(scope="module")
+def pair_finite():
+    """A pair run of the small drum (conftest.SMALL_ENSEMBLE) with copies on both records, and
+    the plain pair run of the same seed."""
+    from conftest import SMALL_ENSEMBLE
+    from granchaos.finite_lyapunov import finite_protocol_run
+    from granchaos.protocols import RunResult, run_protocol
+
+    cfg = Config.from_dict(SMALL_ENSEMBLE)
+    result = RunResult()
+    recs = finite_protocol_run(cfg, 7, [1e-8, 1e-3], PAIR_EVERY, "pair", result=result)
+    return cfg, recs, result, run_protocol("pair", cfg, 7)
+
+
+def test_pair_copies_ride_on_the_plain_pair_trajectory(pair_finite):
+    """The reference of the copies is the plain pair run, bitwise: the avalanche snapshot at the
+    drum's stop (after the onset record and the rotating part of the decay) is equal, and each
+    interval's record lambda is the mean of the plain run's lambda over the same steps (to
+    rounding of the two sums' orders); the decay record runs through the stop."""
+    cfg, recs, result, plain = pair_finite
+    for key in ("positions", "velocities"):
+        assert np.array_equal(result.snapshots["avalanche"][key], plain.snapshots["avalanche"][key])
+    assert result.stop_times == plain.stop_times and not result.records
+    for name in ("onset", "decay"):
+        lam = plain.records[name].lam
+        for rec in recs[name]:
+            k = rec.t.size
+            assert k == lam.size // rec.every and np.allclose(rec.t[-1], k * rec.every * rec.dt)
+            mean = lam[: k * rec.every].reshape(k, rec.every).mean(axis=1)
+            np.testing.assert_allclose(rec.lam_tangent, mean, rtol=1e-12, atol=1e-12)
+
+
+def test_small_eps_agrees_with_the_tangent_through_the_stop(pair_finite):
+    """eps = 1e-8 on the decay record (the drum stops in it) agrees with the tangent's rate per
+    interval as on a turning drum (median relative difference below 1e-4), and eps = 1e-3 does
+    not (contacts of the copy switch at other steps: a median difference above 1e-4)."""
+    _, recs, _, _ = pair_finite
+    for rec in recs["decay"]:
+        scale = np.median(np.abs(rec.lam_tangent_all))
+        small = np.median(np.abs(rec.lam_eps[0] - rec.lam_tangent_all))
+        large = np.median(np.abs(rec.lam_eps[1] - rec.lam_tangent_all))
+        assert small <= 1e-4 * scale < large, (rec.every, small, large, scale)
+
+
+def test_binned_record_is_the_mean_of_its_intervals(pair_finite):
+    _, recs, _, _ = pair_finite
+    rec = recs["onset"][0]  # n = 10 steps = 0.4 ms; bins of 0.01 s hold 25 intervals
+    b = rec.binned(0.01)
+    per = 25
+    nb = rec.t.size // per
+    assert b.t.size == nb and np.allclose(b.t, (np.arange(nb) + 0.5) * 0.01)
+    np.testing.assert_allclose(b.lam_eps, rec.lam_eps[:, : nb * per].reshape(2, nb, per).mean(-1),
+                               rtol=1e-13)
+    np.testing.assert_allclose(b.V, rec.V[: nb * per].reshape(nb, per).mean(-1), rtol=1e-13)
+    with pytest.raises(ValueError, match="not a whole number of intervals"):
+        rec.binned(0.0101)
+
+
+def test_runs_file_inserts_runs_in_order_and_refuses_mismatches(pair_finite, tmp_path):
+    from granchaos.errors import GranchaosError
+    from granchaos.formats.finite_runs import add_run, read_runs
+
+    cfg, recs, _, _ = pair_finite
+    ident = {"config": cfg.to_json(), "protocol": "pair", "ensemble_seed": 0, "bin": 0.01}
+    binned = {name: [r.binned(0.01) for r in rs] for name, rs in recs.items()}
+    shifted = {name: [dataclasses.replace(r, lam_eps=r.lam_eps + 1.0) for r in rs]
+               for name, rs in binned.items()}
+    path = tmp_path / "runs.h5"
+    add_run(path, ident, 5, binned, "cmd")
+    add_run(path, ident, 2, shifted, "cmd")
+    attrs, back = read_runs(path)
+    assert attrs["runs"].tolist() == [2, 5] and attrs["format"] == "granchaos-finite-runs/1"
+    for name in ("onset", "decay"):
+        for r, s in zip(binned[name], shifted[name]):
+            got = back[name][r.every]
+            assert got.lam_eps.shape == (2, 2, r.t.size)
+            assert np.array_equal(got.lam_eps[1], r.lam_eps)
+            assert np.array_equal(got.lam_eps[0], s.lam_eps)
+            assert np.array_equal(got.t, r.t)
+    before = path.read_bytes()
+    with pytest.raises(GranchaosError, match="holds run 5 already"):
+        add_run(path, ident, 5, binned, "cmd")
+    with pytest.raises(GranchaosError, match="its bin differs"):
+        add_run(path, {**ident, "bin": 0.02}, 6, binned, "cmd")
+    with pytest.raises(GranchaosError, match="records and intervals differ"):
+        add_run(path, ident, 6, {"onset": binned["onset"]}, "cmd")
+    assert path.read_bytes() == before
+
+
+def test_cli_into_resumes_and_the_summary_pairs_the_runs(tmp_path, capsys):
+    """`granchaos finite --into` adds runs i..i+N-1, skipping those the file holds; the summary
+    pairs them: at eps = 1e-8 every window difference lambda_eps - lambda_tangent is below
+    1e-3 of |lambda| and the fitted roots agree to 1e-3 s, with a bootstrap error."""
+    from conftest import SMALL_ENSEMBLE, write_toml
+    from granchaos.cli import main
+    from granchaos.finite_study import finite_summary
+    from granchaos.formats.finite_runs import run_indices
+
+    toml = write_toml(tmp_path / "small.toml", SMALL_ENSEMBLE)
+    path = tmp_path / "runs.h5"
+    args = ["finite", "--config", str(toml), "--protocol", "pair", "--into", str(path),
+            "--epsilon", "1e-8", "--every", "10", "--bin", "0.01", "--quiet"]
+    assert main([*args, "--index", "0", "--runs", "2"]) == 0
+    assert main([*args, "--index", "0", "--runs", "4"]) == 0
+    assert "4 runs (2 computed now)" in capsys.readouterr().out
+    assert run_indices(path).tolist() == [0, 1, 2, 3]
+    s = finite_summary(path, n_boot=200, window_s=0.05,
+                       fits={"onset": (0.0, 0.1), "decay": (0.0, 0.1)})
+    assert s["runs"] == 4 and s["epsilons"] == [1e-8]
+    for name in ("onset", "decay"):
+        rows = s["records"][name]["every"][10]
+        scale = max(abs(m) for m in rows["tangent_means"])
+        (d,) = rows["tangent"]
+        for w in d["windows"]:
+            assert abs(w["difference"]) <= 1e-3 * scale, (name, w)
+        sc = d["sign_change"]
+        assert abs(sc["value"]) <= 1e-3 and sc["err"] is not None and len(sc["roots_s"]) == 2
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--out", "x.h5", "--protocol", "pair"], "--out holds one record; protocol 'pair' has 2"),
+    (["--out", "x.h5", "--runs", "3"], "--out writes one run"),
+    (["--into", "x.h5", "--bin", "0.0101"], "--bin 0.0101 s is not a whole number of intervals"),
+    ([], "give exactly one of --out FILE"),
+])
+def test_cli_finite_usage_errors_are_one_line(args, needle, tmp_path, capsys, monkeypatch):
+    from granchaos.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["finite", *args]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and needle in err and "\n" not in err
+    assert not (tmp_path / "x.h5").exists()

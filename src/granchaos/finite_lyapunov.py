@@ -31,14 +31,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from tqdm.auto import tqdm
 
 from .config import Config
 from .formats.finite_records import FINITE_UNITS, FiniteRecord, read_finite, write_finite  # noqa: F401
-from .stepping import State, advance
-from .rings import advance_schedule
+from .rings import advance_on
 from .simulation import Simulation
-
-
+from .stepping import State
 
 
 def check_finite_options(epsilons, every: int) -> tuple[np.ndarray, int]:
@@ -92,82 +91,109 @@ def finite_perturbation(sim: Simulation, steps: int, epsilons, every,
     reference trajectory is sim's own, bitwise).  A couette cell's copies turn their rings on
     the cell's schedules, as the reference (rotating is then unused).  Returns one
     FiniteRecord (SI) per n."""
-    everies = sorted({check_finite_options(epsilons, n)[1] for n in np.atleast_1d(every)})
-    eps = check_finite_options(epsilons, everies[0])[0]
-    if sim.tangent is None or sim.tangents is not None:
-        raise ValueError("finite_perturbation needs one initialised tangent vector "
-                         "(sim.init_perturbation(), lyapunov.vectors = 1)")
-    base = math.gcd(*everies)
-    total = (int(steps) // everies[-1]) * everies[-1]
-    ref = sim.state
-    model = sim.model
-    omega = model.omega if rotating else 0.0
-    limit = sim.config.model.overlap_limit
-    lam_source = _record_lambda(sim)
-    groups = [_CopyGroup(n, eps, ref, sim.tangent, total // n) for n in everies]
-    done = 0
-    while done < total:
-        part = sim._advance(base, omega, limit)
-        done += base
-        lam = getattr(part, lam_source)
-        finite = np.isfinite(lam)
-        stretch = np.array([part.lam_all.sum(), lam[finite].sum(), finite.sum()])
-        speed = part.speed.sum()
-        for grp in groups:
-            grp.advance(model, base, omega, limit, stretch, speed, sim.cell)
-            if done % grp.every == 0:
-                grp.renormalise(ref)
-    u = model.units
-    return [grp.record(u, model.dt) for grp in groups]
+    riders = FinitePerturbations(sim, epsilons, every)
+    longest = max(g.every for g in riders.groups)
+    riders.run((int(steps) // longest) * longest, rotating)
+    return riders.records()
+
+
+class FinitePerturbations:
+    """The eps-displaced copies riding on sim's trajectory from now on (module docstring): one
+    group of copies per interval length n, started along sim's tangent vector of this moment.
+
+    :meth:`run` advances the reference (sim's state and tangent, bitwise as ``sim.run``) and
+    every copy, renormalising each group every n steps, across calls (so a record of several
+    segments, rotating and stopped, is one series); :meth:`records` gives the completed
+    intervals."""
+
+    def __init__(self, sim: Simulation, epsilons, every):
+        everies = sorted({check_finite_options(epsilons, n)[1] for n in np.atleast_1d(every)})
+        eps = check_finite_options(epsilons, everies[0])[0]
+        if sim.tangent is None or sim.tangents is not None:
+            raise ValueError("finite perturbations need one initialised tangent vector "
+                             "(sim.init_perturbation(), lyapunov.vectors = 1)")
+        self.sim = sim
+        self.lam_source = _record_lambda(sim)
+        self.groups = [_CopyGroup(n, eps, sim.state, sim.tangent) for n in everies]
+
+    def run(self, steps: int, rotating: bool = True, progress: bool = False,
+            desc: str = "finite") -> None:
+        """Advance the reference and the copies by `steps` steps, the drum turning or at rest
+        (a cell: its rings on their schedules); one compiled call per stretch up to the next
+        renormalisation of any group."""
+        sim = self.sim
+        omega = sim.model.omega if rotating else 0.0
+        limit = sim.config.model.overlap_limit
+        done, steps = 0, int(steps)
+        with tqdm(total=steps, desc=desc, unit="step", disable=not progress, leave=False) as bar:
+            while done < steps:
+                k = min(steps - done, min(g.every - g.phase for g in self.groups))
+                part = sim._advance(k, omega, limit)
+                lam = getattr(part, self.lam_source)
+                finite = np.isfinite(lam)
+                stretch = np.array([part.lam_all.sum(), lam[finite].sum(), finite.sum(),
+                                    part.speed.sum()])
+                for grp in self.groups:
+                    grp.advance(sim, k, omega, limit, stretch)
+                    if grp.phase == grp.every:
+                        grp.renormalise(sim.state, sim.model.dt)
+                done += k
+                bar.update(k)
+
+    def records(self) -> list[FiniteRecord]:
+        """One FiniteRecord (SI) per interval length n, of the intervals completed so far."""
+        return [grp.record(self.sim.model.units, self.sim.model.dt) for grp in self.groups]
 
 
 class _CopyGroup:
     """The eps-displaced copies renormalised every `every` steps, and their interval records
     (reduced units until :meth:`record`)."""
 
-    def __init__(self, every, eps, ref, tangent, intervals):
+    def __init__(self, every, eps, ref, tangent):
         self.every = every
         self.eps = eps
         self.copies = [displaced_copy(ref, tangent, e) for e in eps]
         self.before = [separation_sq(c, ref) for c in self.copies]
-        self.k = 0
-        self.lam_eps = np.full((eps.size, intervals), np.nan)
-        self.lam_nr = np.full((eps.size, intervals), np.nan)
-        self.sums = np.zeros((intervals, 4))  # lam_all sum, record lambda sum and count, speed
-        self.span = 0.0
+        self.phase = 0  # steps since the last renormalisation
+        self.sums = np.zeros(4)  # this interval's lam_all sum, record lambda sum and count, speed
+        self.rows = []  # per completed interval: (lam_eps (E,), lam_nr (E,), sums (4,))
 
-    def advance(self, model, steps, omega, limit, stretch, speed, cell=None):
+    def advance(self, sim, steps, omega, limit, stretch):
         for c in self.copies:
-            if cell is None:
-                advance(c, model, steps, omega, overlap_limit=limit)
-            else:  # a couette cell: every ring on its schedule, as the reference
-                advance_schedule(c, model, cell, steps, overlap_limit=limit)
-        self.sums[self.k, :3] += stretch
-        self.sums[self.k, 3] += speed
-        self.span = self.every * model.dt
+            advance_on(c, sim.model, sim.cell, steps, omega, overlap_limit=limit)
+        self.sums += stretch
+        self.phase += steps
 
-    def renormalise(self, ref):
+    def renormalise(self, ref, dt):
+        span = self.every * dt
         keep = ref.ncontact[: ref.n_mobile] > 1
+        lam_eps = np.full(self.eps.size, np.nan)
+        lam_nr = np.full(self.eps.size, np.nan)
         for q, c in enumerate(self.copies):
             sq = separation_sq(c, ref)
             d2 = float(sq.sum())
-            self.lam_eps[q, self.k] = 0.5 * math.log(d2 / self.eps[q] ** 2) / self.span
+            lam_eps[q] = 0.5 * math.log(d2 / self.eps[q] ** 2) / span
             num, den = float(sq[keep].sum()), float(self.before[q][keep].sum())
             if num > 0.0 and den > 0.0:
-                self.lam_nr[q, self.k] = 0.5 * math.log(num / den) / self.span
+                lam_nr[q] = 0.5 * math.log(num / den) / span
             factor = self.eps[q] / math.sqrt(d2)
             rescale_towards(c, ref, factor)
             self.before[q] = sq * factor * factor
-        self.k += 1
+        self.rows.append((lam_eps, lam_nr, self.sums))
+        self.sums = np.zeros(4)
+        self.phase = 0
 
     def record(self, u, dt) -> FiniteRecord:
-        n = self.every
-        s = self.sums
+        n, e = self.every, self.eps.size
+        k = len(self.rows)
+        lam_eps = np.array([r[0] for r in self.rows]).T.reshape(e, k)
+        lam_nr = np.array([r[1] for r in self.rows]).T.reshape(e, k)
+        s = np.array([r[2] for r in self.rows]).reshape(k, 4)
         with np.errstate(invalid="ignore"):
             lam_rec = np.where(s[:, 2] > 0, s[:, 1] / np.maximum(s[:, 2], 1), np.nan)
-        t = u.to_si(np.arange(1, s.shape[0] + 1) * n * dt, "time")
-        return FiniteRecord(n, u.to_si(dt, "time"), self.eps, t, u.to_si(self.lam_eps, "rate"),
-                            u.to_si(self.lam_nr, "rate"), u.to_si(s[:, 0] / n, "rate"),
+        t = u.to_si(np.arange(1, k + 1) * n * dt, "time")
+        return FiniteRecord(n, u.to_si(dt, "time"), self.eps, t, u.to_si(lam_eps, "rate"),
+                            u.to_si(lam_nr, "rate"), u.to_si(s[:, 0] / n, "rate"),
                             u.to_si(lam_rec, "rate"), u.to_si(s[:, 3] / n, "velocity"))
 
 
@@ -178,18 +204,33 @@ def _record_lambda(sim: Simulation) -> str:
     return growth_source(sim.config.lyapunov)
 
 
+def finite_protocol_run(config: Config, seed, epsilons, every, kind: str = "onset",
+                        progress: bool = False, result=None) -> dict[str, list[FiniteRecord]]:
+    """Run protocol `kind` (a registered name: "onset", "decay", "pair", ...) from its fill
+    with finite-perturbation copies on each of its records: started at t = 0 of the record
+    along the tangent vector of that moment and carried through the record's segments
+    (rotating and stopped).  The reference trajectory and its tangent lambda are bitwise those
+    of run_protocol(kind, config, seed); a RunResult given as `result` receives the run's
+    snapshots and stop times (its records stay empty).  Returns {record name: one FiniteRecord
+    (SI) per interval length n}."""
+    from .protocols import RunResult, get_protocol, prepare, run_schedule
+
+    riders: dict[str, FinitePerturbations] = {}
+
+    def ride(sim, segment, seconds, progress):
+        if segment.record not in riders:
+            riders[segment.record] = FinitePerturbations(sim, epsilons, every)
+        riders[segment.record].run(sim.steps_for(seconds), segment.rotating, progress,
+                                   segment.label)
+
+    protocol = get_protocol(kind)
+    sim, _ = prepare(config, seed, progress)
+    run_schedule(protocol, sim, RunResult() if result is None else result, progress,
+                 run_recorded=ride)
+    return {name: riders[name].records() for name in protocol.record_names}
+
+
 def finite_onset_run(config: Config, seed, epsilons, every,
                      progress: bool = False) -> list[FiniteRecord]:
-    """The onset protocol (granchaos.protocols: fill, settle, perturb, equilibrate) with the
-    finite-perturbation copies started at t = 0 of the onset record along the tangent vector
-    of that moment, for ``protocol.onset_duration`` seconds.  The reference trajectory and its
-    tangent lambda are bitwise those of the onset record of run_protocol("onset", config,
-    seed)."""
-    from .protocols import _lead_in_limit, _start_record, equilibration_time, prepare
-
-    sim, _ = prepare(config, seed, progress)
-    sim.run(equilibration_time(config), rotating=True, progress=progress, desc="equilibrate",
-            overlap_limit=_lead_in_limit(config))
-    _start_record(sim)
-    return finite_perturbation(sim, sim.steps_for(config.protocol.onset_duration), epsilons,
-                               every, rotating=True)
+    """:func:`finite_protocol_run` of the onset protocol: the onset record's FiniteRecords."""
+    return finite_protocol_run(config, seed, epsilons, every, "onset", progress)["onset"]

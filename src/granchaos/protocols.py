@@ -399,9 +399,14 @@ def run_protocol(kind: "str | Protocol", config: Config, seed, progress: bool = 
 
 
 def run_schedule(protocol: Protocol, sim: Simulation, out: RunResult,
-                 progress: bool = False) -> RunResult:
+                 progress: bool = False, run_recorded=None) -> RunResult:
     """Run `protocol`'s schedule on a prepared simulation, filling `out` (records, snapshots,
-    snapshot_times, stop_times) and returning it."""
+    snapshot_times, stop_times) and returning it.
+
+    run_recorded: how a recorded segment is run, ``run_recorded(sim, segment, seconds,
+    progress)``, returning its Recording or None (the record is then left out of
+    ``out.records``); default ``sim.run`` (e.g. :mod:`granchaos.finite_lyapunov` rides its
+    copies on the records instead)."""
     from .simulation import Recording
 
     config = sim.config
@@ -434,15 +439,23 @@ def run_schedule(protocol: Protocol, sim: Simulation, out: RunResult,
             if (previous is not None and previous.record == name and previous.rotating
                     and not item.rotating and name not in out.stop_times):
                 out.stop_times[name] = clock[name]
-            rec = sim.run(seconds, rotating=item.rotating, progress=progress, desc=item.label)
-            parts.setdefault(name, []).append(rec)
+            rec = (run_recorded or _run_recorded)(sim, item, seconds, progress)
+            if rec is not None:
+                parts.setdefault(name, []).append(rec)
             clock[name] = clock.get(name, 0.0) + seconds
             current = name
         previous = item
     for name in protocol.record_names:
+        if name not in parts:
+            continue
         recs = parts[name]
         out.records[name] = recs[0] if len(recs) == 1 else Recording.concatenate(recs)
     return out
+
+
+def _run_recorded(sim: Simulation, segment: Segment, seconds: float, progress: bool) -> Recording:
+    """A recorded segment run as it is by default: :meth:`Simulation.run`."""
+    return sim.run(seconds, rotating=segment.rotating, progress=progress, desc=segment.label)
 
 
 # ------------------------------------------------------------------ the drum's protocols

@@ -190,6 +190,25 @@ def advance_schedule(state: State, model: ReducedModel, geometry: Geometry, nste
                                for f in dataclasses.fields(records[0])})
 
 
+
+def advance_on(state: State, model: ReducedModel, geometry: Geometry | None, nsteps: int,
+               omega: float, tangent: Tangent | None = None, *,
+               overlap_limit: float = OVERLAP_LIMIT, growth: np.ndarray | None = None,
+               tangents: TangentSet | None = None, qr_every: int = 1):
+    """Advance a state by nsteps on its geometry, in place: the drum (geometry None) turning at
+    omega [reduced] (:func:`granchaos.stepping.advance`, or :func:`~granchaos.stepping.advance_k`
+    with a TangentSet), a couette cell with every ring on its schedule (:func:`advance_schedule`;
+    omega is then unused).  Returns the compiled loop's per-step record."""
+    if geometry is not None:
+        return advance_schedule(state, model, geometry, nsteps, tangent,
+                                overlap_limit=overlap_limit, growth=growth, tangents=tangents,
+                                qr_every=qr_every)
+    if tangents is not None:
+        return advance_k(state, model, nsteps, omega, tangents, qr_every,
+                         overlap_limit=overlap_limit)
+    return advance(state, model, nsteps, omega, tangent, overlap_limit=overlap_limit,
+                   growth=growth)
+
 COMPRESS_STAGES = 20
 """Growth stages of :func:`compress`: stage k sets d_i = d0_i + (d_i^target - d0_i) k/stages."""
 

@@ -27,7 +27,8 @@ from tqdm.auto import tqdm
 from . import drum
 from .config import Config, growth_choice, growth_source, small_pair_contact_time
 from .errors import ConfigError, SimulationError
-from .stepping import (CHUNK_STEPS, State, Tangent, TangentSet, advance, advance_k,
+from .rings import advance_on
+from .stepping import (CHUNK_STEPS, State, Tangent, TangentSet, advance,
                         growth_selection, new_state, place_walls, refresh_forces,
                         state_from_fields)
 from .lyapunov import random_perturbation, random_tangent_set
@@ -368,21 +369,12 @@ class Simulation:
         return self.tangent
 
     def _advance(self, k: int, omega: float, limit: float):
-        """One compiled call: the one-vector loop, or the k-vector loop when tangents are set;
-        limit is the blow-up overlap limit (a fraction of the smaller diameter).  A couette
-        cell runs every ring on its schedule (:func:`granchaos.rings.advance_schedule`)."""
-        if self.cell is not None:
-            from .rings import advance_schedule
-
-            return advance_schedule(self.state, self.model, self.cell, k, self.tangent,
-                                    overlap_limit=limit, growth=self._growth_selection(),
-                                    tangents=self.tangents,
-                                    qr_every=self.config.lyapunov.qr_every)
-        if self.tangents is not None:
-            return advance_k(self.state, self.model, k, omega, self.tangents,
-                             self.config.lyapunov.qr_every, overlap_limit=limit)
-        return advance(self.state, self.model, k, omega, self.tangent, overlap_limit=limit,
-                       growth=self._growth_selection())
+        """One compiled call on the simulation's geometry (:func:`granchaos.rings.advance_on`):
+        the one-vector loop, or the k-vector loop when tangents are set; limit is the blow-up
+        overlap limit (a fraction of the smaller diameter)."""
+        return advance_on(self.state, self.model, self.cell, k, omega, self.tangent,
+                          overlap_limit=limit, growth=self._growth_selection(),
+                          tangents=self.tangents, qr_every=self.config.lyapunov.qr_every)
 
     def _growth_selection(self) -> np.ndarray | None:
         """The compiled loop's growth argument for lyapunov.metric, .exclusion and

@@ -1,105 +1,77 @@
-"""Finite-perturbation (Benettin) growth rates beside the tangent lambda on onset runs of the
-Table 1 drum (issue 26 item 3; docs/finite-perturbations.md).
+"""Finite-perturbation (Benettin) growth rates beside the tangent lambda on pair runs (onset and
+decay records) of the Table 1 drum (issue 26 item 3; docs/finite-perturbations.md).
 
-    python studies/finite-perturbations/run.py --index 0 --out /tmp/finite   # one run, ~10 min CPU
-    python studies/finite-perturbations/run.py --summary /tmp/finite          # the docs table
+Compute (background, one core, resumable: the runs file holds every finished run):
+
+    nice granchaos finite --protocol pair --into data/finite-perturbations/pair-seed0.h5 \\
+        --index 0 --runs 30 --every 10 100 --bin 0.1 --quiet \\
+        --epsilon 1e-10 1e-9 1e-8 1e-7 1e-6 1e-5 1e-4 1e-3
 
 Run i is run i of the shipped pair ensemble of seed 0 (granchaos.ensemble.run_seed(0, i)): its
-reference trajectory and tangent lambda are bitwise the onset record of that run.  Copies at
-eps = 1e-10 ... 1e-3 (one per decade) renormalised every n = 10 and n = 100 steps.
+reference trajectory and tangent lambda are bitwise the records of that run.  Then
+
+    python studies/finite-perturbations/run.py data/finite-perturbations/pair-seed0.h5
+
+prints the tables of docs/finite-perturbations.md (granchaos.finite_study computes them).
 """
 from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
 
-import numpy as np
-
-from granchaos import Config
-from granchaos.ensemble import run_seed
-from granchaos.finite_lyapunov import finite_onset_run, read_finite, write_finite
+from granchaos.finite_study import finite_summary
+from granchaos.text_format import value_err
 
 EPSILONS = [10.0 ** -k for k in range(10, 2, -1)]
 EVERY = [10, 100]
-WINDOWS = [(0.0, 5.0), (5.0, 10.0), (10.0, 15.0), (15.0, 20.0), (20.0, 25.0), (10.0, 20.0)]
 
 
-def run(index: int, out: Path) -> Path:
-    cfg = Config()
-    recs = finite_onset_run(cfg, run_seed(0, index), EPSILONS, EVERY)
-    out.mkdir(parents=True, exist_ok=True)
-    path = out / f"finite-{index:03d}.h5"
-    write_finite(path, cfg, f"run_seed(0, {index})", recs)
-    return path
+def _cell(d: dict) -> str:
+    return "—" if d["difference"] is None else value_err(d["difference"], d["err"], 2)
 
 
-def summary(folder: Path) -> dict:
-    """Per n and window: the mean over runs of (lambda_eps - lambda_tangent_all) for each eps,
-    its standard error, and the windows' tangent means (1/s)."""
-    files = sorted(folder.glob("finite-*.h5"))
-    out = {"runs": len(files), "epsilons": EPSILONS, "windows": WINDOWS, "every": {}}
-    per = {}
-    for f in files:
-        _, recs = read_finite(f)
-        for rec in recs:
-            rows = per.setdefault(rec.every, [])
-            rows.append([[*rec.window_mean("lam_eps", a, b),
-                          *rec.window_mean("lam_eps_nr", a, b),
-                          float(rec.window_mean("lam_tangent_all", a, b)),
-                          float(rec.window_mean("lam_tangent", a, b))] for a, b in WINDOWS])
-    for n, rows in per.items():
-        x = np.array(rows)  # (runs, windows, 2E + 2)
-        e = len(EPSILONS)
-        diff = x[:, :, :e] - x[:, :, 2 * e:2 * e + 1]
-        diff_nr = x[:, :, e:2 * e] - x[:, :, 2 * e + 1:2 * e + 2]
-        sem = lambda a: (np.std(a, axis=0, ddof=1) / np.sqrt(a.shape[0])).tolist() if a.shape[0] > 1 else None  # noqa: E731
-        out["every"][str(n)] = {
-            "tangent_all": x[:, :, 2 * e].mean(axis=0).tolist(),
-            "tangent": x[:, :, 2 * e + 1].mean(axis=0).tolist(),
-            "diff_all": diff.mean(axis=0).tolist(), "diff_all_sem": sem(diff),
-            "diff_nr": diff_nr.mean(axis=0).tolist(), "diff_nr_sem": sem(diff_nr),
-        }
-    return out
+def _root(sc: dict) -> str:
+    if sc["value"] is None:
+        return "—"
+    mark = "" if sc["in_fit_window"] else " (outside)"
+    return f"{sc['roots_s'][1]:.2f}{mark}; {value_err(sc['value'], sc['err'], 2)}"
 
 
 def markdown(s: dict) -> str:
-    """The tables of docs/finite-perturbations.md from :func:`summary`."""
-    def cell(v, e):
-        return f"{v:+.3g}" + ("" if e is None else f" ± {e:.2g}")
-
-    L = []
-    for n, d in sorted(s["every"].items(), key=lambda kv: int(kv[0])):
-        L += [f"**n = {n} steps** ({int(n) * 0.04:g} ms), N = {s['runs']} runs: window means of "
-              "λ_ε − λ_tangent over all mobile disks [1/s] (mean over runs ± standard error), "
-              "beside the tangent's window means [1/s]", "",
-              "| window [s] | tangent, all disks | tangent, record λ | "
-              + " | ".join(f"ε = {e:.0e}" for e in s["epsilons"]) + " |",
-              "|---|---|---|" + "---|" * len(s["epsilons"])]
-        for w, (a, b) in enumerate(s["windows"]):
-            errs = d["diff_all_sem"][w] if d["diff_all_sem"] else [None] * len(s["epsilons"])
-            L.append(f"| {a:g}–{b:g} | {d['tangent_all'][w]:.4g} | {d['tangent'][w]:.4g} | "
-                     + " | ".join(cell(v, e) for v, e in zip(d["diff_all"][w], errs)) + " |")
-        L += ["", f"Non-rattler separation (`lam_eps_nr`) minus the record λ, n = {n}:", "",
-              "| window [s] | " + " | ".join(f"ε = {e:.0e}" for e in s["epsilons"]) + " |",
-              "|---|" + "---|" * len(s["epsilons"])]
-        for w, (a, b) in enumerate(s["windows"]):
-            errs = d["diff_nr_sem"][w] if d["diff_nr_sem"] else [None] * len(s["epsilons"])
-            L.append(f"| {a:g}–{b:g} | " + " | ".join(cell(v, e) for v, e in
-                                                     zip(d["diff_nr"][w], errs)) + " |")
-        L.append("")
+    """The docs tables from :func:`granchaos.finite_study.finite_summary`."""
+    eps = s["epsilons"]
+    head = " | ".join(f"ε = {e:.0e}" for e in eps)
+    L = [f"N = {s['runs']} runs (indices {s['run_indices'][0]}–{s['run_indices'][-1]}), "
+         f"bins of {s['bin_s']:g} s; differences are means over runs ± standard errors [1/s].", ""]
+    for name, rec in s["records"].items():
+        paper = rec["paper_root_s"]
+        for n, rows in sorted(rec["every"].items(), key=lambda kv: int(kv[0])):
+            L += [f"**{name} record, n = {n} steps**: λ_ε − λ_tangent over all mobile disks "
+                  "(`lam_eps` − `lam_tangent_all`), beside the tangent's window means", "",
+                  f"| window [s] | tangent, all disks | tangent, record λ | {head} |",
+                  "|---|---|---|" + "---|" * len(eps)]
+            for w, win in enumerate(rec["windows_s"]):
+                L.append(f"| {win[0]:g}–{win[1]:g} | {rows['tangent_means'][w]:.4g} | "
+                         f"{rows['record_means'][w]:.4g} | "
+                         + " | ".join(_cell(d["windows"][w]) for d in rows["tangent"]) + " |")
+            sc0 = rows["tangent"][0]["sign_change"]
+            tangent_root = "—" if sc0["roots_s"] is None else f"{sc0['roots_s'][0]:.2f} s"
+            L += ["", f"Sign change over the fit window {rec['fit_window_s'][0]:g}–"
+                  f"{rec['fit_window_s'][1]:g} s: tangent (all disks) {tangent_root}"
+                  + ("" if paper is None else f"; the paper {paper[0]:g} ± {paper[1]:g} s")
+                  + ". Root of λ_ε; paired difference from the tangent's [s]:", "",
+                  f"| | {head} |", "|---|" + "---|" * len(eps),
+                  "| all disks | " + " | ".join(_root(d["sign_change"]) for d in rows["tangent"])
+                  + " |",
+                  "| non-rattlers vs record λ | "
+                  + " | ".join(_root(d["sign_change"]) for d in rows["nr"]) + " |", ""]
     return "\n".join(L)
 
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--index", type=int)
-    ap.add_argument("--out", type=Path, default=Path("finite-out"))
-    ap.add_argument("--summary", type=Path, help="folder of finished runs: print the summary JSON")
-    ap.add_argument("--markdown", action="store_true", help="with --summary: the docs tables")
+    ap.add_argument("runs_file", help="a granchaos-finite-runs/1 file (granchaos finite --into)")
+    ap.add_argument("--json", action="store_true", help="the summary as JSON instead of tables")
     a = ap.parse_args()
-    if a.summary:
-        s = summary(a.summary)
-        print(markdown(s) if a.markdown else json.dumps(s, indent=1))
-    else:
-        print(run(a.index, a.out))
+    s = finite_summary(a.runs_file)
+    print(json.dumps(s, indent=1) if a.json else markdown(s))

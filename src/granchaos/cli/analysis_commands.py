@@ -126,52 +126,124 @@ def _check_vbar_bins(bin_s: float, until_s: float) -> None:
 
 
 def cmd_finite(args) -> int:
-    """Finite-perturbation (Benettin) growth rates beside the tangent lambda on the onset
-    record of one run (granchaos.finite_lyapunov, docs/finite-perturbations.md)."""
+    """Finite-perturbation (Benettin) growth rates beside the tangent lambda on the records of
+    runs of a protocol (granchaos.finite_lyapunov, docs/finite-perturbations.md): one run at full
+    resolution (--out), or runs --index .. --index + --runs - 1 binned into a runs file (--into),
+    skipping the runs it holds."""
     from ..config import load_config
-    from ..ensemble import run_seed
-    from ..finite_lyapunov import check_finite_options, finite_onset_run, write_finite
+    from ..protocols import get_protocol
 
-    out = _check_out(args.out, args.force)
+    if (args.out is None) == (args.into is None):
+        raise GranchaosError("give exactly one of --out FILE (one run) or --into FILE (runs file)")
+    if args.out is not None and args.runs != 1:
+        raise GranchaosError("--out writes one run; use --into FILE for --runs > 1")
+    out = _check_out(args.out, args.force) if args.out else _check_out(args.into, True, "--into")
     config = load_config(args.config)
+    protocol = get_protocol(args.protocol)
+    _check_finite_args(args, config, protocol)
+    if args.out is not None and len(protocol.records) > 1:
+        raise GranchaosError(f"--out holds one record; protocol {args.protocol!r} has "
+                             f"{len(protocol.records)} ({', '.join(protocol.record_names)}): "
+                             "use --into")
+    if args.out is not None:
+        return _finite_one(args, config, out)
+    return _finite_into(args, config, out)
+
+
+def _check_finite_args(args, config, protocol) -> None:
+    """--epsilon/--every/--bin against the config's records, before any work."""
+    from ..finite_lyapunov import check_finite_options
+
     try:
         for n in args.every:
             check_finite_options(args.epsilon, n)
     except ValueError as exc:
         raise GranchaosError(f"--epsilon/--every: {exc}") from None
-    onset_steps = round(config.protocol.onset_duration / config.model.dt)
-    for n in args.every:
-        if n > onset_steps:  # no renormalisation in the record (and past int64: an overflow)
-            raise GranchaosError(f"--every {n}: more steps than the onset record's {onset_steps} "
-                                 f"(protocol.onset_duration {config.protocol.onset_duration:g} s)")
     if config.lyapunov.vectors != 1:
         raise GranchaosError("lyapunov.vectors must be 1 for finite perturbations")
+    for name, seconds in protocol.record_seconds(config).items():
+        steps = round(seconds / config.model.dt)
+        for n in args.every:
+            if n > steps:  # no renormalisation in the record (and past int64: an overflow)
+                raise GranchaosError(f"--every {n}: more steps than the {name} record's {steps} "
+                                     f"({protocol.record_source(name)} = {seconds:g} s)")
+            span = n * config.model.dt
+            per = round(args.bin / span)
+            if args.into is not None and (per < 1 or abs(per * span - args.bin) > 1e-9 * args.bin):
+                raise GranchaosError(f"--bin {args.bin:g} s is not a whole number of intervals "
+                                     f"of --every {n} steps ({span:g} s)")
+
+
+def _finite_one(args, config, out) -> int:
+    from ..ensemble import run_seed
+    from ..protocols import get_protocol
+    from ..finite_lyapunov import finite_protocol_run, write_finite
+
     seed = run_seed(args.ensemble_seed, args.index)
-    recs = finite_onset_run(config, seed, args.epsilon, args.every, progress=not args.quiet)
+    by_record = finite_protocol_run(config, seed, args.epsilon, args.every, args.protocol,
+                                    progress=not args.quiet)
+    recs = [rec for recs in by_record.values() for rec in recs]
     write_finite(out, config, f"run_seed({args.ensemble_seed}, {args.index})", recs)
-    for rec in recs:
-        mean = rec.window_mean("lam_eps", 10.0, 20.0)
-        tangent = float(rec.window_mean("lam_tangent_all", 10.0, 20.0))
-        cells = ", ".join(f"{e:.0e}: {m:.4g}" for e, m in zip(rec.epsilons, mean))
-        print(f"n = {rec.every}: mean over 10-20 s of lambda_eps [1/s] {cells}; tangent "
-              f"(all mobile disks) {tangent:.4g}")
+    name = next(iter(by_record))
+    spec = get_protocol(args.protocol).record(name)
+    _print_finite(name, recs, spec.fit.default if spec.fit is not None else (0.0, float("inf")))
     print(f"wrote {out}")
     return 0
 
 
+def _finite_into(args, config, out) -> int:
+    from tqdm.auto import tqdm
+
+    from ..ensemble import run_seed
+    from ..finite_lyapunov import finite_protocol_run
+    from ..formats.finite_runs import add_run, run_indices
+
+    identity = {"config": config.to_json(), "protocol": args.protocol,
+                "ensemble_seed": args.ensemble_seed, "bin": float(args.bin)}
+    done = set(run_indices(out).tolist())
+    todo = [i for i in range(args.index, args.index + args.runs) if i not in done]
+    for i in tqdm(todo, desc="finite runs", unit="run", disable=args.quiet):
+        by_record = finite_protocol_run(config, run_seed(args.ensemble_seed, i), args.epsilon,
+                                        args.every, args.protocol, progress=not args.quiet)
+        binned = {name: [rec.binned(args.bin) for rec in recs] for name, recs in by_record.items()}
+        add_run(out, identity, i, binned, getattr(args, "command_line", ""))
+    print(f"{out}: {len(run_indices(out))} runs ({len(todo)} computed now)")
+    return 0
+
+
+def _print_finite(name, recs, window) -> None:
+    """One line per n: the window means of lambda_eps and of the tangent (all mobile disks)."""
+    for rec in recs:
+        mean = rec.window_mean("lam_eps", *window)
+        tangent = float(rec.window_mean("lam_tangent_all", *window))
+        cells = ", ".join(f"{e:.0e}: {m:.4g}" for e, m in zip(rec.epsilons, mean))
+        print(f"{name}, n = {rec.every}: mean over {window[0]:g}-{window[1]:g} s of lambda_eps "
+              f"[1/s] {cells}; tangent (all mobile disks) {tangent:.4g}")
+
+
 def _add_finite_parser(sub) -> None:
+    from ..protocols import protocol_names
+
     f = sub.add_parser("finite", help="finite-perturbation (two-trajectory) growth rates beside "
-                                      "the tangent lambda, on one onset run")
+                                      "the tangent lambda, on the records of protocol runs")
     f.add_argument("--config", help="TOML file of SI overrides of Table 1 (default: Table 1)")
+    f.add_argument("--protocol", default="onset", choices=protocol_names(),
+                   help="the protocol whose records carry the copies (default onset)")
     f.add_argument("--ensemble-seed", type=nonneg_int, default=0,
-                   help="ensemble seed S: the run is run i of that ensemble (default 0)")
-    f.add_argument("--index", type=run_index, default=0, help="run index i (default 0)")
+                   help="ensemble seed S: run i is run i of that ensemble (default 0)")
+    f.add_argument("--index", type=run_index, default=0, help="(first) run index i (default 0)")
+    f.add_argument("--runs", type=run_count, default=1,
+                   help="runs i .. i + runs - 1 (with --into; default 1)")
     f.add_argument("--epsilon", type=float, nargs="+", default=[1e-8], metavar="EPS",
                    help="separations eps (reduced metric, 0 < eps < 1; default 1e-8)")
     f.add_argument("--every", type=int, nargs="+", default=[10], metavar="N",
                    help="steps between renormalisations, one or more (default 10)")
-    f.add_argument("--out", required=True, help="output HDF5 file")
-    f.add_argument("--force", action="store_true", help="overwrite an existing output")
+    f.add_argument("--out", help="output HDF5 file of one run, every interval")
+    f.add_argument("--into", help="runs file (granchaos-finite-runs/1): the runs binned, added "
+                                  "to it (made if missing; the runs it holds are skipped)")
+    f.add_argument("--bin", type=bin_width, default=0.1,
+                   help="with --into: bin width [s], a whole number of intervals (default 0.1)")
+    f.add_argument("--force", action="store_true", help="overwrite an existing --out")
     f.add_argument("--quiet", action="store_true", help="no progress bars")
     f.set_defaults(func=cmd_finite)
 

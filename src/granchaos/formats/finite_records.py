@@ -8,7 +8,9 @@ Written atomically (a temporary sibling, then os.replace).
 """
 from __future__ import annotations
 
+import math
 import os
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -46,7 +48,31 @@ class FiniteRecord:
         array for lam_eps/lam_eps_nr, a scalar array otherwise)."""
         keep = (self.t >= start) & (self.t < stop)
         x = getattr(self, name)
-        return np.nanmean(x[..., keep], axis=-1)
+        with np.errstate(invalid="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # a window of NaNs only: NaN
+            return np.nanmean(x[..., keep], axis=-1)
+
+    def binned(self, width: float) -> "FiniteRecord":
+        """The record in bins of `width` seconds, each the mean (NaNs skipped) of the B whole
+        intervals it holds, t the bin centres [s]; the intervals past the last whole bin are
+        dropped.  ValueError unless width is a whole number B >= 1 of intervals (every dt)."""
+        span = self.every * self.dt
+        per = round(width / span) if span > 0 else 0
+        if not (per >= 1 and math.isclose(per * span, width, rel_tol=1e-9)):
+            raise ValueError(f"bin {width:g} s is not a whole number of intervals of "
+                             f"{self.every} steps ({span:g} s)")
+        nbins = self.t.size // per
+
+        def mean(x):
+            x = np.asarray(x)[..., : nbins * per]
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)  # a bin of NaNs only: NaN
+                return np.nanmean(x.reshape(*x.shape[:-1], nbins, per), axis=-1)
+
+        t = (np.arange(nbins) + 0.5) * per * span
+        return FiniteRecord(self.every, self.dt, self.epsilons, t, mean(self.lam_eps),
+                            mean(self.lam_eps_nr), mean(self.lam_tangent_all),
+                            mean(self.lam_tangent), mean(self.V))
 
 
 FINITE_UNITS = {"t": "s", "epsilons": "1", "lam_eps": "1/s", "lam_eps_nr": "1/s",
