@@ -12,7 +12,7 @@ import pytest
 
 from granchaos.kernels.integrate import (drum_frame_speed, first_half_step, place_walls_lanes,
                                          place_walls_rotated, second_half_step,
-                                         wall_rotation_lanes, walls_moved)
+                                         wall_rotation_lanes)
 from ieee import ieee_bits
 
 HALF, DT, G, W_R, W_V = 0.5e-3, 1e-3, 1.0, 2.5, 0.3
@@ -211,7 +211,7 @@ def test_place_walls_lanes_is_place_walls_rotated(theta):
             # with pack, the walls' disk records get their (r, v); their (dr, dv) and the mobile
             # disks' stay; without, no record is written
             assert np.array_equal(bits(q), bits(want_q if pack else q0))
-            assert moved == walls_moved(pos.reshape(-1), pb.reshape(-1), n, n_wall, limit)
+            assert moved == bool(np.any(np.sum((pos[n:] - pb[n:]) ** 2, axis=1) > limit))
             # the near test, against the same positions: its bound is at most twice the largest
             # squared displacement, so with twice the limit it trips only if the exact test does
             assert near_moved == (limit == 0.0)

@@ -43,7 +43,8 @@ from .contact import U1, U2, _flat, pair_indices
 from .history import grown, remap_history
 from .integrate import (NEAR_MOVE, P_DT, P_G, P_GN, P_GT, P_KN, P_MU, P_NEAR, P_OVERLAP,
                         P_RENORM, P_SKIN, STATUS_NAN, STATUS_OK, STATUS_OVERLAP, drum_frame_term,
-                        first_bad_disk, growth_rate, place_walls_rotated, scale_row)
+                        first_bad_disk, growth_rate, place_walls_lanes, scale_row,
+                        wall_rotation_lanes)
 from .frictional_lanes import (accumulate_spring_jvp_lanes, accumulate_spring_lanes,
                                pair_radii, select_near_indices)
 from .neighbors import build_pairs
@@ -217,8 +218,8 @@ def run_steps_frictional(pos, vel, force, omg, torque, hist,
     before = np.zeros(n_mobile)
     branch_count = np.zeros(3, dtype=np.int64)
     n_rebuilds = 0
-    cos_phase = np.cos(wall_phase)
-    sin_phase = np.sin(wall_phase)
+    rot_cs, rot_sc = wall_rotation_lanes(wall_phase)
+    no_pack = np.zeros(0)
     if rotation:
         for i in range(n_mobile, m):
             omg[i] = omega
@@ -237,6 +238,10 @@ def run_steps_frictional(pos, vel, force, omg, torque, hist,
         nsel = select_near_indices(pos, diam, pairs, npairs, reach, sel, hist, dhist, tangent_on)
         pair_radii(diam, pairs, sel, nsel, rad_i, rad_j)
     pos_at_near = pos.copy()
+    p = pos.reshape(pos.size)
+    v = vel.reshape(vel.size)
+    pb = pos_at_build.reshape(pos_at_build.size)
+    pn = pos_at_near.reshape(pos_at_near.size)
     limit = 0.25 * skin * skin  # the Verlet list's displacement test (needs_rebuild)
     scale = 1.0  # the renormalisation of the disks' tangent rows, pending until the next pass
     for k in range(nsteps):
@@ -245,13 +250,13 @@ def run_steps_frictional(pos, vel, force, omg, torque, hist,
             inv_inertia, n_mobile, half, dt, g, rotation, tangent_on, scale, before,
             pos_at_build, limit, pos_at_near, limit_near)
         scale = 1.0
-        theta = theta_start + omega * dt * (segment_step + k + 1)
-        place_walls_rotated(pos, vel, n_mobile, wall_radius, cos_phase, sin_phase, center, theta,
-                            omega)
-        walls, walls_near = displaced(pos, pos_at_build, limit, pos_at_near, limit_near,
-                                      n_mobile, m)
-        moved = moved or walls
-        near_moved = near_moved or walls_near
+        if k == 0 or turning:  # walls at rest stay where the first step put them
+            theta = theta_start + omega * dt * (segment_step + k + 1)
+            walls, walls_near = place_walls_lanes(p, v, pb, pn, no_pack, n_mobile, wall_radius,
+                                                  rot_cs, rot_sc, center, theta, omega, limit,
+                                                  limit_near, False)
+            moved = moved or walls
+            near_moved = near_moved or walls_near
         if moved:
             old_n = npairs
             old_pairs = pairs[:old_n].copy()
@@ -386,18 +391,6 @@ def beyond(pos, ref, i, limit) -> bool:
     dx = pos[i, 0] - ref[i, 0]
     dy = pos[i, 1] - ref[i, 1]
     return dx * dx + dy * dy > limit
-
-
-@njit(cache=True)
-def displaced(pos, pos_at_build, limit, pos_at_near, limit_near, start, stop):
-    """The two displacement tests of :func:`first_pass_frictional` for disks start..stop-1 (the
-    walls, after their placement): returns (moved, near_moved)."""
-    moved = False
-    near_moved = False
-    for i in range(start, stop):
-        moved = moved or beyond(pos, pos_at_build, i, limit)
-        near_moved = near_moved or beyond(pos, pos_at_near, i, limit_near)
-    return moved, near_moved
 
 
 @njit(cache=True, inline="always")

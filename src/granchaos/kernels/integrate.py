@@ -204,6 +204,41 @@ def place_ring_walls(p, v, pb, pn, q, n_mobile, wall_radius, rot_cs, wall_group,
     return moved, far_x + far_y > limit_near
 
 
+@njit(cache=True, inline="always")
+def ring_motion(theta_start, omega):
+    """(one_ring, turning, omega_frame) of a call's G rings (theta_start, omega (G,)): whether
+    G = 1 (the drum), whether any ring turns, and the angular velocity [rad per sqrt(d_s/g)] of
+    the frame in which V_drum is measured (the drum's ring; the lab frame, 0, with G > 1)."""
+    one_ring = theta_start.shape[0] == 1
+    turning = False
+    for gg in range(theta_start.shape[0]):
+        if omega[gg] != 0.0:
+            turning = True
+    return one_ring, turning, omega[0] if one_ring else 0.0
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def place_rings(p, v, pb, pn, q, n_mobile, wall_radius, rot_cs, rot_sc, wall_group, center,
+                theta_start, omega, dt, angle_step, ring_ct, ring_st, limit, limit_near, pack):
+    """The walls of every ring at the end of step `angle_step` of the segment, ring g at angle
+    theta_start[g] + omega[g] dt angle_step [rad]: the drum's one ring by
+    :func:`place_walls_lanes`, G > 1 rings by :func:`place_ring_walls` (ring_ct, ring_st (G,)
+    are its work arrays).  Flat (2M,) views p, v, pb, pn and the (8M,) records q as those
+    functions take them; returns their (moved, near_moved).  The walls' part of the step for
+    every run loop: one ring's angle is one expression, so the drum's walls are bitwise those
+    the loops placed before."""
+    if theta_start.shape[0] == 1:
+        theta = theta_start[0] + omega[0] * dt * angle_step
+        return place_walls_lanes(p, v, pb, pn, q, n_mobile, wall_radius, rot_cs, rot_sc,
+                                 center, theta, omega[0], limit, limit_near, pack)
+    for gg in range(theta_start.shape[0]):
+        theta = theta_start[gg] + omega[gg] * dt * angle_step
+        ring_ct[gg] = math.cos(theta)
+        ring_st[gg] = math.sin(theta)
+    return place_ring_walls(p, v, pb, pn, q, n_mobile, wall_radius, rot_cs, wall_group, center,
+                            ring_ct, ring_st, omega, limit, limit_near, pack)
+
+
 @njit(cache=True)
 def place_walls_rings(pos, vel, n_mobile, wall_radius, wall_phase, wall_group, center, theta,
                       omega):
@@ -547,16 +582,9 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     branch_count = np.zeros(3, dtype=np.int64)
     n_rebuilds = 0
     rot_cs, rot_sc = wall_rotation_lanes(wall_phase)
-    n_groups = theta_start.shape[0]
-    one_ring = n_groups == 1
-    turning = False
-    for gg in range(n_groups):
-        if omega[gg] != 0.0:
-            turning = True
-    # the drum's frame for V_drum: its one ring; with several rings the lab frame
-    omega_frame = omega[0] if one_ring else 0.0
-    ring_ct = np.empty(n_groups)
-    ring_st = np.empty(n_groups)
+    one_ring, turning, omega_frame = ring_motion(theta_start, omega)
+    ring_ct = np.empty(theta_start.shape[0])
+    ring_st = np.empty(theta_start.shape[0])
     p = pos.reshape(pos.size)
     v = vel.reshape(vel.size)
     pb = pos_at_build.reshape(pos_at_build.size)
@@ -592,20 +620,10 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
         # the same positions and velocities (theta is the same number each step), and their
         # displacement test is then false (a wall that tripped it was followed by a rebuild).
         if k == 0 or turning:
-            if one_ring:
-                theta = theta_start[0] + omega[0] * dt * (segment_step + k + 1)
-                walls, walls_near = place_walls_lanes(p, v, pb, pn, qf, n_mobile, wall_radius,
-                                                      rot_cs, rot_sc, center, theta, omega[0],
-                                                      limit, limit_near, tangent_on)
-            else:
-                for gg in range(n_groups):
-                    theta = theta_start[gg] + omega[gg] * dt * (segment_step + k + 1)
-                    ring_ct[gg] = math.cos(theta)
-                    ring_st[gg] = math.sin(theta)
-                walls, walls_near = place_ring_walls(p, v, pb, pn, qf, n_mobile, wall_radius,
-                                                     rot_cs, wall_group, center, ring_ct,
-                                                     ring_st, omega, limit, limit_near,
-                                                     tangent_on)
+            walls, walls_near = place_rings(p, v, pb, pn, qf, n_mobile, wall_radius, rot_cs,
+                                            rot_sc, wall_group, center, theta_start, omega, dt,
+                                            segment_step + k + 1, ring_ct, ring_st, limit,
+                                            limit_near, tangent_on)
             moved = moved or walls
             near_moved = near_moved or walls_near
         if moved or near_moved:
@@ -763,19 +781,6 @@ def refresh_lists(pos, diam, is_wall, skin, reach, pairs, npairs, pos_at_build, 
     nnear = select_near_pairs(pos, diam, pairs, npairs, span, near, cd, md)
     pos_at_near[:, :] = pos
     return pairs, npairs, near, cd, md, nnear, (NEAR_MOVE * span) ** 2, wide, k
-
-
-@njit(cache=True, inline="always")
-def walls_moved(p, pb, n_mobile, n_wall, limit):
-    """True when a wall disk moved more than sqrt(limit) since the list was built (flat (2M,)
-    views of the positions now and at the build; the mobile disks are tested in the drift)."""
-    for kk in range(n_wall):
-        x = 2 * np.uint64(n_mobile + kk)
-        ex = p[x] - pb[x]
-        ey = p[x + 1] - pb[x + 1]
-        if ex * ex + ey * ey > limit:
-            return True
-    return False
 
 
 @njit(cache=True, inline="always")

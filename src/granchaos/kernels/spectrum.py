@@ -56,9 +56,8 @@ from .contact import (U1, U2, VISCOUS, frame_force, pair_frame, pair_indices,
                       tangent_force)
 from .integrate import (P_CAP, P_DT, P_G, P_GN, P_GT, P_KN, P_MU, P_NEAR, P_OVERLAP,
                         P_SKIN, STATUS_NAN, STATUS_OK, STATUS_OVERLAP, drum_frame_term,
-                        first_bad_disk, growth_rate, participation_ratio, place_ring_walls,
-                        place_walls_rotated, refresh_lists, start_near_list, walls_moved,
-                        wall_rotation_lanes)
+                        first_bad_disk, growth_rate, participation_ratio, place_rings,
+                        refresh_lists, ring_motion, start_near_list, wall_rotation_lanes)
 from .simd import lanes_token, vload, vstore
 
 
@@ -357,8 +356,8 @@ def run_steps_k(pos, vel, force, dpos, dvel, dforce, nvec, token, diam, is_wall,
     :func:`token_for` (K) (vector q of disk i at [i, :, q]; wall rows and vectors q >= K zero).
     Walls: G rings, wall_group (M - n_mobile,) int64, theta_start and omega (G,) [rad, rad per
     sqrt(d_s/g)] as :func:`granchaos.kernels.integrate.run_steps`; the drum (G = 1) places its
-    ring with :func:`place_walls_rotated`, several rings use :func:`place_ring_walls` (the
-    couette cell), each at the arithmetic of the one-vector loop.
+    ring and several rings (the couette cell) with
+    :func:`~granchaos.kernels.integrate.place_rings`, as the one-vector loop.
     The last QR step's V T is applied before returning.  Other arguments as
     :func:`granchaos.kernels.integrate.run_steps`; qr_phase is the number of steps since the
     last QR when the call starts (so a run split into calls orthonormalises on the same steps;
@@ -383,17 +382,11 @@ def run_steps_k(pos, vel, force, dpos, dvel, dforce, nvec, token, diam, is_wall,
     Returns (status, steps_done, bad_disk, other_disk, pairs, npairs, n_rebuilds, qr_phase).
     """
     dt = prm[P_DT]
-    one_ring = theta_start.shape[0] == 1
-    turning = False  # V_drum differs from V only while the drum turns
-    for gg in range(theta_start.shape[0]):
-        if omega[gg] != 0.0:
-            turning = True
-    # the drum's frame for V_drum: its one ring; with several rings the lab frame
-    omega_frame = omega[0] if one_ring else 0.0
-    frame = turning and one_ring
-    rot_cs, _ = wall_rotation_lanes(wall_phase)
-    ring_ct = np.cos(theta_start)
-    ring_st = np.sin(theta_start)
+    one_ring, turning, omega_frame = ring_motion(theta_start, omega)
+    frame = turning and one_ring  # V_drum differs from V only while the drum turns
+    rot_cs, rot_sc = wall_rotation_lanes(wall_phase)
+    ring_ct = np.empty(theta_start.shape[0])
+    ring_st = np.empty(theta_start.shape[0])
     no_pack = np.zeros(0)
     g = prm[P_G]
     skin = prm[P_SKIN]
@@ -415,8 +408,6 @@ def run_steps_k(pos, vel, force, dpos, dvel, dforce, nvec, token, diam, is_wall,
     tmat = np.zeros(nl * nl)
     log_r = np.zeros(nvec)
     n_rebuilds = 0
-    cos_phase = np.cos(wall_phase)
-    sin_phase = np.sin(wall_phase)
     p = pos.reshape(m2)
     v = vel.reshape(m2)
     f = force.reshape(m2)
@@ -424,7 +415,6 @@ def run_steps_k(pos, vel, force, dpos, dvel, dforce, nvec, token, diam, is_wall,
     dp = dpos.reshape(dpos.size)
     dv = dvel.reshape(dvel.size)
     df = dforce.reshape(dforce.size)
-    n_wall = wall_radius.shape[0]
     rate = 1.0 / (qr_every * dt)
     pending = False  # V T not yet applied (done in the next step's first loop)
     for k in range(nsteps):
@@ -462,22 +452,11 @@ def run_steps_k(pos, vel, force, dpos, dvel, dforce, nvec, token, diam, is_wall,
                 vstore(dp, by + o, vload(dp, by + o, token) + dt * uy)
         pending = False
         near_moved = far > limit_near
-        if one_ring:
-            theta = theta_start[0] + omega[0] * dt * (segment_step + k + 1)
-            place_walls_rotated(pos, vel, n_mobile, wall_radius, cos_phase, sin_phase, center,
-                                theta, omega[0])
-            if not moved:
-                moved = walls_moved(p, pb, n_mobile, n_wall, limit)
-            if not near_moved and (k == 0 or omega[0] != 0.0):
-                near_moved = walls_moved(p, pn, n_mobile, n_wall, limit_near)
-        else:
-            for gg in range(theta_start.shape[0]):
-                theta = theta_start[gg] + omega[gg] * dt * (segment_step + k + 1)
-                ring_ct[gg] = math.cos(theta)
-                ring_st[gg] = math.sin(theta)
-            walls, walls_near = place_ring_walls(p, v, pb, pn, no_pack, n_mobile, wall_radius,
-                                                 rot_cs, wall_group, center, ring_ct, ring_st,
-                                                 omega, limit, limit_near, False)
+        if k == 0 or turning:  # walls at rest stay where the first step put them
+            walls, walls_near = place_rings(p, v, pb, pn, no_pack, n_mobile, wall_radius, rot_cs,
+                                            rot_sc, wall_group, center, theta_start, omega, dt,
+                                            segment_step + k + 1, ring_ct, ring_st, limit,
+                                            limit_near, False)
             moved = moved or walls
             near_moved = near_moved or walls_near
         if moved or near_moved:
