@@ -32,17 +32,8 @@ mkdir -p "$CHUNKS"
 
 chunk_name() { printf '%s/pair-seed0-runs%05d-%05d.h5' "$CHUNKS" "$1" "$(($1 + $2 - 1))"; }
 
-chunk_complete() { granchaos ensemble info --check-complete --quiet "$1"; }
+source scripts/chunks.sh
 
-# folded TARGET FIRST: true if TARGET exists and already holds run FIRST (a chunk folded in).
-folded() {
-    [ -f "$1" ] && python3 -c 'import sys, h5py, numpy as np
-with h5py.File(sys.argv[1], "r") as f:
-    sys.exit(0 if int(sys.argv[2]) in np.atleast_1d(f.attrs["runs_done"]) else 1)' "$1" "$2"
-}
-
-# fold_finished TARGET CHUNK...: the finished chunks folded into TARGET (made from them if it does
-# not exist yet), then deleted; unfinished chunks stay to be resumed.
 # variant_chunks KIND X CONFIG FIRST LAST [SIZE]: the KIND (onset | pair) ensemble of variant X,
 # runs FIRST..LAST-1 in chunks of SIZE (10), skipping folded and finished chunks, resuming the rest.
 variant_chunks() {
@@ -56,23 +47,6 @@ variant_chunks() {
         nice -n 10 granchaos ensemble "$kind" --seed 0 --first "$i" --runs "$size" --bin 0.01 \
             --config "$config" --workers 1 --quiet --out "$f" "${resume[@]}"
     done
-}
-
-fold_finished() {
-    local target=$1; shift
-    local files=()
-    for f in "$@"; do
-        [ -f "$f" ] || continue
-        if chunk_complete "$f"; then files+=("$f"); else echo "skipping unfinished $f"; fi
-    done
-    [ "${#files[@]}" -gt 0 ] || { echo "nothing to fold into $target"; return 0; }
-    if [ -f "$target" ]; then
-        granchaos ensemble merge "${files[@]}" --into "$target"
-    elif [ "${#files[@]}" -eq 1 ]; then
-        cp "${files[0]}" "$target" && rm "${files[0]}"
-    else
-        granchaos ensemble merge "${files[@]}" --out "$target" && rm "${files[@]}"
-    fi
 }
 
 case "${1:-}" in
