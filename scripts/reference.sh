@@ -8,7 +8,8 @@
 #                                                         # package file (exact) and delete them
 #   bash scripts/reference.sh report                      # docs/reproduction.md + figures from
 #                                                         # the package file and the merged variant
-#                                                         # files data/chunks/variants/onset-X-seed0.h5,
+#                                                         # files data/chunks/variants/{onset,pair}-X-seed0.h5
+#                                                         # (pair-X, when there, instead of onset-X),
 #                                                         # README table from it
 #   bash scripts/reference.sh variant X CONFIG FIRST LAST [SIZE]   # onset chunks of variant X
 #   bash scripts/reference.sh merge-variant X             # fold its finished chunks into
@@ -67,7 +68,10 @@ report)
     variants=()
     for f in data/chunks/variants/onset-?-seed0.h5 data/chunks/variants/pair-?-seed0.h5; do
         [ -f "$f" ] || continue                          # merged variant ensembles, if any
-        v=${f#data/chunks/variants/*-}; variants+=(--variant "${v%%-*}=$f")
+        v=${f#data/chunks/variants/*-}; x=${v%%-*}
+        # a pair ensemble of X holds its onset records too: it replaces onset-X
+        [[ $f == */onset-* && -f data/chunks/variants/pair-$x-seed0.h5 ]] && continue
+        variants+=(--variant "$x=$f")
     done
     granchaos study reproduction --out docs/reproduction/ "${variants[@]}"
     python3 scripts/readme_results.py
