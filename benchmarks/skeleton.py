@@ -30,8 +30,8 @@ import numpy as np
 from _timing import cpu_name, interleaved_times, numba_target, write_json
 from granchaos import Config, Simulation
 from granchaos.config import ModelParams
-from granchaos.stepping import (_ring_arrays, SpectrumStepRecord, advance, advance_k, packed_params,
-                                 refresh_forces, si_metric)
+from granchaos.stepping import (SpectrumStepRecord, advance, advance_k, packed_params,
+                                refresh_forces, run_k_vectors, si_metric)
 from granchaos.lyapunov import random_tangent_set
 
 MODELS = {"eq1": ("viscous", False), "spring": ("spring", False),
@@ -60,22 +60,9 @@ def start(settled: Simulation, friction: str, rotation: bool) -> Simulation:
 def run_steps_k_direct(state, model, nsteps, tangents) -> None:
     """The K-vector kernel with QR every step, as advance_k called it for every K before K = 1
     moved to the one-vector loop (state and tangents updated in place)."""
-    from granchaos.kernels.spectrum import lanes_per_row, run_steps_k, token_for
-
     k = tangents.k
     out = SpectrumStepRecord.empty(nsteps, local=np.empty((nsteps, k)))
-    work = []
-    for a in (tangents.dpos, tangents.dvel, tangents.dforce):
-        w = np.zeros(a.shape[1:] + (lanes_per_row(k),))
-        w[:, :, :k] = a.transpose(1, 2, 0)
-        work.append(w)
-    run_steps_k(state.pos, state.vel, state.force, *work, k, token_for(k), state.diam,
-                state.is_wall, state.inv_mass, state.n_mobile, state.wall_radius,
-                state.wall_phase, *_ring_arrays(state),
-                state.segment_step, packed_params(model), state.pairs, state.npairs,
-                state.pos_at_build, nsteps, 1, tangents.qr_phase, out.speed, out.contacts,
-                out.lam, out.rattlers, out.max_overlap, out.local, state.ncontact,
-                si_metric(model), out.pr, out.lam_all, out.lam_si, out.speed_drum)
+    run_k_vectors(state, packed_params(model), nsteps, tangents, 1, out, si_metric(model))
 
 
 def cases(settled: Simulation, which: str, steps: int) -> dict:

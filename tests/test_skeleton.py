@@ -10,9 +10,8 @@ import numpy as np
 import pytest
 
 from granchaos import Config, Simulation
-from granchaos.stepping import (_ring_arrays, SpectrumStepRecord, advance, advance_k, packed_params,
-                                 si_metric)
-from granchaos.kernels.spectrum import lanes_per_row, run_steps_k, token_for
+from granchaos.stepping import (SpectrumStepRecord, advance, advance_k, packed_params,
+                                run_k_vectors, si_metric)
 from granchaos.lyapunov import random_tangent_set
 
 RECORD_FIELDS = ("speed", "contacts", "lam", "rattlers", "max_overlap", "pr", "lam_all",
@@ -35,21 +34,9 @@ def _advance_k_reference(state, model, nsteps, omega, tangents, qr_every):
     assert omega == state.omega  # no new segment: the test's calls continue the turning drum
     k = tangents.k
     out = SpectrumStepRecord.empty(nsteps, local=np.empty((nsteps, k)))
-    work = []
-    for a in (tangents.dpos, tangents.dvel, tangents.dforce):
-        w = np.zeros(a.shape[1:] + (lanes_per_row(k),))
-        w[:, :, :k] = a.transpose(1, 2, 0)
-        work.append(w)
-    (status, done, _, _, state.pairs, state.npairs, rebuilds, tangents.qr_phase) = run_steps_k(
-        state.pos, state.vel, state.force, *work, k, token_for(k), state.diam, state.is_wall,
-        state.inv_mass, state.n_mobile, state.wall_radius, state.wall_phase, *_ring_arrays(state),
-        state.segment_step, packed_params(model),
-        state.pairs, state.npairs, state.pos_at_build, nsteps, qr_every, tangents.qr_phase,
-        out.speed, out.contacts, out.lam, out.rattlers, out.max_overlap, out.local,
-        state.ncontact, si_metric(model), out.pr, out.lam_all, out.lam_si, out.speed_drum)
+    status, done, _, _, rebuilds = run_k_vectors(state, packed_params(model), nsteps, tangents,
+                                                 qr_every, out, si_metric(model))
     assert status == 0 and done == nsteps
-    for a, w in zip((tangents.dpos, tangents.dvel, tangents.dforce), work):
-        a[...] = w[:, :, :k].transpose(2, 0, 1)
     state.n_rebuilds += rebuilds
     state.segment_step += done
     state.step += done

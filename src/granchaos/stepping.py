@@ -22,6 +22,7 @@ from .errors import SimulationError
 from .kernels import frictional as _fr
 from .kernels import integrate as _k
 from .kernels.contact import accumulate_forces
+from .kernels.layout import Outputs
 from .kernels.neighbors import NEAR_REACH, build_pairs
 from .observables import RUN_OBSERVABLES
 from .units import ReducedModel
@@ -287,24 +288,36 @@ def _run_eq1(state: State, t: Tangent, prm: np.ndarray, nsteps: int, tangent_on:
     other disk, rebuilds, renorm_phase) and updates state's pair list."""
     (status, done, bad, other, state.pairs, state.npairs, rebuilds,
      renorm_phase) = _k.run_steps(
-        state.pos, state.vel, state.force, t.dpos, t.dvel, t.dforce, state.diam, state.is_wall,
-        state.inv_mass, state.n_mobile, state.wall_radius, state.wall_phase,
-        *_ring_arrays(state), state.segment_step, prm,
-        state.pairs, state.npairs, state.pos_at_build, nsteps, tangent_on,
-        out.speed, out.contacts, out.lam, out.rattlers, out.max_overlap, state.ncontact,
-        metric, out.pr, out.lam_all, out.lam_si, growth, out.lam_sel, int(renorm_phase),
-        out_local, out.speed_drum, out.torque_0, out.torque_1)
+        disk_layout(state), (t.dpos, t.dvel, t.dforce), ring_layout(state),
+        state.n_mobile, state.segment_step, prm, state.pairs, state.npairs, nsteps, tangent_on,
+        output_layout(out, out_local), metric, growth, int(renorm_phase))
     return status, done, bad, other, rebuilds, renorm_phase
 
 
-def _ring_arrays(state: State) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(wall_group (n_wall,) int64, center (2,), theta_start (G,), omega (G,)) of the run loop
-    (kernels/integrate.py :func:`run_steps`): for the drum its one ring (segment_theta, omega),
-    for several rings the state's ring clocks."""
+def disk_layout(state: State) -> tuple:
+    """The state's disk arrays as the run loops take them: a plain tuple in the order of
+    kernels/layout.py :data:`Disks` (no copies)."""
+    return (state.pos, state.vel, state.force, state.diam, state.is_wall, state.inv_mass,
+            state.pos_at_build, state.ncontact)
+
+
+def ring_layout(state: State) -> tuple:
+    """The walls and rings of the run loops, a plain tuple in the order of kernels/layout.py
+    :data:`Rings`: for the drum its
+    one ring (segment_theta, omega) and every wall disk in ring 0, for several rings the
+    state's ring clocks."""
     if state.ring_theta is None:
-        return (_drum_groups(state.wall_radius.shape[0]), state.center,
-                np.array([state.segment_theta]), np.array([state.omega]))
-    return state.wall_group, state.center, state.ring_segment_theta, state.ring_omega
+        return (state.wall_radius, state.wall_phase, _drum_groups(state.wall_radius.shape[0]),
+                state.center, np.array([state.segment_theta]), np.array([state.omega]))
+    return (state.wall_radius, state.wall_phase, state.wall_group, state.center,
+            state.ring_segment_theta, state.ring_omega)
+
+
+def output_layout(out: "StepRecord", local: np.ndarray) -> tuple:
+    """A record's arrays as the run loops' outputs, a plain tuple in the order of
+    kernels/layout.py :data:`Outputs`, with `local` (the local exponents: (nsteps,), (nsteps, K)
+    or empty)."""
+    return tuple(local if name == "local" else getattr(out, name) for name in Outputs._fields)
 
 
 def _drum_groups(n_wall: int) -> np.ndarray:
@@ -396,8 +409,6 @@ def advance_k(state: State, model: ReducedModel, nsteps: int, omega: float,
     several wall rings takes omega as a (G,) array, as :func:`advance`
     (:func:`granchaos.rings.advance_schedule` drives them from a geometry's schedules).
     """
-    from .kernels.spectrum import lanes_per_row, run_steps_k, token_for
-
     nsteps = int(nsteps)
     if nsteps < 0:
         raise ValueError(f"nsteps = {nsteps} must be >= 0")
@@ -414,28 +425,37 @@ def advance_k(state: State, model: ReducedModel, nsteps: int, omega: float,
         _advance_one_vector(state, model, nsteps, tangents, int(qr_every), overlap_limit,
                             near_reach, out)
         return out
-    # the kernel's layout is (M, 2, L), the vectors of a disk contiguous, L = k rounded up to a
-    # multiple of the SIMD lane width (kernels/spectrum.py): converted here, once a call
-    lanes = lanes_per_row(k)
+    status, done, bad, other, rebuilds = run_k_vectors(
+        state, packed_params(model, overlap_limit, near_reach=near_reach), nsteps, tangents,
+        int(qr_every), out, si_metric(model))
+    _finish_call(state, model, status, done, bad, other, rebuilds, overlap_limit)
+    return out
+
+
+def run_k_vectors(state: State, prm: np.ndarray, nsteps: int, tangents: TangentSet,
+                  qr_every: int, out: "SpectrumStepRecord", metric: np.ndarray):
+    """One call of the K-vector loop (kernels/spectrum.py :func:`run_steps_k`, any K >= 1) on
+    state and tangents, updated in place (tangents.qr_phase too), filling out; returns (status,
+    steps done, bad disk, other disk, rebuilds) and updates state's pair list (not its clocks:
+    :func:`advance_k` does that).  The kernel's layout is (M, 2, L), the vectors of a disk
+    contiguous, L = K rounded up to a multiple of the SIMD lane width: converted here, once a
+    call."""
+    from .kernels.spectrum import lanes_per_row, run_steps_k, token_for
+
+    k = tangents.k
     work = []
     for a in (tangents.dpos, tangents.dvel, tangents.dforce):
-        w = np.zeros(a.shape[1:] + (lanes,))
+        w = np.zeros(a.shape[1:] + (lanes_per_row(k),))
         w[:, :, :k] = a.transpose(1, 2, 0)
         work.append(w)
     (status, done, bad, other, state.pairs, state.npairs, rebuilds,
      tangents.qr_phase) = run_steps_k(
-        state.pos, state.vel, state.force, *work, k, token_for(k),
-        state.diam, state.is_wall, state.inv_mass, state.n_mobile, state.wall_radius,
-        state.wall_phase, *_ring_arrays(state), state.segment_step,
-        packed_params(model, overlap_limit, near_reach=near_reach), state.pairs, state.npairs,
-        state.pos_at_build,
-        nsteps, int(qr_every), int(tangents.qr_phase), out.speed, out.contacts, out.lam,
-        out.rattlers, out.max_overlap, out.local, state.ncontact, si_metric(model), out.pr,
-        out.lam_all, out.lam_si, out.speed_drum)
+        disk_layout(state), tuple(work), k, token_for(k), ring_layout(state),
+        state.n_mobile, state.segment_step, prm, state.pairs, state.npairs, nsteps,
+        int(qr_every), int(tangents.qr_phase), output_layout(out, out.local), metric)
     for a, w in zip((tangents.dpos, tangents.dvel, tangents.dforce), work):
         a[...] = w[:, :, :k].transpose(2, 0, 1)
-    _finish_call(state, model, status, done, bad, other, rebuilds, overlap_limit)
-    return out
+    return status, done, bad, other, rebuilds
 
 
 def _advance_one_vector(state: State, model: ReducedModel, nsteps: int, tangents: TangentSet,
@@ -530,14 +550,11 @@ def _run_frictional(state: State, model: ReducedModel, nsteps: int, tangent: Tan
                     np.zeros((1, 2)))
     (status, done, bad, other, state.pairs, state.npairs, rebuilds, state.history,
      dhist) = _fr.run_steps_frictional(
-        state.pos, state.vel, state.force, state.spin, state.torque, state.history,
-        t.dpos, t.dvel, t.dforce, t.dspin, t.dtorque, t.dhistory,
-        state.diam, state.is_wall, state.inv_mass, inverse_inertia(state), state.n_mobile,
-        state.wall_radius, state.wall_phase, state.center, state.segment_theta, state.omega,
-        state.segment_step, frictional_params(model, overlap_limit, renormalize, near_reach),
-        state.pairs, state.npairs, state.pos_at_build, nsteps, tangent_on,
-        out.speed, out.contacts, out.lam, out.rattlers, out.max_overlap, state.ncontact,
-        out.speed_drum)
+        disk_layout(state), (t.dpos, t.dvel, t.dforce),
+        (state.spin, state.torque, inverse_inertia(state), t.dspin, t.dtorque),
+        state.history, t.dhistory, ring_layout(state), state.n_mobile, state.segment_step,
+        frictional_params(model, overlap_limit, renormalize, near_reach), state.pairs,
+        state.npairs, nsteps, tangent_on, output_layout(out, _NO_LOCAL))
     if tangent_on:
         tangent.dhistory = dhist
     return status, done, bad, other, rebuilds

@@ -183,19 +183,16 @@ def accumulate_frictional(pos, vel, omg, dpos, dvel, domg, diam, pairs, npairs, 
 
 
 @njit(cache=True, error_model="numpy")
-def run_steps_frictional(pos, vel, force, omg, torque, hist,
-                         dpos, dvel, dforce, domg, dtorque, dhist,
-                         diam, is_wall, inv_mass, inv_inertia, n_mobile,
-                         wall_radius, wall_phase, center, theta_start, omega, segment_step, prm,
-                         pairs, npairs, pos_at_build, nsteps, tangent_on,
-                         out_speed, out_contacts, out_lambda, out_rattlers, out_overlap,
-                         ncontact, out_speed_drum):
-    """As :func:`granchaos.kernels.integrate.run_steps`, for the spring and/or rotation model.
+def run_steps_frictional(disks, tangent, spins, hist, dhist, rings, n_mobile, segment_step, prm,
+                         pairs, npairs, nsteps, tangent_on, out):
+    """As :func:`granchaos.kernels.integrate.run_steps`, for the spring and/or rotation model,
+    the drum's one ring (rings.theta_start, rings.omega of shape (1,)); writes out.speed,
+    contacts, lam, rattlers, max_overlap and speed_drum.
 
-    Extra state: omg, torque (M,) angular velocity [rad per sqrt(d_s/g)] and z torque [m_s g d_s]
-    (used when prm[P_ROT]); hist (P, 2) per-pair xi [d_s]; tangent extras domg, dtorque (M,),
-    dhist (P, 2).  inv_inertia (M,) = 1/I = 8/(m d^2) for mobile disks (uniform disks), 0 for
-    walls.  With rotation the walls spin with the drum (omg = omega), as parts of one rigid body.
+    Extra state: spins (:data:`~granchaos.kernels.layout.Spins`): omg, torque (M,) angular
+    velocity [rad per sqrt(d_s/g)] and z torque [m_s g d_s] (used when prm[P_ROT]), inv_inertia
+    (M,) = 1/I = 8/(m d^2) for mobile disks (uniform disks), 0 for walls, and the tangent's
+    domg, dtorque (M,); hist (P, 2) per-pair xi [d_s] and the tangent's dhist (P, 2).  With rotation the walls spin with the drum (omg = omega), as parts of one rigid body.
 
     One step: v += (dt/2) F/m - (dt/2) g e_y; omega += (dt/2) T/I; r += dt v; walls placed;
     list rebuilt if needed (history moved by pair key); F, T (and xi) from the new state;
@@ -207,6 +204,14 @@ def run_steps_frictional(pos, vel, force, omg, torque, hist,
 
     Returns (status, steps_done, bad_disk, other_disk, pairs, npairs, n_rebuilds, hist, dhist).
     """
+    pos, vel, force, diam, is_wall, inv_mass, pos_at_build, ncontact = disks
+    dpos, dvel, dforce = tangent
+    omg, torque, inv_inertia, domg, dtorque = spins
+    wall_radius, wall_phase, _, center, theta_ring, omega_ring = rings
+    theta_start = theta_ring[0]
+    omega = omega_ring[0]
+    (out_speed, out_contacts, out_lambda, out_rattlers, out_overlap, _, _, _, _, _,
+     out_speed_drum, _, _) = out
     dt = prm[P_DT]
     turning = omega != 0.0  # V_drum differs from V only while the drum turns
     g = prm[P_G]

@@ -475,18 +475,19 @@ def second_half_step(v, f, fdf, dp, dv, inv_mass, ncontact, n_mobile, half, g, b
 
 
 @njit(cache=True, error_model="numpy")
-def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mobile,
-              wall_radius, wall_phase, wall_group, center, theta_start, omega, segment_step, prm,
-              pairs, npairs, pos_at_build, nsteps, tangent_on,
-              out_speed, out_contacts, out_lambda, out_rattlers, out_overlap, ncontact,
-              metric, out_pr, out_lambda_all, out_lambda_si, growth, out_lambda_sel,
-              renorm_phase, out_local, out_speed_drum, out_torque_0, out_torque_1):
+def run_steps(disks, tangent, rings, n_mobile, segment_step, prm, pairs, npairs, nsteps,
+              tangent_on, out, metric, growth, renorm_phase):
     """Advance state (and tangent when tangent_on) by nsteps; record per-step observables.
 
-    Arrays (M = all disks): pos, vel, force, dpos, dvel, dforce (M, 2) float64, updated in place;
-    diam, inv_mass (M,) (inv_mass = 0 for walls); is_wall (M,) uint8; wall_radius, wall_phase
-    (M - n_mobile,) [d_s, rad]; wall_group (M - n_mobile,) int64, the ring 0..G-1 of each wall
-    disk; center (2,) [d_s].  Rings: theta_start, omega (G,) float64 [rad, rad per sqrt(d_s/g)],
+    Arguments, tuples of arrays in the orders of kernels/layout.py: disks
+    (:data:`~granchaos.kernels.layout.Disks`: pos, vel, force (M, 2), updated in place, diam,
+    is_wall, inv_mass, pos_at_build, ncontact), tangent
+    (:data:`~granchaos.kernels.layout.TangentRows`: dpos, dvel, dforce (M, 2), updated in place;
+    (1, 2) placeholders without the tangent), rings (:data:`~granchaos.kernels.layout.Rings`:
+    wall_radius, wall_phase, wall_group, center, theta_start, omega), out
+    (:data:`~granchaos.kernels.layout.Outputs`, the per-step outputs below); pairs, npairs the
+    Verlet list (P, 2) int64 and its length; prm the packed parameters (P_*).
+    Rings: theta_start, omega (G,) float64 [rad, rad per sqrt(d_s/g)],
     G >= 1; ring g's angle at the end of this call's step k is
     theta_start[g] + omega[g] * dt * (segment_step + k + 1), omega constant over the call, and
     wall disk k sits at angle wall_phase[k] + theta_{wall_group[k]}.  With G = 1 (the drum) the
@@ -562,6 +563,11 @@ def run_steps(pos, vel, force, dpos, dvel, dforce, diam, is_wall, inv_mass, n_mo
     Returns (status, steps_done, bad_disk, other_disk, pairs, npairs, n_rebuilds,
     renorm_phase).
     """
+    pos, vel, force, diam, is_wall, inv_mass, pos_at_build, ncontact = disks
+    dpos, dvel, dforce = tangent
+    wall_radius, wall_phase, wall_group, center, theta_start, omega = rings
+    (out_speed, out_contacts, out_lambda, out_rattlers, out_overlap, out_pr, out_lambda_all,
+     out_lambda_si, out_lambda_sel, out_local, out_speed_drum, out_torque_0, out_torque_1) = out
     dt = prm[P_DT]
     g = prm[P_G]
     skin = prm[P_SKIN]

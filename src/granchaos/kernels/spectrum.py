@@ -345,15 +345,15 @@ def qr_fallback(dp, dv, df, n_mobile, q0, nvec, nl, tmat, log_r, token):
 
 
 @njit(cache=True, error_model="numpy")
-def run_steps_k(pos, vel, force, dpos, dvel, dforce, nvec, token, diam, is_wall, inv_mass, n_mobile,
-                wall_radius, wall_phase, wall_group, center, theta_start, omega, segment_step,
-                prm, pairs, npairs, pos_at_build, nsteps, qr_every, qr_phase,
-                out_speed, out_contacts, out_lambda, out_rattlers, out_overlap, out_local,
-                ncontact, metric, out_pr, out_lambda_all, out_lambda_si, out_speed_drum):
+def run_steps_k(disks, tangents, nvec, token, rings, n_mobile, segment_step, prm, pairs, npairs,
+                nsteps, qr_every, qr_phase, out, metric):
     """Advance the state and nvec = K tangent vectors by nsteps; QR every qr_every steps.
 
-    dpos, dvel, dforce: (M, 2, L) C-contiguous, L = :func:`lanes_per_row` (K), token =
-    :func:`token_for` (K) (vector q of disk i at [i, :, q]; wall rows and vectors q >= K zero).
+    disks, rings, out: the named structures of kernels/layout.py, as
+    :func:`granchaos.kernels.integrate.run_steps` takes them (out.local (nsteps, K)); tangents
+    (:data:`~granchaos.kernels.layout.TangentRows`): dpos, dvel, dforce (M, 2, L) C-contiguous,
+    L = :func:`lanes_per_row` (K), token = :func:`token_for` (K) (vector q of disk i at
+    [i, :, q]; wall rows and vectors q >= K zero).
     Walls: G rings, wall_group (M - n_mobile,) int64, theta_start and omega (G,) [rad, rad per
     sqrt(d_s/g)] as :func:`granchaos.kernels.integrate.run_steps`; the drum (G = 1) places its
     ring and several rings (the couette cell) with
@@ -381,6 +381,11 @@ def run_steps_k(pos, vel, force, dpos, dvel, dforce, nvec, token, diam, is_wall,
 
     Returns (status, steps_done, bad_disk, other_disk, pairs, npairs, n_rebuilds, qr_phase).
     """
+    pos, vel, force, diam, is_wall, inv_mass, pos_at_build, ncontact = disks
+    dpos, dvel, dforce = tangents
+    wall_radius, wall_phase, wall_group, center, theta_start, omega = rings
+    (out_speed, out_contacts, out_lambda, out_rattlers, out_overlap, out_pr, out_lambda_all,
+     out_lambda_si, _, out_local, out_speed_drum, _, _) = out
     dt = prm[P_DT]
     one_ring, turning, omega_frame = ring_motion(theta_start, omega)
     frame = turning and one_ring  # V_drum differs from V only while the drum turns
