@@ -153,6 +153,7 @@ def cmd_finite(args) -> int:
 def _check_finite_args(args, config, protocol) -> None:
     """--epsilon/--every/--bin against the config's records, before any work."""
     from ..finite_lyapunov import check_finite_options
+    from ..formats.finite_records import intervals_per_bin
 
     try:
         for n in args.every:
@@ -167,11 +168,13 @@ def _check_finite_args(args, config, protocol) -> None:
             if n > steps:  # no renormalisation in the record (and past int64: an overflow)
                 raise GranchaosError(f"--every {n}: more steps than the {name} record's {steps} "
                                      f"({protocol.record_source(name)} = {seconds:g} s)")
-            span = n * config.model.dt
-            per = round(args.bin / span)
-            if args.into is not None and (per < 1 or abs(per * span - args.bin) > 1e-9 * args.bin):
-                raise GranchaosError(f"--bin {args.bin:g} s is not a whole number of intervals "
-                                     f"of --every {n} steps ({span:g} s)")
+            if args.into is not None:
+                try:
+                    intervals_per_bin(args.bin, n, config.model.dt)
+                except ValueError:
+                    raise GranchaosError(f"--bin {args.bin:g} s is not a whole number of "
+                                         f"intervals of --every {n} steps "
+                                         f"({n * config.model.dt:g} s)") from None
 
 
 def _finite_one(args, config, out) -> int:

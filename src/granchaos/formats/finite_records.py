@@ -57,10 +57,7 @@ class FiniteRecord:
         intervals it holds, t the bin centres [s]; the intervals past the last whole bin are
         dropped.  ValueError unless width is a whole number B >= 1 of intervals (every dt)."""
         span = self.every * self.dt
-        per = round(width / span) if span > 0 else 0
-        if not (per >= 1 and math.isclose(per * span, width, rel_tol=1e-9)):
-            raise ValueError(f"bin {width:g} s is not a whole number of intervals of "
-                             f"{self.every} steps ({span:g} s)")
+        per = intervals_per_bin(width, self.every, self.dt)
         nbins = self.t.size // per
 
         def mean(x):
@@ -73,6 +70,17 @@ class FiniteRecord:
         return FiniteRecord(self.every, self.dt, self.epsilons, t, mean(self.lam_eps),
                             mean(self.lam_eps_nr), mean(self.lam_tangent_all),
                             mean(self.lam_tangent), mean(self.V))
+
+
+def intervals_per_bin(width: float, every: int, dt: float) -> int:
+    """The whole number B >= 1 of renormalisation intervals of `every` steps of dt [s] in a bin
+    of `width` [s] (to 1e-9 relative); ValueError naming both otherwise."""
+    span = every * dt
+    per = round(width / span) if span > 0 else 0
+    if not (per >= 1 and math.isclose(per * span, width, rel_tol=1e-9)):
+        raise ValueError(f"bin {width:g} s is not a whole number of intervals of "
+                         f"{every} steps ({span:g} s)")
+    return per
 
 
 FINITE_UNITS = {"t": "s", "epsilons": "1", "lam_eps": "1/s", "lam_eps_nr": "1/s",
