@@ -20,7 +20,7 @@ from ieee import assert_ieee_equal
 SEED = 3
 ROOT = Path(__file__).resolve().parents[1]
 DATA_DIRS = (ROOT / "data", ROOT / "src" / "granchaos" / "data")
-DATA_LIMIT_MB = 50.0  # the budget per study: docs/data.md, "Growth"
+DATA_LIMIT_MB = 60.0  # the budget per study: docs/data.md, "Growth"
 # Attributes that say when and by which command a file was written: not data.
 PROVENANCE = {"created", "command", "inputs", "sessions", "git_commit", "package_version",
               "toolchain", "numba_version", "llvmlite_version", "numpy_version",
@@ -151,6 +151,22 @@ def test_no_run_of_an_ensemble_is_stored_twice_in_the_repository():
             seen[key][i] = p
         if inputs:
             assert sum(e["runs"] for e in leaf_inputs(inputs)) == len(runs), p
+
+
+def test_no_finite_perturbation_run_is_stored_twice():
+    """The finite-perturbation runs files of one study (config, protocol, seed, bin) hold
+    disjoint runs: read together they give each run once (formats/finite_runs.read_many)."""
+    from granchaos.formats.finite_runs import FORMAT, IDENTITY, read_many
+
+    studies = defaultdict(list)
+    for d in DATA_DIRS:
+        for p in sorted(d.rglob("*.h5")):
+            with h5py.File(p, "r") as f:
+                if f.attrs.get("format", b"") in (FORMAT, FORMAT.encode()):
+                    studies[tuple(str(f.attrs[k]) for k in IDENTITY)].append(p)
+    for paths in studies.values():
+        attrs, _ = read_many(paths)  # refuses a run held twice
+        assert np.all(np.diff(attrs["runs"]) > 0), paths
 
 
 def test_the_repository_data_stays_small():

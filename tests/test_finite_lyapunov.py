@@ -250,6 +250,41 @@ def test_runs_file_inserts_runs_in_order_and_refuses_mismatches(pair_finite, tmp
     assert path.read_bytes() == before
 
 
+def test_runs_files_of_one_study_read_together_in_run_order(pair_finite, tmp_path):
+    """read_many: the runs of several files as one file would hold them (bitwise), and a run in
+    two files or a file of another bin refused in one line."""
+    from granchaos.errors import GranchaosError
+    from granchaos.formats.finite_runs import add_run, read_many, read_runs
+
+    cfg, recs, _, _ = pair_finite
+    ident = {"config": cfg.to_json(), "protocol": "pair", "ensemble_seed": 0, "bin": 0.01}
+    runs = {i: {name: [dataclasses.replace(r.binned(0.01), lam_eps=r.binned(0.01).lam_eps + i)
+                       for r in rs] for name, rs in recs.items()} for i in (1, 4, 7)}
+    one, a, b = tmp_path / "one.h5", tmp_path / "a.h5", tmp_path / "b.h5"
+    for i in (1, 4, 7):
+        add_run(one, ident, i, runs[i], "cmd")
+    add_run(a, ident, 4, runs[4], "cmd")
+    add_run(b, ident, 7, runs[7], "cmd")
+    add_run(b, ident, 1, runs[1], "cmd")
+    attrs, together = read_many([a, b])
+    want_attrs, want = read_runs(one)
+    assert attrs["runs"].tolist() == [1, 4, 7] == want_attrs["runs"].tolist()
+    for name, by_n in want.items():
+        for n, rec in by_n.items():
+            for k in ("epsilons", "t", "lam_eps", "lam_eps_nr", "lam_tangent_all",
+                      "lam_tangent", "V"):
+                assert np.array_equal(getattr(together[name][n], k), getattr(rec, k)), (name, k)
+    with pytest.raises(GranchaosError, match="run 1 is in an earlier file too"):
+        read_many([a, b, one])
+    other = tmp_path / "other.h5"
+    add_run(other, {**ident, "bin": 0.02}, 9,
+            {name: [r.binned(0.01) for r in rs] for name, rs in recs.items()}, "cmd")
+    with pytest.raises(GranchaosError, match="its bin differs"):
+        read_many([a, other])
+    with pytest.raises(GranchaosError, match="no runs file"):
+        read_many([])
+
+
 def test_cli_into_resumes_and_the_summary_pairs_the_runs(tmp_path, capsys):
     """`granchaos finite --into` adds runs i..i+N-1, skipping those the file holds; the summary
     pairs them: at eps = 1e-8 every window difference lambda_eps - lambda_tangent is below

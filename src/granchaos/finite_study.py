@@ -16,9 +16,11 @@ Pure computation on arrays (SI: s, 1/s); the study script writes the tables.
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
-from .formats.finite_runs import read_runs
+from .formats.finite_runs import read_many
 from .protocols import get_protocol
 from .report import PAPER
 from .study_blocks import paired_difference
@@ -38,16 +40,17 @@ def record_windows(duration_s: float, fit: tuple[float, float],
     return out + [tuple(float(x) for x in fit)]
 
 
-def finite_summary(path, n_boot: int = 1000, seed: int = 0, window_s: float = WINDOW_S,
+def finite_summary(paths, n_boot: int = 1000, seed: int = 0, window_s: float = WINDOW_S,
                    fits: dict | None = None) -> dict:
-    """The study's numbers from a runs file: {runs, epsilons, bin_s, protocol, records: {record:
+    """The study's numbers from a runs file, or several of one study read together
+    (:func:`~granchaos.formats.finite_runs.read_many`): {runs, epsilons, bin_s, protocol, records: {record:
     {fit_window_s, paper_root_s, windows_s, every: {n: {tangent, nr, tangent_means,
     record_means}}}}}, where tangent and nr are lists over eps of
     :func:`~granchaos.study_blocks.paired_difference` results (base: the tangent series;
     other: lambda_eps), each with its ``epsilon``, and the means are the tangent's window means
     [1/s] (all mobile disks; the record lambda).  Windows of window_s [s] over each record, then
     its fit window: the protocol's (Section III) unless fits {record: (t0, t1) [s]} sets it."""
-    attrs, runs = read_runs(path)
+    attrs, runs = read_many([paths] if isinstance(paths, (str, Path)) else paths)
     protocol = get_protocol(str(attrs["protocol"]))
     out = {"runs": int(attrs["runs"].size), "run_indices": attrs["runs"].tolist(),
            "bin_s": float(attrs["bin"]), "protocol": protocol.name, "records": {}}

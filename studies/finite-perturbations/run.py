@@ -1,16 +1,15 @@
 """Finite-perturbation (Benettin) growth rates beside the tangent lambda on pair runs (onset and
 decay records) of the Table 1 drum (issue 26 item 3; docs/finite-perturbations.md).
 
-Compute (background, one core, resumable: the runs file holds every finished run):
+Compute (background, one core, in files of 5 runs; each file holds every finished run and
+resumes):
 
-    nice granchaos finite --protocol pair --into data/finite-perturbations/pair-seed0.h5 \\
-        --index 0 --runs 30 --every 10 100 --bin 0.1 --quiet \\
-        --epsilon 1e-10 1e-9 1e-8 1e-7 1e-6 1e-5 1e-4 1e-3
+    bash scripts/finite.sh compute 0 30
 
 Run i is run i of the shipped pair ensemble of seed 0 (granchaos.ensemble.run_seed(0, i)): its
 reference trajectory and tangent lambda are bitwise the records of that run.  Then
 
-    python studies/finite-perturbations/run.py data/finite-perturbations/pair-seed0.h5
+    python studies/finite-perturbations/run.py data/finite-perturbations/pair-seed0-runs*.h5
 
 prints the tables of docs/finite-perturbations.md (granchaos.finite_study computes them).
 """
@@ -70,8 +69,10 @@ def markdown(s: dict) -> str:
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("runs_file", help="a granchaos-finite-runs/1 file (granchaos finite --into)")
+    ap.add_argument("runs_files", nargs="+",
+                    help="granchaos-finite-runs/1 files of one study (granchaos finite --into), "
+                         "read together")
     ap.add_argument("--json", action="store_true", help="the summary as JSON instead of tables")
     a = ap.parse_args()
-    s = finite_summary(a.runs_file)
+    s = finite_summary(a.runs_files)
     print(json.dumps(s, indent=1) if a.json else markdown(s))

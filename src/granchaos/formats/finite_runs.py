@@ -98,23 +98,52 @@ def add_run(path, identity: dict, index: int, run: dict[str, list[FiniteRecord]]
     file holds already, another config / protocol / seed / bin, or other records, intervals or
     epsilons."""
     index = int(index)
-    new = {name: {rec.every: rec for rec in recs} for name, recs in run.items()}
+    new = {name: {rec.every: _stack([rec]) for rec in recs} for name, recs in run.items()}
     if not Path(path).exists():
-        stacked = {name: {n: _stack([rec]) for n, rec in by_n.items()}
-                   for name, by_n in new.items()}
-        write_runs(path, identity, [index], stacked, command)
+        write_runs(path, identity, [index], new, command)
         return
     attrs, old = read_runs(path)
+    runs, merged = _join(path, attrs, old, identity, [index], new)
+    write_runs(path, identity, runs, merged, command)
+
+
+def read_many(paths) -> tuple[dict, Runs]:
+    """(root attrs of the first file with runs of all, records) of the runs files of one study
+    read together, runs in index order, as if one file held them (a study computed in several
+    files, e.g. one per worker).  GranchaosError (one line) for no file, or files of another
+    config / protocol / seed / bin, other records, intervals or epsilons, or a run in two."""
+    paths = list(paths)
+    if not paths:
+        raise GranchaosError("no runs file given")
+    attrs, runs = read_runs(paths[0])
+    for path in paths[1:]:
+        more_attrs, more = read_runs(path)
+        twice = np.intersect1d(attrs["runs"], more_attrs["runs"])
+        if twice.size:
+            raise GranchaosError(f"{path}: run {twice[0]} is in an earlier file too "
+                                 "(one copy of each run)")
+        identity = {k: more_attrs[k] for k in IDENTITY}
+        attrs["runs"], runs = _join(path, attrs, runs, identity, more_attrs["runs"], more)
+    return attrs, runs
+
+
+def _join(path, attrs: dict, old: Runs, identity: dict, new_runs, new: Runs):
+    """(run indices, records) of the runs `old` (root attrs attrs) and `new` (runs new_runs, of
+    identity) together, in index order; GranchaosError naming path where they do not belong
+    to one study (see :func:`add_run`)."""
     for k in IDENTITY:
         if not _same(attrs[k], identity[k]):
             raise GranchaosError(f"{path}: its {k} differs from this run's; "
                                  "write the run into another file")
     runs = attrs["runs"]
-    if index in runs:
-        raise GranchaosError(f"{path} holds run {index} already")
+    new_runs = np.asarray(new_runs, dtype=np.int64)
+    twice = np.intersect1d(runs, new_runs)
+    if twice.size:
+        raise GranchaosError(f"{path} holds run {twice[0]} already")
     if set(old) != set(new) or any(set(old[r]) != set(new[r]) for r in old):
         raise GranchaosError(f"{path}: its records and intervals differ from this run's")
-    at = int(np.searchsorted(runs, index))
+    both = np.concatenate([runs, new_runs])
+    order = np.argsort(both, kind="stable")
     merged = {}
     for name, by_n in old.items():
         merged[name] = {}
@@ -123,8 +152,10 @@ def add_run(path, identity: dict, index: int, run: dict[str, list[FiniteRecord]]
             if not (np.array_equal(rec.epsilons, add.epsilons) and rec.t.size == add.t.size):
                 raise GranchaosError(f"{path}: record {name}, every {n}: other epsilons or "
                                      "bins than this run's")
-            merged[name][n] = _insert(rec, add, at)
-    write_runs(path, identity, np.insert(runs, at, index), merged, command)
+            merged[name][n] = FiniteRecord(
+                rec.every, rec.dt, rec.epsilons, rec.t,
+                *(np.concatenate([getattr(rec, k), getattr(add, k)])[order] for k in SERIES))
+    return both[order], merged
 
 
 def _same(a, b) -> bool:
@@ -141,9 +172,3 @@ def _stack(recs: list[FiniteRecord]) -> FiniteRecord:
     first = recs[0]
     return FiniteRecord(first.every, first.dt, first.epsilons, first.t,
                         *(np.stack([getattr(r, k) for r in recs]) for k in SERIES))
-
-
-def _insert(rec: FiniteRecord, add: FiniteRecord, at: int) -> FiniteRecord:
-    return FiniteRecord(rec.every, rec.dt, rec.epsilons, rec.t,
-                        *(np.insert(getattr(rec, k), at, getattr(add, k), axis=0)
-                          for k in SERIES))
