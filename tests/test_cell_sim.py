@@ -22,7 +22,7 @@ Checked here:
   0's lambda bitwise those of the one-vector loop, the k vectors orthonormal after a QR step,
   vector 0's local exponent its growth rate over all mobile disks;
 * two trajectories (finite perturbations) in a cell agree with the tangent at small eps;
-* one-line errors for what a cell cannot do.
+* one-line errors for what a cell cannot do (the spring/rotation model: tests/test_cell_friction.py).
 """
 from __future__ import annotations
 
@@ -269,7 +269,8 @@ def test_finite_perturbation_in_a_cell(sheared):
 
 def test_one_line_errors():
     msgs = []
-    for kw in (dict(model=ModelParams(friction="spring")), dict(model=ModelParams(rotation=True)),
+    for kw in (dict(model=ModelParams(friction="spring"),
+                    lyapunov=LyapunovParams(vectors=2)),  # the spectrum is Eq. (1)'s
                dict(protocol=ProtocolParams(start="drop_rotating"))):
         with pytest.raises(ConfigError) as e:
             Config(geometry=GeometryParams(**CELL), **kw)

@@ -502,17 +502,13 @@ def _validate_growth_choice(ly: LyapunovParams, m: ModelParams) -> None:
 
 
 def _validate_cell_run(cfg: Config) -> None:
-    """What a couette cell's run loop can do: several rings move in the Eq. (1) loops only (one
-    vector or k), and its preparation (rings.compress) replaces the settling; its preparation and shear
-    fields are positive."""
+    """What a couette cell's run loop can do: every model moves its rings (the k-vector
+    spectrum, Eq. (1) only, is checked with the lyapunov section as for the drum), and its
+    preparation (rings.compress) replaces the settling; its preparation and shear fields are
+    positive."""
     geo = cfg.geometry
     if geo.kind != "couette":
         return
-    m = cfg.model
-    if m.friction != "viscous" or m.rotation:
-        raise ConfigError(f"geometry.kind = 'couette' runs Eq. (1) only (model.friction = "
-                          f"{m.friction!r}, model.rotation = {str(m.rotation).lower()}: the "
-                          "spring/rotation loops move one ring)")
     if cfg.protocol.start != "settled":
         raise ConfigError(f"protocol.start = {cfg.protocol.start!r}: a couette cell is prepared "
                           "by compression (geometry.compress_*), use protocol.start = 'settled'")

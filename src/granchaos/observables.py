@@ -98,8 +98,9 @@ RUN_OBSERVABLES: tuple[Observable, ...] = (
                blocks=True, added=True),
     Observable("T_ring0", "T_ring0", "N*m", "N^2*m^2", "f8", "torque_0", "torque", True,
                "z-torque about the centre exerted by the mobile disks on wall ring 0 (the "
-               "drum's wall; a couette cell's inner ring), forces at the wall-disk centres "
-               "(NaN where the loop does not compute it: spring/rotation, k > 1 vectors)",
+               "drum's wall; a couette cell's inner ring), Eq. (1)'s forces at the wall-disk "
+               "centres, with friction or rotation at the contact points (NaN with k > 1 "
+               "vectors)",
                blocks=True, added=True),
     Observable("T_ring1", "T_ring1", "N*m", "N^2*m^2", "f8", "torque_1", "torque", True,
                "z-torque about the centre exerted by the mobile disks on wall ring 1 (a couette "

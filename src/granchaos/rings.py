@@ -1,4 +1,4 @@
-"""Runs of a geometry with several wall rings (the couette cell) on the Eq. (1) loop.
+"""Runs of a geometry with several wall rings (the couette cell) on the run loops.
 
 The lower-level entry of issue 22's shear cell (docs/geometry.md, "What the step loop must
 consume"): :func:`state_from_geometry` builds a :class:`granchaos.state.State` from a
@@ -6,15 +6,16 @@ consume"): :func:`state_from_geometry` builds a :class:`granchaos.state.State` f
 each wall disk's ring in ``State.wall_group``, the ring clocks ``ring_theta``, ``ring_omega``
 from the schedules), :func:`geometry_model` the model with the geometry's gravity, and
 :func:`advance_schedule` runs it with every ring on its own piecewise-constant schedule, split
-into calls of :func:`granchaos.stepping.advance` (the compiled one-vector loop,
-kernels/integrate.py :func:`run_steps`, which moves G rings at constant angular velocities
-within one call) at the steps where a ring's angular velocity changes.
+into calls of :func:`granchaos.stepping.advance` (the compiled one-vector loops,
+kernels/integrate.py :func:`run_steps` for Eq. (1) and kernels/frictional.py
+:func:`run_steps_frictional` for the spring/rotation model, both moving G rings at constant
+angular velocities within one call) at the steps where a ring's angular velocity changes.
 
 Reduced units throughout (lengths in d_s, times in sqrt(d_s/g), angles in rad, angular
-velocities in rad per sqrt(d_s/g)).  The clock is the step count: t = step * dt.  Eq. (1)
-only: the spring/rotation loops and the k-vector spectrum refuse states with several rings.
-:func:`compress` is the preparation step: it grows the fill's disks from their fill diameters
-to their targets in stages and relaxes them (docs/geometry.md, "The fill and its compression").
+velocities in rad per sqrt(d_s/g)).  The clock is the step count: t = step * dt.  The k-vector
+spectrum runs Eq. (1) (as on the drum).  :func:`compress` is the preparation step: it grows the
+fill's disks from their fill diameters to their targets in stages and relaxes them, on the
+Eq. (1) loop whatever the model (docs/geometry.md, "The fill and its compression").
 A :class:`granchaos.simulation.Simulation` of a cell calls these: its ``from_seed`` builds the
 state (:func:`state_from_geometry`), its ``settle`` is :func:`compress`, its runs are
 :func:`advance_schedule`.
@@ -163,9 +164,6 @@ def advance_schedule(state: State, model: ReducedModel, geometry: Geometry, nste
     rattler projection of :func:`granchaos.stepping.growth_selection` (None: neither)."""
     if state.ring_theta is None:
         raise ValueError("the state has no ring clocks: build it with state_from_geometry")
-    if model.frictional:
-        raise ValueError("a geometry's rings run on the Eq. (1) loop only "
-                         "(model.friction = 'viscous', model.rotation = false)")
     run_model = geometry_model(model, geometry)
 
     def piece(n: int, omega: np.ndarray) -> StepRecord:
@@ -281,13 +279,12 @@ def compress(state: State, model: ReducedModel, geometry: Geometry, diameters,
 
     At the end the clock is reset to t = 0 of the schedules (step 0, ring angles and angular
     velocities of ``geometry.ring_state(0)``, walls placed there, forces recomputed): the
-    schedules start where the preparation ends.
+    schedules start where the preparation ends.  The stages run the Eq. (1) loop for every
+    model (gravity 0); a spring/rotation model's forces are then recomputed with its own law,
+    with zero tangential history and the mobile disks' spins as they were (zero for a fill).
     """
     if state.ring_theta is None:
         raise ValueError("the state has no ring clocks: build it with state_from_geometry")
-    if model.frictional:
-        raise ValueError("compress runs the Eq. (1) loop only (model.friction = 'viscous', "
-                         "model.rotation = false)")
     n = state.n_mobile
     target = np.asarray(diameters, np.float64)
     if target.shape != (n,):
@@ -297,7 +294,9 @@ def compress(state: State, model: ReducedModel, geometry: Geometry, diameters,
                          "with state_from_geometry(..., masses_from=diameters)")
     if int(stages) < 1 or int(block) < 1 or int(max_blocks) < 1:
         raise ValueError("stages, block and max_blocks must be >= 1")
-    run_model = dataclasses.replace(model, gravity=0.0)
+    # Eq. (1) whatever the model: a spring model's history and the spins start with the
+    # schedules (the last refresh_forces below), from zero.
+    run_model = dataclasses.replace(model, gravity=0.0, friction="viscous", rotation=False)
     rest = np.zeros(state.n_groups)
     start = state.diam[:n].copy()
     steps = 0

@@ -52,7 +52,8 @@ class Recording:
     V_drum [m/s] the global speed in the frame turning with the drum (V with the drum at rest;
     the lab-frame V with several rings); T_ring0, T_ring1 [N m] the z-torques about the centre
     exerted by the mobile disks on wall ring 0 (the drum's wall, a cell's inner ring) and ring 1
-    (a cell's outer ring; NaN with one ring), NaN in the spring/rotation and k-vector loops;
+    (a cell's outer ring; NaN with one ring; with friction or rotation the contact forces at
+    their points of application), NaN in the k-vector loop;
     local, running (K, k) [1/s]: with k > 1 tangent vectors the local exponents lambda_1..k from
     QR (NaN on steps without a QR) and their running time averages ((K, 0) otherwise);
     snapshots: list of dicts from :meth:`Simulation.snapshot`.  ``series`` holds the per-step

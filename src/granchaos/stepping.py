@@ -39,8 +39,8 @@ growth rate of lyapunov.metric/exclusion, a source of lambda rather than an obse
 
 NAN_FIELDS = frozenset({"lam_sel", "torque_0", "torque_1"})
 """Kernel fields that start NaN in :meth:`StepRecord.empty`: the loops that do not compute them
-(lam_sel: all but the Eq. (1) one-vector loop with a selection; the ring torques: the
-spring/rotation and k-vector loops) leave them so."""
+(lam_sel: all but the Eq. (1) one-vector loop with a selection; the ring torques: the k-vector
+loop) leave them so."""
 
 
 def _empty_record(cls, n: int, **extra):
@@ -71,8 +71,9 @@ StepRecord.__doc__ = """Per-step observables of one :func:`advance` call, reduce
     loops); speed_drum: V_drum = sqrt(sum_i |v_i - omega z x (r_i - c)|^2), the global speed in
     the frame turning with the drum [sqrt(g d_s)] (= speed with the drum at rest); torque_0,
     torque_1: the z-torques [m_s g d_s] about the centre exerted by the mobile disks on wall
-    ring 0 and ring 1 (kernels/integrate.py :func:`ring_torques`; NaN for a missing ring and in
-    the spring/rotation and k-vector loops).
+    ring 0 and ring 1 (kernels/integrate.py :func:`ring_torques`; with friction the contact
+    forces at their points of application, kernels/frictional.py :func:`run_steps_frictional`;
+    NaN for a missing ring and in the k-vector loop).
     ``StepRecord.empty(n, **extra)``: uninitialised arrays for n steps."""
 
 
@@ -245,7 +246,7 @@ def advance(state: State, model: ReducedModel, nsteps: int, omega: float,
     the rattler projection; None (the default) is neither.
 
     A state with several wall rings (:func:`state_from_geometry`) takes omega as a (G,) array,
-    one angular velocity per ring, Eq. (1) only (the spring/rotation loops refuse it);
+    one angular velocity per ring, in every model (the Eq. (1) and the spring/rotation loops);
     :func:`advance_schedule` drives the rings from the geometry's schedules.
     """
     nsteps = int(nsteps)
@@ -260,7 +261,6 @@ def advance(state: State, model: ReducedModel, nsteps: int, omega: float,
         raise ValueError("growth (the selected growth rate, rattler projection) is available "
                          "for Eq. (1) only")
     if model.frictional:
-        _one_ring_only(state, "the spring/rotation loop (kernels/frictional*.py)")
         for a in (out.pr, out.lam_all, out.lam_si):
             a[:] = np.nan  # not computed by the frictional kernels
         status, done, bad, other, rebuilds = _run_frictional(state, model, nsteps, tangent,
@@ -518,8 +518,8 @@ def _ensure_frictional(state: State) -> None:
 def _refresh_frictional(state: State, model: ReducedModel) -> None:
     """Setup force call of the frictional model (as LAMMPS's setup: xi not advanced).
 
-    A fresh pair list drops any stored history (only new states have none to lose)."""
-    _one_ring_only(state, "the spring/rotation model (kernels/frictional*.py)")
+    A fresh pair list drops any stored history (only new states have none to lose).  With
+    rotation every wall disk spins with its ring (:func:`wall_spins`)."""
     state.pairs, state.npairs = build_pairs(state.pos, state.diam, state.is_wall, model.skin,
                                             np.zeros((8 * state.n_disks, 2), np.int64))
     state.pos_at_build = state.pos.copy()
@@ -527,12 +527,20 @@ def _refresh_frictional(state: State, model: ReducedModel) -> None:
     state.history = None
     _ensure_frictional(state)
     if model.rotation:
-        state.spin[state.n_mobile:] = state.omega
+        state.spin[state.n_mobile:] = wall_spins(state)
     prm = frictional_params(model)
     _fr.accumulate_frictional(state.pos, state.vel, state.spin, _DUMMY.dpos, _DUMMY.dvel,
                               np.zeros(1), state.diam, state.pairs, state.npairs, state.history,
                               np.zeros((1, 2)), prm, state.force, state.torque, np.zeros((1, 2)),
                               np.zeros(1), state.ncontact, np.zeros(3, np.int64), False, False)
+
+
+def wall_spins(state: State) -> np.ndarray:
+    """The angular velocity (M - n_mobile,) [rad per sqrt(d_s/g)] of every wall disk: that of
+    its ring (the drum's omega; ring g's ring_omega[g]), each wall disk a part of a rigid ring."""
+    if state.ring_theta is None:
+        return np.full(state.n_disks - state.n_mobile, float(state.omega))
+    return state.ring_omega[state.wall_group]
 
 
 def _run_frictional(state: State, model: ReducedModel, nsteps: int, tangent: Tangent | None,

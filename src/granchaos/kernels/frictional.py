@@ -43,8 +43,8 @@ from .contact import U1, U2, _flat, pair_indices
 from .history import grown, remap_history
 from .integrate import (NEAR_MOVE, P_DT, P_G, P_GN, P_GT, P_KN, P_MU, P_NEAR, P_OVERLAP,
                         P_RENORM, P_SKIN, STATUS_NAN, STATUS_OK, STATUS_OVERLAP, drum_frame_term,
-                        first_bad_disk, growth_rate, place_walls_lanes, scale_row,
-                        wall_rotation_lanes)
+                        first_bad_disk, growth_rate, place_rings, ring_motion, ring_torques,
+                        scale_row, wall_rotation_lanes)
 from .frictional_lanes import (accumulate_spring_jvp_lanes, accumulate_spring_lanes,
                                pair_radii, select_near_indices)
 from .neighbors import build_pairs
@@ -186,13 +186,22 @@ def accumulate_frictional(pos, vel, omg, dpos, dvel, domg, diam, pairs, npairs, 
 def run_steps_frictional(disks, tangent, spins, hist, dhist, rings, n_mobile, segment_step, prm,
                          pairs, npairs, nsteps, tangent_on, out):
     """As :func:`granchaos.kernels.integrate.run_steps`, for the spring and/or rotation model,
-    the drum's one ring (rings.theta_start, rings.omega of shape (1,)); writes out.speed,
-    contacts, lam, rattlers, max_overlap and speed_drum.
+    on every ring geometry (rings as there: G >= 1 rings, ring g at angle
+    theta_start[g] + omega[g] dt (segment_step + k + 1) after step k, placed by
+    :func:`~granchaos.kernels.integrate.place_rings`, so the drum's walls are bitwise those of
+    the one-ring loop); writes out.speed, contacts, lam, rattlers, max_overlap, speed_drum
+    (the lab-frame V with G > 1, as run_steps) and the ring torques torque_0, torque_1
+    [m_s g d_s]: T_g = sum over the wall disks k of ring g of (r_k - c) x F_k + T_k, the
+    torque about c of the contact forces at their points of application (F_k the contact
+    force and T_k the z torque on wall disk k, the lever arm R_k - delta/2 of the pair law),
+    so that with rotation the mobile disks' orbital plus spin angular momentum changes by
+    -(T_0 + T_1) dt per step (plus gravity's torque); torque_1 is NaN with one ring.
 
     Extra state: spins (:data:`~granchaos.kernels.layout.Spins`): omg, torque (M,) angular
     velocity [rad per sqrt(d_s/g)] and z torque [m_s g d_s] (used when prm[P_ROT]), inv_inertia
     (M,) = 1/I = 8/(m d^2) for mobile disks (uniform disks), 0 for walls, and the tangent's
-    domg, dtorque (M,); hist (P, 2) per-pair xi [d_s] and the tangent's dhist (P, 2).  With rotation the walls spin with the drum (omg = omega), as parts of one rigid body.
+    domg, dtorque (M,); hist (P, 2) per-pair xi [d_s] and the tangent's dhist (P, 2).  With
+    rotation each wall disk spins with its ring (omg = omega[g]), as a part of one rigid body.
 
     One step: v += (dt/2) F/m - (dt/2) g e_y; omega += (dt/2) T/I; r += dt v; walls placed;
     list rebuilt if needed (history moved by pair key); F, T (and xi) from the new state;
@@ -207,13 +216,14 @@ def run_steps_frictional(disks, tangent, spins, hist, dhist, rings, n_mobile, se
     pos, vel, force, diam, is_wall, inv_mass, pos_at_build, ncontact = disks
     dpos, dvel, dforce = tangent
     omg, torque, inv_inertia, domg, dtorque = spins
-    wall_radius, wall_phase, _, center, theta_ring, omega_ring = rings
-    theta_start = theta_ring[0]
-    omega = omega_ring[0]
+    wall_radius, wall_phase, wall_group, center, theta_start, omega = rings
     (out_speed, out_contacts, out_lambda, out_rattlers, out_overlap, _, _, _, _, _,
-     out_speed_drum, _, _) = out
+     out_speed_drum, out_torque_0, out_torque_1) = out
     dt = prm[P_DT]
-    turning = omega != 0.0  # V_drum differs from V only while the drum turns
+    one_ring, turning, omega_frame = ring_motion(theta_start, omega)
+    frame_turning = omega_frame != 0.0  # V_drum differs from V only in a turning frame
+    ring_ct = np.empty(theta_start.shape[0])
+    ring_st = np.empty(theta_start.shape[0])
     g = prm[P_G]
     skin = prm[P_SKIN]
     rotation = prm[P_ROT] != 0.0
@@ -227,7 +237,7 @@ def run_steps_frictional(disks, tangent, spins, hist, dhist, rings, n_mobile, se
     no_pack = np.zeros(0)
     if rotation:
         for i in range(n_mobile, m):
-            omg[i] = omega
+            omg[i] = omega[wall_group[i - n_mobile]]
     spring = prm[P_SPRING] != 0.0
     law = (prm[P_KN], prm[P_GN], prm[P_GT], prm[P_MU], prm[P_KT], dt)
     # The spring loops run over the near list (kernels/frictional_lanes.py
@@ -256,10 +266,10 @@ def run_steps_frictional(disks, tangent, spins, hist, dhist, rings, n_mobile, se
             pos_at_build, limit, pos_at_near, limit_near)
         scale = 1.0
         if k == 0 or turning:  # walls at rest stay where the first step put them
-            theta = theta_start + omega * dt * (segment_step + k + 1)
-            walls, walls_near = place_walls_lanes(p, v, pb, pn, no_pack, n_mobile, wall_radius,
-                                                  rot_cs, rot_sc, center, theta, omega, limit,
-                                                  limit_near, False)
+            walls, walls_near = place_rings(p, v, pb, pn, no_pack, n_mobile, wall_radius,
+                                            rot_cs, rot_sc, wall_group, center, theta_start,
+                                            omega, dt, segment_step + k + 1, ring_ct, ring_st,
+                                            limit, limit_near, False)
             moved = moved or walls
             near_moved = near_moved or walls_near
         if moved:
@@ -311,9 +321,9 @@ def run_steps_frictional(disks, tangent, spins, hist, dhist, rings, n_mobile, se
             if rotation:
                 omg[i] += half * inv_inertia[i] * torque[i]
             v2 += vel[i, 0] ** 2 + vel[i, 1] ** 2
-            if turning:
-                v2_drum += drum_frame_term(vel[i, 0], vel[i, 1], pos[i, 0], pos[i, 1], omega,
-                                           center[0], center[1])
+            if frame_turning:
+                v2_drum += drum_frame_term(vel[i, 0], vel[i, 1], pos[i, 0], pos[i, 1],
+                                           omega_frame, center[0], center[1])
             if ncontact[i] <= 1:
                 rattlers += 1
             if tangent_on:
@@ -328,7 +338,12 @@ def run_steps_frictional(disks, tangent, spins, hist, dhist, rings, n_mobile, se
                     num += sq
                     den += before[i]
         out_speed[k] = math.sqrt(v2)
-        out_speed_drum[k] = math.sqrt(v2_drum if turning else v2)
+        out_speed_drum[k] = math.sqrt(v2_drum if frame_turning else v2)
+        tq0, tq1 = ring_torques(p, force.reshape(force.size), no_pack, False, n_mobile,
+                                wall_group, center)
+        tq0, tq1 = with_wall_spin_torques(torque, n_mobile, wall_group, tq0, tq1)
+        out_torque_0[k] = tq0
+        out_torque_1[k] = math.nan if one_ring else tq1
         out_contacts[k] = contacts
         out_rattlers[k] = rattlers
         out_overlap[k] = worst
@@ -346,6 +361,21 @@ def run_steps_frictional(disks, tangent, spins, hist, dhist, rings, n_mobile, se
             return STATUS_OVERLAP, k, wi, wj, pairs, npairs, n_rebuilds, hist, dhist
     scale_rows(dpos, dvel, dforce, domg, dtorque, n_mobile, scale)
     return STATUS_OK, nsteps, -1, -1, pairs, npairs, n_rebuilds, hist, dhist
+
+
+@njit(cache=True, inline="always")
+def with_wall_spin_torques(torque, n_mobile, wall_group, t0, t1):
+    """(T_0, T_1) of :func:`~granchaos.kernels.integrate.ring_torques` (the contact forces
+    applied at the wall disks' centres) plus the z torques torque[k] [m_s g d_s] on the wall
+    disks k of ring 0 and ring 1, added wall disk by wall disk in disk order: the torques about
+    the centre of the contact forces at their points of application."""
+    for i in range(n_mobile, torque.shape[0]):
+        g = wall_group[i - n_mobile]
+        if g == 0:
+            t0 += torque[i]
+        elif g == 1:
+            t1 += torque[i]
+    return t0, t1
 
 
 @njit(cache=True, error_model="numpy")
