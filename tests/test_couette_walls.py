@@ -15,7 +15,8 @@ geometry and splits a run at the schedules' breakpoints.  Checked here on a smal
   step map, with the tolerance and step of tests/test_tangent.py (1e-6 relative, eps = 1e-7);
 * two rings at one omega are the one-ring loop bit for bit (the two wall placements agree);
 * a ``kind = "couette"`` config's state runs with the geometry's gravity and schedules;
-* the loops that move one ring only refuse a state with two, in one line.
+* every loop moves both rings (the spring/rotation and k-vector loops as the Eq. (1) loop,
+  bitwise); the drum's wall placement refuses a state with two, in one line.
 
 The drum (G = 1) is bit for bit what it was: benchmarks/bitwise_check.py and the drum tests.
 """
@@ -31,7 +32,7 @@ from granchaos import Config
 from granchaos.couette import CouetteCell
 from granchaos.errors import SimulationError
 from granchaos.geometry import wall_positions, wall_velocities
-from granchaos.stepping import advance, advance_k, place_walls
+from granchaos.stepping import advance, advance_k, place_walls, refresh_forces
 from granchaos.lyapunov import random_tangent_set
 from granchaos.rings import advance_schedule, schedule_pieces, state_from_geometry
 from granchaos.state import saved_fields, state_from_fields
@@ -176,21 +177,25 @@ def test_saved_cell_state_continues_bit_for_bit(model, shear, pile):
         np.testing.assert_array_equal(getattr(b, name), getattr(a, name))
 
 
-def test_one_ring_loops_refuse_two_rings(model, pile):
-    """The spring/rotation loops and the drum's wall placement refuse a state with two rings
-    instead of moving it as a drum; the k-vector spectrum moves both rings (its walls end where
-    the one-vector loop puts them, bitwise)."""
+def test_every_loop_moves_both_rings_and_the_drum_placement_refuses_them(model, pile):
+    """The k-vector spectrum and the spring/rotation loop move both rings: their walls end
+    where the one-vector Eq. (1) loop puts them, bitwise (and with rotation every wall disk
+    spins with its ring); the drum's wall placement refuses a state with two rings instead of
+    moving it as a drum."""
     s = pile.copy()
-    spring = dataclasses.replace(model, friction="spring", kt=model.kn)
-    with pytest.raises(SimulationError, match="one wall ring"):
-        advance(s, spring, 1, s.ring_omega)
-    k, one = pile.copy(), pile.copy()
+    k, one, fr = pile.copy(), pile.copy(), pile.copy()
     omega = np.array([0.3, -0.2])  # rad per sqrt(d_s/g): both rings turn
     advance_k(k, model, 5, omega, random_tangent_set(k, np.random.default_rng(0), 2))
     advance(one, model, 5, omega)
+    spring = dataclasses.replace(model, friction="spring", rotation=True, kt=model.kn)
+    refresh_forces(fr, spring)
+    advance(fr, spring, 5, omega)
     n = one.n_mobile
     assert not np.array_equal(k.pos[n:], pile.pos[n:])
-    assert np.array_equal(k.pos[n:], one.pos[n:]) and np.array_equal(k.vel[n:], one.vel[n:])
+    for other in (k, fr):
+        assert np.array_equal(other.pos[n:], one.pos[n:])
+        assert np.array_equal(other.vel[n:], one.vel[n:])
+    assert np.array_equal(fr.spin[n:], omega[fr.wall_group])
     with pytest.raises(SimulationError, match="one wall ring"):
         place_walls(s, 0.0, 0.0)
     with pytest.raises(ValueError, match="one angular velocity per ring"):

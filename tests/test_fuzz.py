@@ -12,6 +12,10 @@ reference ensemble of ``study reproduction`` is replaced by a 2-run one).  The t
 an address-space limit (+6 GiB), so that a request that would allocate without bound fails
 here instead of taking the machine's memory.  Case counts: see ``max_examples`` (printed by
 ``pytest -s``; docs/reliability.md quotes them).
+
+The draws are those of Hypothesis seed ``FUZZ_SEED`` (default 0): a run of the suite is
+reproducible and its outcome does not depend on chance; set ``FUZZ_SEED`` (and ``FUZZ_N``) to
+explore other draws (a failure prints its falsifying example).
 """
 from __future__ import annotations
 
@@ -26,7 +30,7 @@ from pathlib import Path
 import pytest
 
 import hypothesis  # the test extra: a missing test dependency is an error, not a skip
-from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E402
+from hypothesis import HealthCheck, given, seed, settings, strategies as st  # noqa: E402
 
 from granchaos.cli import build_parser, main as cli_main  # noqa: E402
 from granchaos.config import FIELD_UNITS, Config, load_config  # noqa: E402
@@ -34,6 +38,7 @@ from granchaos.errors import GranchaosError  # noqa: E402
 
 CONFIG_EXAMPLES = 300
 CLI_EXAMPLES = int(os.environ.get('FUZZ_N', 250))
+FUZZ_SEED = int(os.environ.get("FUZZ_SEED", 0))
 TIMES = []
 COUNTS = {"config": 0, "config_valid": 0, "cli": 0, "cli_ok": 0, "cli_error": 0,
           "cli_usage": 0, "cli_would_run": 0}
@@ -90,6 +95,7 @@ def scratch(tmp_path_factory) -> Path:
     return tmp_path_factory.mktemp("fuzz")
 
 
+@seed(FUZZ_SEED)
 @settings(max_examples=CONFIG_EXAMPLES, deadline=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(doc=config_docs(), garbage=st.one_of(st.none(), st.binary(max_size=64)))
@@ -282,6 +288,7 @@ def test_cli_arguments_give_a_run_or_a_one_line_error(inputs, tmp_path_factory, 
     cwd = os.getcwd()
     os.chdir(out_dir)  # anything written with a relative path lands here
 
+    @seed(FUZZ_SEED)
     @settings(max_examples=CLI_EXAMPLES, deadline=None, database=None,
               suppress_health_check=list(HealthCheck))
     @given(argv=argv_lists(inputs, out_dir))
