@@ -21,7 +21,7 @@ from conftest import D_S, table1_model
 from granchaos import Config, Simulation
 from granchaos.finite_lyapunov import (check_finite_options, finite_perturbation, read_finite,
                                        write_finite)
-from granchaos.stepping import advance, new_state, zero_tangent
+from granchaos.stepping import advance, new_state, refresh_forces, zero_tangent
 
 
 def resting_disk():
@@ -118,6 +118,56 @@ def test_small_eps_agrees_with_the_tangent_on_a_short_drum_run(drum_run):
         assert np.median(diff) <= 1e-4 * scale, rec.every
         assert abs(np.mean(rec.lam_eps[0]) - np.mean(rec.lam_tangent_all)) <= 1e-2 * scale
         assert rec.lam_eps.shape == (2, 2000 // rec.every)
+
+
+@pytest.fixture(scope="module", params=[("spring", True), ("spring", False)],
+                ids=["spring+rotation", "spring"])
+def frictional_drum_run(request):
+    """The small drum of drum_run with static friction (and rotating disks): settled with
+    Eq. (1), switched to the model, turned 300 steps, then 2000 steps with copies at 1e-8."""
+    friction, rotation = request.param
+    base = {"n_mobile": 60, "n_wall": 40, "period": 36.0}
+    cfg = Config.from_dict({"model": base,
+                            "settle": {"speed": 5e-3, "hold": 0.05, "max_time": 10.0}})
+    settled = Simulation.from_seed(cfg, 5)
+    settled.settle()
+    fcfg = Config.from_dict({"model": {**base, "friction": friction, "rotation": rotation},
+                             "settle": {"speed": 5e-3, "hold": 0.05, "max_time": 10.0}})
+    state = settled.state.copy()
+    state.spin = state.torque = state.history = None
+    sim = Simulation(fcfg, state, settled.seed)
+    refresh_forces(sim.state, sim.model)
+    sim.init_perturbation()
+    sim.run(steps=300)
+    plain = Simulation(fcfg, sim.state.copy(), sim.seed)
+    plain.tangent = sim.tangent.copy()
+    recs = finite_perturbation(sim, 2000, [1e-8, 1e-3], [10])
+    return sim, plain, recs
+
+
+def test_frictional_copies_agree_with_the_tangent_and_ride_on_a_plain_run(frictional_drum_run):
+    """The spring (and rotation) model: the copies carry spins, torques and every contact's xi
+    (the reference's xi taken onto each copy's own pair list by pair key when they are
+    rescaled), measured in the model's own norm (with (d/2)^2 domega^2 when disks rotate).
+    The reference stays bitwise a plain run (history and spins too); at eps = 1e-8 the median
+    per-interval difference from the tangent's lambda_all (now computed by the frictional loop)
+    is below 1e-4 of the typical |lambda| (measured 4e-5 and 5e-5: rounding, 5e-7 at 1e-6) and
+    the run means agree to 1 %; at eps = 1e-3 they do not (median 0.17 and 0.22 of |lambda|:
+    the slip/stick and contact switches a finite copy feels)."""
+    sim, plain, (rec,) = frictional_drum_run
+    plain.run(steps=2000)
+    for name in ("pos", "vel", "force", "spin", "torque", "ncontact"):
+        assert np.array_equal(getattr(sim.state, name), getattr(plain.state, name)), name
+    n = sim.state.npairs
+    assert np.array_equal(sim.state.history[:n], plain.state.history[:n])
+    for name in ("dpos", "dvel", "dspin"):
+        assert np.array_equal(getattr(sim.tangent, name), getattr(plain.tangent, name)), name
+    assert np.all(np.isfinite(rec.lam_tangent_all))
+    scale = np.median(np.abs(rec.lam_tangent_all))
+    diff = np.abs(rec.lam_eps[0] - rec.lam_tangent_all)
+    assert np.median(diff) <= 1e-4 * scale
+    assert abs(np.mean(rec.lam_eps[0]) - np.mean(rec.lam_tangent_all)) <= 1e-2 * scale
+    assert np.median(np.abs(rec.lam_eps[1] - rec.lam_tangent_all)) > 1e-2 * scale
 
 
 def test_write_read_round_trip(drum_run, tmp_path):

@@ -23,6 +23,11 @@ lambda_eps restricted to the non-rattlers (the paper's exclusion) is recorded to
 ln(D_S(t_k) / D_S(t_k - n dt)) / (n dt), both norms over the reference's non-rattlers S at t_k
 (for n = 1 the paper's definition applied to the finite separation).
 
+With static friction or rotation the copies also carry the spins, stored torques and every
+contact's xi (the reference's xi taken onto a copy's own pair list by pair key when it is
+rescaled), and D_k is that model's norm: |dr|^2 + |dv|^2 + (d/2)^2 |domega|^2 (the last term
+with rotation), the norm of its lambda and lam_all.
+
 Each n-step stretch runs in the compiled engine (:func:`granchaos.stepping.advance`); the only
 Python loop is over renormalisation intervals.  Reduced units inside, SI (s, 1/s) out.
 """
@@ -34,6 +39,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from .config import Config
+from .kernels.history import remap_history
 from .formats.finite_records import FINITE_UNITS, FiniteRecord, read_finite, write_finite  # noqa: F401
 from .rings import advance_on
 from .simulation import Simulation
@@ -54,32 +60,65 @@ def check_finite_options(epsilons, every: int) -> tuple[np.ndarray, int]:
     return eps, int(every)
 
 
+_DISK_ROWS = ("pos", "vel", "force")
+_SPIN_ROWS = ("spin", "torque")  # the spring/rotation model's per-disk state beyond (r, v, F)
+
+
+def _frictional(state: State) -> bool:
+    """Whether the state carries the spring/rotation model's spins, torques and history."""
+    return state.history is not None
+
+
 def displaced_copy(state: State, tangent, eps: float) -> State:
-    """A copy of the state displaced by eps (dr, dv, dF) on the mobile disks (reduced units)."""
+    """A copy of the state displaced by eps (dr, dv, dF) on the mobile disks, and with the
+    spring/rotation model by eps (domega, dT) and eps dxi on every pair (reduced units)."""
     out = state.copy()
     n = state.n_mobile
     out.pos[:n] += eps * tangent.dpos[:n]
     out.vel[:n] += eps * tangent.dvel[:n]
     out.force[:n] += eps * tangent.dforce[:n]
+    if _frictional(state):
+        out.spin[:n] += eps * tangent.dspin[:n]
+        out.torque[:n] += eps * tangent.dtorque[:n]
+        out.history[: state.npairs] += eps * tangent.dhistory[: state.npairs]
     return out
 
 
-def separation_sq(copy: State, ref: State) -> np.ndarray:
-    """Per mobile disk |r'_i - r_i|^2 + |v'_i - v_i|^2 (N,) [reduced]."""
+def spin_weights(state: State, rotation: bool) -> np.ndarray | None:
+    """(d_i/2)^2 (N,) [d_s^2] of the mobile disks when they rotate (the rim-speed term of the
+    spring/rotation model's norm, kernels/frictional.py), else None."""
+    return (0.5 * state.diam[: state.n_mobile]) ** 2 if rotation else None
+
+
+def separation_sq(copy: State, ref: State, spin_weight: np.ndarray | None = None) -> np.ndarray:
+    """Per mobile disk |r'_i - r_i|^2 + |v'_i - v_i|^2 (+ spin_weight_i (omega'_i - omega_i)^2,
+    the metric of the rotating model's lambda) (N,) [reduced]."""
     n = ref.n_mobile
     dr = copy.pos[:n] - ref.pos[:n]
     dv = copy.vel[:n] - ref.vel[:n]
-    return np.sum(dr * dr, axis=1) + np.sum(dv * dv, axis=1)
+    sq = np.sum(dr * dr, axis=1) + np.sum(dv * dv, axis=1)
+    if spin_weight is not None:
+        dw = copy.spin[:n] - ref.spin[:n]
+        sq += spin_weight * dw * dw
+    return sq
 
 
 def rescale_towards(copy: State, ref: State, factor: float) -> None:
-    """Put the copy at ref + factor (copy - ref) in r, v and the stored forces F (mobile disks;
-    the copy's clocks, pair list and walls are its own and stay)."""
+    """Put the copy at ref + factor (copy - ref) in r, v and the stored forces F (mobile disks),
+    and with the spring/rotation model in omega, the stored torques T and every pair's xi (the
+    reference's xi taken by pair key onto the copy's own list: the two lists are rebuilt on
+    different steps).  The copy's clocks, pair list and walls are its own and stay."""
     n = ref.n_mobile
-    for name in ("pos", "vel", "force"):
+    for name in _DISK_ROWS + (_SPIN_ROWS if _frictional(copy) else ()):
         a = getattr(copy, name)
         b = getattr(ref, name)
         a[:n] = b[:n] + factor * (a[:n] - b[:n])
+    if _frictional(copy):
+        ref_xi = np.zeros((copy.npairs, 2))
+        remap_history(ref.pairs, ref.npairs, ref.history, copy.pairs, copy.npairs, ref_xi,
+                      ref.n_disks)
+        xi = copy.history[: copy.npairs]
+        xi[:] = ref_xi + factor * (xi - ref_xi)
 
 
 def finite_perturbation(sim: Simulation, steps: int, epsilons, every,
@@ -114,7 +153,8 @@ class FinitePerturbations:
                              "(sim.init_perturbation(), lyapunov.vectors = 1)")
         self.sim = sim
         self.lam_source = _record_lambda(sim)
-        self.groups = [_CopyGroup(n, eps, sim.state, sim.tangent) for n in everies]
+        weight = spin_weights(sim.state, sim.model.rotation)
+        self.groups = [_CopyGroup(n, eps, sim.state, sim.tangent, weight) for n in everies]
 
     def run(self, steps: int, rotating: bool = True, progress: bool = False,
             desc: str = "finite") -> None:
@@ -149,11 +189,12 @@ class _CopyGroup:
     """The eps-displaced copies renormalised every `every` steps, and their interval records
     (reduced units until :meth:`record`)."""
 
-    def __init__(self, every, eps, ref, tangent):
+    def __init__(self, every, eps, ref, tangent, spin_weight=None):
         self.every = every
         self.eps = eps
+        self.spin_weight = spin_weight
         self.copies = [displaced_copy(ref, tangent, e) for e in eps]
-        self.before = [separation_sq(c, ref) for c in self.copies]
+        self.before = [separation_sq(c, ref, spin_weight) for c in self.copies]
         self.phase = 0  # steps since the last renormalisation
         self.sums = np.zeros(4)  # this interval's lam_all sum, record lambda sum and count, speed
         self.rows = []  # per completed interval: (lam_eps (E,), lam_nr (E,), sums (4,))
@@ -170,7 +211,7 @@ class _CopyGroup:
         lam_eps = np.full(self.eps.size, np.nan)
         lam_nr = np.full(self.eps.size, np.nan)
         for q, c in enumerate(self.copies):
-            sq = separation_sq(c, ref)
+            sq = separation_sq(c, ref, self.spin_weight)
             d2 = float(sq.sum())
             lam_eps[q] = 0.5 * math.log(d2 / self.eps[q] ** 2) / span
             num, den = float(sq[keep].sum()), float(self.before[q][keep].sum())

@@ -65,7 +65,9 @@ StepRecord.__doc__ = """Per-step observables of one :func:`advance` call, reduce
     disks with 0 or 1 contacts; max_overlap: the largest overlap -delta/min(d_i, d_j) [1];
     from the (first) tangent vector, NaN without one: pr its participation ratio [1] over the
     mobile disks, lam_all its growth rate over all mobile disks and lam_si its growth rate
-    over the non-rattlers in the SI metric [both 1/sqrt(d_s/g)] (kernels/integrate.run_steps);
+    over the non-rattlers in the SI metric [both 1/sqrt(d_s/g)] (kernels/integrate.run_steps;
+    the spring/rotation loop computes pr and lam_all in its own norm, with the spin term, and
+    leaves lam_si NaN);
     lam_sel the growth rate [1/sqrt(d_s/g)] of the metric and exclusion chosen by
     :func:`growth_selection` (NaN when none is chosen, and in the spectrum and frictional
     loops); speed_drum: V_drum = sqrt(sum_i |v_i - omega z x (r_i - c)|^2), the global speed in
@@ -261,8 +263,7 @@ def advance(state: State, model: ReducedModel, nsteps: int, omega: float,
         raise ValueError("growth (the selected growth rate, rattler projection) is available "
                          "for Eq. (1) only")
     if model.frictional:
-        for a in (out.pr, out.lam_all, out.lam_si):
-            a[:] = np.nan  # not computed by the frictional kernels
+        out.lam_si[:] = np.nan  # not computed by the frictional kernels
         status, done, bad, other, rebuilds = _run_frictional(state, model, nsteps, tangent,
                                                              overlap_limit, renormalize, out,
                                                              near_reach)

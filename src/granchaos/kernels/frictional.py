@@ -43,8 +43,8 @@ from .contact import U1, U2, _flat, pair_indices
 from .history import grown, remap_history
 from .integrate import (NEAR_MOVE, P_DT, P_G, P_GN, P_GT, P_KN, P_MU, P_NEAR, P_OVERLAP,
                         P_RENORM, P_SKIN, STATUS_NAN, STATUS_OK, STATUS_OVERLAP, drum_frame_term,
-                        first_bad_disk, growth_rate, place_rings, ring_motion, ring_torques,
-                        scale_row, wall_rotation_lanes)
+                        first_bad_disk, growth_rate, participation_ratio, place_rings,
+                        ring_motion, ring_torques, scale_row, wall_rotation_lanes)
 from .frictional_lanes import (accumulate_spring_jvp_lanes, accumulate_spring_lanes,
                                pair_radii, select_near_indices)
 from .neighbors import build_pairs
@@ -189,7 +189,8 @@ def run_steps_frictional(disks, tangent, spins, hist, dhist, rings, n_mobile, se
     on every ring geometry (rings as there: G >= 1 rings, ring g at angle
     theta_start[g] + omega[g] dt (segment_step + k + 1) after step k, placed by
     :func:`~granchaos.kernels.integrate.place_rings`, so the drum's walls are bitwise those of
-    the one-ring loop); writes out.speed, contacts, lam, rattlers, max_overlap, speed_drum
+    the one-ring loop); writes out.speed, contacts, lam, pr, lambda_all, rattlers, max_overlap,
+    speed_drum
     (the lab-frame V with G > 1, as run_steps) and the ring torques torque_0, torque_1
     [m_s g d_s]: T_g = sum over the wall disks k of ring g of (r_k - c) x F_k + T_k, the
     torque about c of the contact forces at their points of application (F_k the contact
@@ -209,7 +210,10 @@ def run_steps_frictional(disks, tangent, spins, hist, dhist, rings, n_mobile, se
 
     lambda uses |du|^2 = sum over non-rattler mobile disks of |dr|^2 + |dv|^2 + (d/2)^2 domega^2
     (rotation on; the last term is the perturbation of the rim speed); dxi and the stored dF, dT
-    do not enter the norm but are renormalised with the whole vector.
+    do not enter the norm but are renormalised with the whole vector.  With the tangent, from
+    the same per-disk squares sq_i of that norm: out.pr the participation ratio
+    (sum sq)^2 / (n_mobile sum sq^2) and out.lambda_all the growth rate over all mobile disks
+    (no rattler exclusion), as run_steps; lambda_si and lambda_sel stay NaN.
 
     Returns (status, steps_done, bad_disk, other_disk, pairs, npairs, n_rebuilds, hist, dhist).
     """
@@ -217,8 +221,8 @@ def run_steps_frictional(disks, tangent, spins, hist, dhist, rings, n_mobile, se
     dpos, dvel, dforce = tangent
     omg, torque, inv_inertia, domg, dtorque = spins
     wall_radius, wall_phase, wall_group, center, theta_start, omega = rings
-    (out_speed, out_contacts, out_lambda, out_rattlers, out_overlap, _, _, _, _, _,
-     out_speed_drum, out_torque_0, out_torque_1) = out
+    (out_speed, out_contacts, out_lambda, out_rattlers, out_overlap, out_pr, out_lambda_all,
+     _, _, _, out_speed_drum, out_torque_0, out_torque_1) = out
     dt = prm[P_DT]
     one_ring, turning, omega_frame = ring_motion(theta_start, omega)
     frame_turning = omega_frame != 0.0  # V_drum differs from V only in a turning frame
@@ -314,6 +318,8 @@ def run_steps_frictional(disks, tangent, spins, hist, dhist, rings, n_mobile, se
         num = 0.0
         den = 0.0
         total = 0.0
+        total2 = 0.0
+        den_all = 0.0
         for i in range(n_mobile):
             w = half * inv_mass[i]
             vel[i, 0] += w * force[i, 0]
@@ -334,6 +340,8 @@ def run_steps_frictional(disks, tangent, spins, hist, dhist, rings, n_mobile, se
                     domg[i] += half * inv_inertia[i] * dtorque[i]
                     sq += (0.5 * diam[i] * domg[i]) ** 2
                 total += sq
+                total2 += sq * sq
+                den_all += before[i]
                 if ncontact[i] > 1:
                     num += sq
                     den += before[i]
@@ -347,7 +355,14 @@ def run_steps_frictional(disks, tangent, spins, hist, dhist, rings, n_mobile, se
         out_contacts[k] = contacts
         out_rattlers[k] = rattlers
         out_overlap[k] = worst
-        out_lambda[k] = growth_rate(num, den, dt) if tangent_on else math.nan
+        if tangent_on:
+            out_lambda[k] = growth_rate(num, den, dt)
+            out_pr[k] = participation_ratio(total, total2, n_mobile)
+            out_lambda_all[k] = growth_rate(total, den_all, dt)
+        else:
+            out_lambda[k] = math.nan
+            out_pr[k] = math.nan
+            out_lambda_all[k] = math.nan
         if tangent_on and renormalize and total > 0.0:
             # the pairs' dxi now, the disks' rows in the next first pass (or before returning)
             scale = 1.0 / math.sqrt(total)
