@@ -11,6 +11,7 @@
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 
@@ -83,15 +84,20 @@ def test_resting_disk_converges_to_the_damped_mode_as_eps_goes_to_zero():
 
 
 @pytest.fixture(scope="module")
-def drum_run():
+def drum_start():
+    """A small settled drum turned 300 steps with its tangent (tests take deep copies)."""
     cfg = Config.from_dict({"model": {"n_mobile": 60, "n_wall": 40, "period": 36.0},
                             "settle": {"speed": 5e-3, "hold": 0.05, "max_time": 10.0}})
     sim = Simulation.from_seed(cfg, 5)
     sim.settle()
     sim.init_perturbation()
     sim.run(steps=300)
-    plain = Simulation(cfg, sim.state.copy(), sim.seed)
-    plain.tangent = sim.tangent.copy()
+    return sim
+
+
+@pytest.fixture(scope="module")
+def drum_run(drum_start):
+    sim, plain = copy.deepcopy(drum_start), copy.deepcopy(drum_start)
     recs = finite_perturbation(sim, 2000, [1e-8, 1e-4], [10, 100])
     return sim, plain, recs
 
@@ -168,6 +174,23 @@ def test_frictional_copies_agree_with_the_tangent_and_ride_on_a_plain_run(fricti
     assert np.median(diff) <= 1e-4 * scale
     assert abs(np.mean(rec.lam_eps[0]) - np.mean(rec.lam_tangent_all)) <= 1e-2 * scale
     assert np.median(np.abs(rec.lam_eps[1] - rec.lam_tangent_all)) > 1e-2 * scale
+
+
+def test_a_group_of_copies_is_bitwise_the_same_alone(drum_start, drum_run):
+    """On the drum the copies of interval n follow the reference in calls up to their own
+    renormalisations, and a split of a call changes no bit: the n = 100 record ridden beside
+    n = 10 (the reference then advanced 10 steps a call) is bitwise the one ridden alone in
+    its copies' rates; the reference's interval means are sums of 10 sums of 10 there, and
+    agree to rounding."""
+    _, _, recs = drum_run
+    alone = copy.deepcopy(drum_start)
+    (rec,) = finite_perturbation(alone, 2000, [1e-8, 1e-4], [100])
+    together = next(r for r in recs if r.every == 100)
+    for k in ("t", "lam_eps", "lam_eps_nr"):
+        assert np.array_equal(getattr(rec, k), getattr(together, k), equal_nan=True), k
+    for k in ("lam_tangent_all", "lam_tangent", "V"):
+        np.testing.assert_allclose(getattr(rec, k), getattr(together, k), rtol=1e-12,
+                                   atol=1e-12 * np.abs(getattr(rec, k)).max())
 
 
 def test_write_read_round_trip(drum_run, tmp_path):

@@ -159,8 +159,12 @@ class FinitePerturbations:
     def run(self, steps: int, rotating: bool = True, progress: bool = False,
             desc: str = "finite") -> None:
         """Advance the reference and the copies by `steps` steps, the drum turning or at rest
-        (a cell: its rings on their schedules); one compiled call per stretch up to the next
-        renormalisation of any group."""
+        (a cell: its rings on their schedules): the reference in one compiled call per stretch
+        up to the next renormalisation of any group, each group's copies in one call per
+        stretch up to their own renormalisation (or the end of this call), as a copy is needed
+        only there.  On the drum a split of a call changes no bit (so neither does a group's
+        company); a cell's call restarts its ring segments at the schedule's exact angles, so
+        there its copies differ by rounding from copies advanced in other calls."""
         sim = self.sim
         omega = sim.model.omega if rotating else 0.0
         limit = sim.config.model.overlap_limit
@@ -176,9 +180,11 @@ class FinitePerturbations:
                 for grp in self.groups:
                     grp.advance(sim, k, omega, limit, stretch)
                     if grp.phase == grp.every:
-                        grp.renormalise(sim.state, sim.model.dt)
+                        grp.renormalise(sim, limit)
                 done += k
                 bar.update(k)
+        for grp in self.groups:
+            grp.catch_up(sim, limit)
 
     def records(self) -> list[FiniteRecord]:
         """One FiniteRecord (SI) per interval length n, of the intervals completed so far."""
@@ -196,16 +202,32 @@ class _CopyGroup:
         self.copies = [displaced_copy(ref, tangent, e) for e in eps]
         self.before = [separation_sq(c, ref, spin_weight) for c in self.copies]
         self.phase = 0  # steps since the last renormalisation
+        self.pending = 0  # steps the reference is ahead of the copies
+        self.pending_omega = 0.0  # the drum's angular velocity over those steps
         self.sums = np.zeros(4)  # this interval's lam_all sum, record lambda sum and count, speed
         self.rows = []  # per completed interval: (lam_eps (E,), lam_nr (E,), sums (4,))
 
     def advance(self, sim, steps, omega, limit, stretch):
-        for c in self.copies:
-            advance_on(c, sim.model, sim.cell, steps, omega, overlap_limit=limit)
+        """Count `steps` steps of the reference at omega (and its interval sums `stretch`); the
+        copies follow in :meth:`catch_up`."""
+        if self.pending and omega != self.pending_omega:
+            self.catch_up(sim, limit)
+        self.pending += steps
+        self.pending_omega = omega
         self.sums += stretch
         self.phase += steps
 
-    def renormalise(self, ref, dt):
+    def catch_up(self, sim, limit):
+        """Advance every copy by the steps the reference is ahead, in one call each."""
+        if self.pending:
+            for c in self.copies:
+                advance_on(c, sim.model, sim.cell, self.pending, self.pending_omega,
+                           overlap_limit=limit)
+            self.pending = 0
+
+    def renormalise(self, sim, limit):
+        self.catch_up(sim, limit)
+        ref, dt = sim.state, sim.model.dt
         span = self.every * dt
         keep = ref.ncontact[: ref.n_mobile] > 1
         lam_eps = np.full(self.eps.size, np.nan)

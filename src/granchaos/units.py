@@ -13,6 +13,7 @@ No other module converts units: kernels work in reduced units only, the public A
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -65,8 +66,17 @@ class UnitSystem:
 
     def scale(self, kind: str) -> float:
         """SI value [SI_UNITS[kind]] of one reduced unit of the given physical kind."""
+        try:
+            return self._scales[kind]
+        except KeyError:
+            raise ValueError(f"unknown physical kind {kind!r}; known: "
+                             f"{', '.join(self._scales)}") from None
+
+    @functools.cached_property
+    def _scales(self) -> dict[str, float]:
+        """{kind: SI value of one reduced unit}, computed once (the fields are frozen)."""
         L, M, T = self.length, self.mass, self.time
-        scales = {
+        return {
             "length": L,
             "mass": M,
             "time": T,
@@ -82,10 +92,6 @@ class UnitSystem:
             "angular_velocity": 1.0 / T,
             "dimensionless": 1.0,
         }
-        try:
-            return scales[kind]
-        except KeyError:
-            raise ValueError(f"unknown physical kind {kind!r}; known: {', '.join(scales)}") from None
 
     def to_reduced(self, value, kind: str):
         """Convert an SI value (scalar or array) of the given kind to reduced units."""
