@@ -40,6 +40,7 @@ from tqdm.auto import tqdm
 
 from .config import Config
 from .kernels.history import remap_history
+from .kernels.separation import add_spin_rows, rescale_rows, rescale_values, separation_rows
 from .formats.finite_records import FINITE_UNITS, FiniteRecord, read_finite, write_finite  # noqa: F401
 from .rings import advance_on
 from .simulation import Simulation
@@ -94,12 +95,10 @@ def separation_sq(copy: State, ref: State, spin_weight: np.ndarray | None = None
     """Per mobile disk |r'_i - r_i|^2 + |v'_i - v_i|^2 (+ spin_weight_i (omega'_i - omega_i)^2,
     the metric of the rotating model's lambda) (N,) [reduced]."""
     n = ref.n_mobile
-    dr = copy.pos[:n] - ref.pos[:n]
-    dv = copy.vel[:n] - ref.vel[:n]
-    sq = np.sum(dr * dr, axis=1) + np.sum(dv * dv, axis=1)
+    sq = np.empty(n)
+    separation_rows(copy.pos, copy.vel, ref.pos, ref.vel, n, sq)
     if spin_weight is not None:
-        dw = copy.spin[:n] - ref.spin[:n]
-        sq += spin_weight * dw * dw
+        add_spin_rows(copy.spin, ref.spin, spin_weight, n, sq)
     return sq
 
 
@@ -109,16 +108,15 @@ def rescale_towards(copy: State, ref: State, factor: float) -> None:
     reference's xi taken by pair key onto the copy's own list: the two lists are rebuilt on
     different steps).  The copy's clocks, pair list and walls are its own and stay."""
     n = ref.n_mobile
-    for name in _DISK_ROWS + (_SPIN_ROWS if _frictional(copy) else ()):
-        a = getattr(copy, name)
-        b = getattr(ref, name)
-        a[:n] = b[:n] + factor * (a[:n] - b[:n])
+    for name in _DISK_ROWS:
+        rescale_rows(getattr(copy, name), getattr(ref, name), n, factor)
     if _frictional(copy):
+        for name in _SPIN_ROWS:
+            rescale_values(getattr(copy, name), getattr(ref, name), n, factor)
         ref_xi = np.zeros((copy.npairs, 2))
         remap_history(ref.pairs, ref.npairs, ref.history, copy.pairs, copy.npairs, ref_xi,
                       ref.n_disks)
-        xi = copy.history[: copy.npairs]
-        xi[:] = ref_xi + factor * (xi - ref_xi)
+        rescale_rows(copy.history, ref_xi, copy.npairs, factor)
 
 
 def finite_perturbation(sim: Simulation, steps: int, epsilons, every,

@@ -43,11 +43,25 @@ NAN_FIELDS = frozenset({"lam_sel", "torque_0", "torque_1"})
 loop) leave them so."""
 
 
+# (dtype, the fields of that dtype in block order with the NaN fields last, the first NaN row)
+_BLOCKS = tuple(
+    (np.dtype(dtype), names, len(names) - sum(name in NAN_FIELDS for name in names))
+    for dtype in dict.fromkeys(d for _, d in KERNEL_FIELDS)
+    for names in [sorted((name for name, d in KERNEL_FIELDS if d == dtype),
+                         key=lambda name: name in NAN_FIELDS)])
+
+
 def _empty_record(cls, n: int, **extra):
-    """Uninitialised (n,) arrays of every kernel field's dtype (lam_sel NaN: a loop that does not
-    select a growth rate leaves it so), plus `extra` (e.g. ``local=`` of a SpectrumStepRecord)."""
-    arrays = {name: np.full(n, np.nan) if name in NAN_FIELDS else np.empty(n, dtype)
-              for name, dtype in KERNEL_FIELDS}
+    """Uninitialised (n,) arrays of every kernel field's dtype (the NAN_FIELDS NaN: a loop that
+    does not compute them leaves them so), plus `extra` (e.g. ``local=`` of a
+    SpectrumStepRecord).  The fields of one dtype are the rows of one C-contiguous block (one
+    allocation per dtype: a record is made per compiled call)."""
+    arrays = {}
+    for dtype, names, first_nan in _BLOCKS:
+        block = np.empty((len(names), n), dtype)
+        if first_nan < len(names):
+            block[first_nan:] = np.nan
+        arrays.update(zip(names, block))
     return cls(**arrays, **extra)
 
 
@@ -376,7 +390,7 @@ def _start_segment(state: State, omega) -> None:
             state.segment_step = 0
             state.ring_omega = w.copy()
         return
-    if np.ndim(omega) != 0:
+    if not isinstance(omega, (float, int)) and np.ndim(omega) != 0:
         raise ValueError("omega must be a number for a one-ring (drum) state")
     if omega != state.omega:
         state.segment_theta = state.theta
