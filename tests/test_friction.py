@@ -295,6 +295,46 @@ def test_step_jvp_matches_central_differences(friction, rotation, nsteps):
     assert np.linalg.norm(fd - jvp) <= 1e-6 * np.linalg.norm(jvp)
 
 
+@pytest.mark.parametrize("friction,rotation", MODELS, ids=IDS)
+def test_all_disk_growth_rate_and_participation_ratio(friction, rotation):
+    """The spring/rotation loop's lam_all and pr, from the tangent before and after one step
+    (renormalisation off) in the model's norm sq_i = |dr_i|^2 + |dv_i|^2 (+ (d_i/2)^2 domega_i^2
+    with rotation) over all mobile disks: lam_all = ln(sum sq' / sum sq) / (2 dt) and
+    pr = (sum sq')^2 / (N sum sq'^2), to 1e-12 (without rattlers lam is bitwise the same sum);
+    and growth_rate = "all_disks" makes lam_all the record lambda."""
+    model = frictional_model(friction, rotation)
+    x, v, d, w = random_dense(1)
+    v[w] = 0.0
+    rng = np.random.default_rng(3)
+    spin = np.where(w, 0.0, rng.normal(0.0, 3.0, len(d))) if rotation else None
+    st, _ = state_from_arrays(x, v, d, w, spin=spin, model=model)
+    advance(st, model, 30, 0.0, overlap_limit=10.0)
+    tan = _random_tangent(st, rng, rotation)
+    n = st.n_mobile
+
+    def sq(t):
+        out = np.sum(t.dpos[:n] ** 2 + t.dvel[:n] ** 2, axis=1)
+        return out + (0.25 * st.diam[:n] ** 2 * t.dspin[:n] ** 2 if rotation else 0.0)
+
+    before = sq(tan)
+    rec = advance(st, model, 1, 0.0, tan, overlap_limit=10.0, renormalize=False)
+    after = sq(tan)
+    assert rec.lam_all[0] == pytest.approx(0.5 * math.log(after.sum() / before.sum())
+                                           / model.dt, rel=1e-12)
+    assert rec.pr[0] == pytest.approx(after.sum() ** 2 / (n * np.sum(after ** 2)), rel=1e-12)
+    # every disk of the dense state has two contacts or more: the paper's sum is the same sum
+    assert rec.rattlers[0] == 0 and rec.lam[0] == rec.lam_all[0] and np.isnan(rec.lam_si[0])
+    cfg = small_config(friction=friction, rotation=rotation)
+    cfg = cfg.replace(lyapunov=dataclasses.replace(cfg.lyapunov, growth_rate="all_disks"))
+    from granchaos import Simulation
+
+    sim = Simulation.from_seed(cfg, 0)
+    sim.run(steps=100)
+    sim.init_perturbation()
+    r = sim.run(steps=50)
+    assert np.array_equal(r.lam, r.lam_all, equal_nan=True) and np.isfinite(r.lam).any()
+
+
 def turning_drum(friction, rotation, seed=0, steps=3000):
     """The small drum of the trajectory test with gravity, after `steps` steps at omega = 0.4."""
     omega = 0.4

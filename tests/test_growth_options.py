@@ -197,8 +197,10 @@ def test_projection_keeps_rattler_components_zero_and_lambda_is_its_growth(settl
      "lyapunov.growth_rate = 'si_metric' is an alias"),
     ({"metric": "positions", "vectors": 2}, "needs lyapunov.vectors = 1"),
     ({"project_rattlers": True, "vectors": 2}, "needs lyapunov.vectors = 1"),
-    ({"exclusion": "none", "model": "spring"},
-     "lyapunov.exclusion = 'none' is available for Eq. (1) only"),
+    ({"metric": "si", "exclusion": "none", "model": "spring"},
+     "lyapunov.metric = 'si', lyapunov.exclusion = 'none' is available for Eq. (1) only"),
+    ({"growth_rate": "si_metric", "model": "spring"},
+     "lyapunov.growth_rate = 'si_metric' is available for Eq. (1)"),
     ({"project_rattlers": True, "model": "spring"},
      "lyapunov.project_rattlers = true is available for Eq. (1) only"),
 ])

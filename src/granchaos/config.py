@@ -86,6 +86,11 @@ GROWTH_ALIASES = {"paper": ("reduced", "non_rattlers"), "all_disks": ("reduced",
                   "si_metric": ("si", "non_rattlers")}
 """``lyapunov.growth_rate`` values as the (metric, exclusion) they name."""
 
+FRICTIONAL_GROWTH_RATES = ("paper", "all_disks")
+"""The growth rates the spring/rotation loop computes (kernels/frictional.py): the paper's and
+the one over all mobile disks, both in that model's norm (with the rim-speed term
+(d/2)^2 |domega|^2 when disks rotate)."""
+
 
 def growth_choice(ly: "LyapunovParams") -> tuple[str, str]:
     """(metric, exclusion) of the record lambda: ``lyapunov.metric`` and ``lyapunov.exclusion``,
@@ -463,7 +468,7 @@ def _validate_lyapunov(ly: LyapunovParams, m: ModelParams) -> None:
     if ly.growth_rate not in GROWTH_RATES:
         raise ConfigError(f"lyapunov.growth_rate = {ly.growth_rate!r} must be one of "
                           f"{', '.join(repr(x) for x in GROWTH_RATES)}")
-    if ly.growth_rate != "paper" and (m.friction != "viscous" or m.rotation):
+    if ly.growth_rate not in FRICTIONAL_GROWTH_RATES and (m.friction != "viscous" or m.rotation):
         raise ConfigError(f"lyapunov.growth_rate = {ly.growth_rate!r} is available for Eq. (1) "
                           "only (model.friction = 'viscous', model.rotation = false)")
     _validate_growth_choice(ly, m)
@@ -489,7 +494,10 @@ def _validate_growth_choice(ly: LyapunovParams, m: ModelParams) -> None:
                           "lyapunov.metric and lyapunov.exclusion: give one or the other")
     eq1 = m.friction == "viscous" and not m.rotation
     choice = f"lyapunov.metric = {ly.metric!r}, lyapunov.exclusion = {ly.exclusion!r}"
-    for label, on in ((choice, custom), ("lyapunov.project_rattlers = true", ly.project_rattlers)):
+    frictional_choice = (ly.metric, ly.exclusion) in (GROWTH_ALIASES[k]
+                                                      for k in FRICTIONAL_GROWTH_RATES)
+    for label, on in ((choice, custom and not frictional_choice),
+                      ("lyapunov.project_rattlers = true", ly.project_rattlers)):
         if on and not eq1:
             raise ConfigError(f"{label} is available for Eq. (1) only (model.friction = "
                               "'viscous', model.rotation = false)")
