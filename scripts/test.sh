@@ -20,7 +20,8 @@ KERNEL_TESTS=(tests/test_simd.py tests/test_integrate_lanes.py tests/test_engine
               tests/test_spectrum.py tests/test_contact.py tests/test_tangent.py
               tests/test_friction.py tests/test_frictional_lanes.py tests/test_skeleton.py
               tests/test_reproducibility.py tests/test_drum_frame_speed.py tests/test_couette_walls.py
-              tests/test_coulomb_cap.py tests/test_cell_sim.py)
+              tests/test_coulomb_cap.py tests/test_cell_sim.py tests/test_cell_friction.py
+              tests/test_finite_lyapunov.py)
 for target in ${GRANCHAOS_CPU_TARGETS-generic}; do
     echo "== kernel tests with NUMBA_CPU_NAME=$target (no host CPU features) =="
     cache=$(mktemp -d)
