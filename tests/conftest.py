@@ -144,6 +144,18 @@ def random_mobile_tangent(state, seed: int, force_scale: float):
     return t
 
 
+def prepared_with_tangent(config: Config, seed: int, **run):
+    """A Simulation of `config` from `seed`: filled, settled (a cell: compressed), its tangent
+    vector drawn, then run(**run) (e.g. seconds=3.0 or steps=300)."""
+    from granchaos import Simulation
+
+    sim = Simulation.from_seed(config, seed)
+    sim.settle()
+    sim.init_perturbation()
+    sim.run(**run)
+    return sim
+
+
 def perturbed_run(state, tangent, eps: float, run):
     """A copy of ``state`` displaced by eps * tangent on its mobile disks (positions, velocities,
     forces), advanced by ``run(state) -> record``; returns (state, record).  Central differences

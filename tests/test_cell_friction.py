@@ -27,6 +27,7 @@ import copy
 import numpy as np
 import pytest
 
+from conftest import prepared_with_tangent
 from granchaos import Config, Simulation
 from granchaos.config import GeometryParams, ModelParams
 from granchaos.rings import advance_schedule
@@ -44,11 +45,7 @@ def frictional_cell_config(**model) -> Config:
 @pytest.fixture(scope="module")
 def sheared():
     """The spring + rotation cell from seed 1, compressed and sheared for 0.3 s (tangent on)."""
-    sim = Simulation.from_seed(frictional_cell_config(), 1)
-    sim.settle()
-    sim.init_perturbation()
-    sim.run(0.3)
-    return sim
+    return prepared_with_tangent(frictional_cell_config(), 1, duration=0.3)
 
 
 def torques(state):

@@ -29,6 +29,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from conftest import prepared_with_tangent
 from granchaos import Config, Simulation
 from granchaos.config import GeometryParams, LyapunovParams, ModelParams, ProtocolParams
 from granchaos.errors import ConfigError, SimulationError
@@ -45,11 +46,7 @@ def cell_config(**geometry) -> Config:
 @pytest.fixture(scope="module")
 def sheared():
     """The cell prepared from seed 1 and sheared for 3 s (tangent on)."""
-    sim = Simulation.from_seed(cell_config(), 1)
-    sim.settle()
-    sim.init_perturbation()
-    sim.run(3.0)
-    return sim
+    return prepared_with_tangent(cell_config(), 1, duration=3.0)
 
 
 def pair_terms(state, vel):

@@ -18,7 +18,7 @@ import math
 import numpy as np
 import pytest
 
-from conftest import D_S, table1_model
+from conftest import D_S, prepared_with_tangent, table1_model
 from granchaos import Config, Simulation
 from granchaos.finite_lyapunov import (check_finite_options, finite_perturbation, read_finite,
                                        write_finite)
@@ -88,11 +88,7 @@ def drum_start():
     """A small settled drum turned 300 steps with its tangent (tests take deep copies)."""
     cfg = Config.from_dict({"model": {"n_mobile": 60, "n_wall": 40, "period": 36.0},
                             "settle": {"speed": 5e-3, "hold": 0.05, "max_time": 10.0}})
-    sim = Simulation.from_seed(cfg, 5)
-    sim.settle()
-    sim.init_perturbation()
-    sim.run(steps=300)
-    return sim
+    return prepared_with_tangent(cfg, 5, steps=300)
 
 
 @pytest.fixture(scope="module")

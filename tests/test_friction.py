@@ -263,19 +263,27 @@ def _random_tangent(st, rng, rotation):
     return tan
 
 
+def dense_frictional_state(friction, rotation, seed):
+    """(model, state, rng): the dense random disks of seed 1 (walls at rest, spins drawn from rng
+    = default_rng(seed) with rotation) after 30 steps of the model, so that stick and slip
+    contacts carry history."""
+    model = frictional_model(friction, rotation)
+    x, v, d, w = random_dense(1)
+    v[w] = 0.0
+    rng = np.random.default_rng(seed)
+    spin = np.where(w, 0.0, rng.normal(0.0, 3.0, len(d))) if rotation else None
+    st, _ = state_from_arrays(x, v, d, w, spin=spin, model=model)
+    advance(st, model, 30, 0.0, overlap_limit=10.0)
+    return model, st, rng
+
+
 @pytest.mark.parametrize("friction,rotation", MODELS, ids=IDS)
 @pytest.mark.parametrize("nsteps", [1, 10])
 def test_step_jvp_matches_central_differences(friction, rotation, nsteps):
     """The engine's tangent (renormalisation off) of nsteps steps = central difference of the
     nsteps-step map, to 1e-6 of its norm, from a dense state where stick and slip contacts both
     carry history (and spin)."""
-    model = frictional_model(friction, rotation)
-    x, v, d, w = random_dense(1)
-    v[w] = 0.0
-    rng = np.random.default_rng(7)
-    spin = np.where(w, 0.0, rng.normal(0.0, 3.0, len(d))) if rotation else None
-    st, _ = state_from_arrays(x, v, d, w, spin=spin, model=model)
-    advance(st, model, 30, 0.0, overlap_limit=10.0)
+    model, st, rng = dense_frictional_state(friction, rotation, 7)
     stick, slip = slip_stick_counts(st, model)
     assert stick >= 10 and slip >= 10, (stick, slip)
     tan = _random_tangent(st, rng, rotation)
@@ -302,13 +310,7 @@ def test_all_disk_growth_rate_and_participation_ratio(friction, rotation):
     with rotation) over all mobile disks: lam_all = ln(sum sq' / sum sq) / (2 dt) and
     pr = (sum sq')^2 / (N sum sq'^2), to 1e-12 (without rattlers lam is bitwise the same sum);
     and growth_rate = "all_disks" makes lam_all the record lambda."""
-    model = frictional_model(friction, rotation)
-    x, v, d, w = random_dense(1)
-    v[w] = 0.0
-    rng = np.random.default_rng(3)
-    spin = np.where(w, 0.0, rng.normal(0.0, 3.0, len(d))) if rotation else None
-    st, _ = state_from_arrays(x, v, d, w, spin=spin, model=model)
-    advance(st, model, 30, 0.0, overlap_limit=10.0)
+    model, st, rng = dense_frictional_state(friction, rotation, 3)
     tan = _random_tangent(st, rng, rotation)
     n = st.n_mobile
 

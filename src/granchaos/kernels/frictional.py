@@ -43,8 +43,8 @@ from .contact import U1, U2, _flat, pair_indices
 from .history import grown, remap_history
 from .integrate import (NEAR_MOVE, P_DT, P_G, P_GN, P_GT, P_KN, P_MU, P_NEAR, P_OVERLAP,
                         P_RENORM, P_SKIN, STATUS_NAN, STATUS_OK, STATUS_OVERLAP, drum_frame_term,
-                        first_bad_disk, growth_rate, participation_ratio, place_rings,
-                        ring_motion, ring_torques, scale_row, wall_rotation_lanes)
+                        first_bad_disk, growth_outputs, place_rings, ring_motion, ring_torques,
+                        scale_row, wall_rotation_lanes)
 from .frictional_lanes import (accumulate_spring_jvp_lanes, accumulate_spring_lanes,
                                pair_radii, select_near_indices)
 from .neighbors import build_pairs
@@ -355,14 +355,8 @@ def run_steps_frictional(disks, tangent, spins, hist, dhist, rings, n_mobile, se
         out_contacts[k] = contacts
         out_rattlers[k] = rattlers
         out_overlap[k] = worst
-        if tangent_on:
-            out_lambda[k] = growth_rate(num, den, dt)
-            out_pr[k] = participation_ratio(total, total2, n_mobile)
-            out_lambda_all[k] = growth_rate(total, den_all, dt)
-        else:
-            out_lambda[k] = math.nan
-            out_pr[k] = math.nan
-            out_lambda_all[k] = math.nan
+        growth_outputs(k, tangent_on, num, den, total, total2, den_all, n_mobile, dt,
+                       out_lambda, out_pr, out_lambda_all)
         if tangent_on and renormalize and total > 0.0:
             # the pairs' dxi now, the disks' rows in the next first pass (or before returning)
             scale = 1.0 / math.sqrt(total)

@@ -663,15 +663,9 @@ def run_steps(disks, tangent, rings, n_mobile, segment_step, prm, pairs, npairs,
         out_contacts[k] = contacts
         out_rattlers[k] = rattlers
         out_overlap[k] = worst
-        out_lambda[k] = growth_rate(num, den, dt) if tangent_on else math.nan
-        if tangent_on:
-            out_pr[k] = participation_ratio(total, total2, n_mobile)
-            out_lambda_all[k] = growth_rate(total, den_all, dt)
-            out_lambda_si[k] = growth_rate(num_si, den_si, dt)
-        else:
-            out_pr[k] = math.nan
-            out_lambda_all[k] = math.nan
-            out_lambda_si[k] = math.nan
+        growth_outputs(k, tangent_on, num, den, total, total2, den_all, n_mobile, dt,
+                       out_lambda, out_pr, out_lambda_all)
+        out_lambda_si[k] = growth_rate(num_si, den_si, dt) if tangent_on else math.nan
         renorm_now = renorm_every > 0 and renorm_phase + 1 >= renorm_every
         if renorm_now:
             renorm_phase = 0
@@ -916,6 +910,23 @@ def growth_rate(num, den, dt):
     if den > 0.0 and num > 0.0:
         return 0.5 * math.log(num / den) / dt
     return math.nan
+
+
+@njit(cache=True, inline="always")
+def growth_outputs(k, tangent_on, num, den, total, total2, den_all, n_mobile, dt, out_lambda,
+                   out_pr, out_lambda_all):
+    """Step k's lambda (the non-rattlers' squared norms num, den after and before the step),
+    participation ratio and all-disk growth rate (total, total2 = sum sq_i, sum sq_i^2 after,
+    den_all = sum before over all n_mobile disks) into the outputs; NaN without the tangent.
+    Reduced units; every one-vector loop's reductions of the step."""
+    if tangent_on:
+        out_lambda[k] = growth_rate(num, den, dt)
+        out_pr[k] = participation_ratio(total, total2, n_mobile)
+        out_lambda_all[k] = growth_rate(total, den_all, dt)
+    else:
+        out_lambda[k] = math.nan
+        out_pr[k] = math.nan
+        out_lambda_all[k] = math.nan
 
 
 @njit(cache=True, inline="always")
