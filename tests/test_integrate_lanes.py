@@ -61,7 +61,11 @@ def first_reference(a, n, limit, scale, tangent_on):
 @pytest.mark.parametrize("n", [1, 2, 3, 7, 8, 61])
 @pytest.mark.parametrize("scale", [1.0, 0.7])
 @pytest.mark.parametrize("tangent_on", [True, False])
-def test_first_half_step_is_the_scalar_pass(n, scale, tangent_on):
+@pytest.mark.parametrize("packed", [True, False])
+def test_first_half_step_is_the_scalar_pass(n, scale, tangent_on, packed):
+    """The lanes pass is the scalar pass bit for bit, its forces read from the packed records
+    (packed) or from the flat f and dF (not packed: fdf is then the flat dF and q is not
+    written)."""
     a = arrays(n, 5, n)
     limit = 1e-4
     ref, moved_ref, before_ref, before_si_ref = first_reference(a, n, limit, scale, tangent_on)
@@ -72,20 +76,23 @@ def test_first_half_step_is_the_scalar_pass(n, scale, tangent_on):
     m = len(a["p"])
     q0 = np.random.default_rng(n + 1).standard_normal((m, 8))
     q = q0.copy()
-    fdf = np.hstack([a["f"], a["df"]])
+    fdf = np.hstack([a["f"], a["df"]]) if packed else a["df"].copy()
     fdf0 = fdf.copy()
-    moved, _ = first_half_step(*(got[k].reshape(-1) for k in ("p", "v")), a["f"].reshape(-1),
+    # without packed records the forces are f's: a packed record that differed from f would
+    # show if it were read
+    f = a["f"] if packed else a["f"].copy()
+    moved, _ = first_half_step(*(got[k].reshape(-1) for k in ("p", "v")), f.reshape(-1),
                                a["pb"].reshape(-1), a["pn"].reshape(-1),
                                *(got[k].reshape(-1) for k in ("dp", "dv")), q.reshape(-1),
                                fdf.reshape(-1), kick, n, HALF, G, DT, limit, 1e300, scale,
-                               before, before_si, W_R, W_V, tangent_on)
+                               before, before_si, W_R, W_V, tangent_on, packed)
     assert moved == moved_ref
     for k in got:
         assert np.array_equal(bits(got[k]), bits(ref[k])), k
     # with the tangent, the disk records of the mobile disks carry the new (r, v, dr, dv) (the
     # forces were read from fdf); the walls' are kept, and without the tangent all of them
     want_q = q0.copy()
-    if tangent_on:
+    if tangent_on and packed:
         want_q[:n, 0:2] = ref["p"][:n]
         want_q[:n, 2:4] = ref["v"][:n]
         want_q[:n, 4:6] = ref["dp"][:n]
@@ -99,7 +106,7 @@ def test_first_half_step_is_the_scalar_pass(n, scale, tangent_on):
     moved, near_moved = first_half_step(
         *(a[k].copy().reshape(-1) for k in ("p", "v", "f", "pb", "pn", "dp", "dv")),
         q.reshape(-1), fdf.reshape(-1), kick, n, HALF, G, DT, 1e300, 1e300, scale, before,
-        before_si, W_R, W_V, tangent_on)
+        before_si, W_R, W_V, tangent_on, packed)
     assert not moved and not near_moved
 
 
@@ -120,7 +127,7 @@ def test_first_half_step_near_list_test_is_a_sound_bound(n):
         moved, near_moved = first_half_step(
             *(a[k].copy().reshape(-1) for k in ("p", "v", "f", "pb", "pn")), np.zeros(2),
             np.zeros(2), np.zeros(0), np.zeros(0), kick, n, HALF, G, DT, 1e300, limit_near,
-            1.0, np.zeros(n), np.zeros(n), W_R, W_V, False)
+            1.0, np.zeros(n), np.zeros(n), W_R, W_V, False, True)
         assert not moved
         if d2.max() > limit_near:
             assert near_moved, limit_near
@@ -131,11 +138,15 @@ def test_first_half_step_near_list_test_is_a_sound_bound(n):
 @pytest.mark.parametrize("omega", [0.0, -0.0173])
 @pytest.mark.parametrize("n", [1, 2, 3, 8, 61])
 @pytest.mark.parametrize("tangent_on", [True, False])
-def test_second_half_step_sums_disk_by_disk(n, tangent_on, omega):
+@pytest.mark.parametrize("packed, spin", [(True, False), (False, False), (False, True)])
+def test_second_half_step_sums_disk_by_disk(n, tangent_on, omega, packed, spin):
+    """Every sum disk by disk in disk order, the forces from the packed records or from the flat
+    f and dF, the spin term added to each disk's squared norm after |dr|^2 + |dv|^2."""
     a = arrays(n, 4, 100 + n)
     rng = np.random.default_rng(n)
     before = rng.random(n)
     before_si = rng.random(n)
+    spin_sq = rng.random(n) if spin else np.zeros(0)
     v, dv = a["v"].copy(), a["dv"].copy()
     dp, f, df, nc = a["dp"], a["f"], a["df"], a["ncontact"]
     v2 = num = den = total = total2 = den_all = num_si = den_si = 0.0
@@ -151,6 +162,8 @@ def test_second_half_step_sums_disk_by_disk(n, tangent_on, omega):
             sr = dp[i, 0] * dp[i, 0] + dp[i, 1] * dp[i, 1]
             sv = dv[i, 0] * dv[i, 0] + dv[i, 1] * dv[i, 1]
             sq = (sr + dv[i, 0] * dv[i, 0]) + dv[i, 1] * dv[i, 1]
+            if spin:
+                sq = sq + spin_sq[i]
             total += sq
             total2 += sq * sq
             den_all += before[i]
@@ -169,11 +182,12 @@ def test_second_half_step_sums_disk_by_disk(n, tangent_on, omega):
     if omega == 0.0:
         v2_drum = v2
     gv, gdv = a["v"].copy(), a["dv"].copy()
-    fdf = np.hstack([f, df])
+    fdf = np.hstack([f, df]) if packed else df.copy()
     got = second_half_step(gv.reshape(-1), f.reshape(-1), fdf.reshape(-1), dp.reshape(-1),
                            gdv.reshape(-1),
                            a["inv_mass"], nc, n, HALF, G, before, before_si, W_R, W_V,
-                           tangent_on, np.ascontiguousarray(pos).reshape(-1), center, omega)
+                           tangent_on, packed, spin_sq, np.ascontiguousarray(pos).reshape(-1),
+                           center, omega)
     want = (v2, rattlers, num, den, total, total2, den_all, num_si, den_si, v2_drum)
     assert got[1] == rattlers
     assert np.array_equal(bits([got[i] for i in (0, 2, 3, 4, 5, 6, 7, 8, 9)]),

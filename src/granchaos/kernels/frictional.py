@@ -42,9 +42,9 @@ from numba import njit
 from .contact import U1, U2, _flat, pair_indices
 from .history import grown, remap_history
 from .integrate import (NEAR_MOVE, P_DT, P_G, P_GN, P_GT, P_KN, P_MU, P_NEAR, P_OVERLAP,
-                        P_RENORM, P_SKIN, STATUS_NAN, STATUS_OK, STATUS_OVERLAP, drum_frame_term,
-                        first_bad_disk, growth_outputs, place_rings, ring_motion, ring_torques,
-                        scale_row, wall_rotation_lanes)
+                        P_RENORM, P_SKIN, STATUS_NAN, STATUS_OK, STATUS_OVERLAP, first_bad_disk,
+                        first_half_step, growth_outputs, place_rings, ring_motion, ring_torques,
+                        scale_row, second_half_step, wall_rotation_lanes)
 from .frictional_lanes import (accumulate_spring_jvp_lanes, accumulate_spring_lanes,
                                pair_radii, select_near_indices)
 from .neighbors import build_pairs
@@ -225,7 +225,6 @@ def run_steps_frictional(disks, tangent, spins, hist, dhist, rings, n_mobile, se
      _, _, _, out_speed_drum, out_torque_0, out_torque_1) = out
     dt = prm[P_DT]
     one_ring, turning, omega_frame = ring_motion(theta_start, omega)
-    frame_turning = omega_frame != 0.0  # V_drum differs from V only in a turning frame
     ring_ct = np.empty(theta_start.shape[0])
     ring_st = np.empty(theta_start.shape[0])
     g = prm[P_G]
@@ -235,6 +234,10 @@ def run_steps_frictional(disks, tangent, spins, hist, dhist, rings, n_mobile, se
     half = 0.5 * dt
     m = pos.shape[0]
     before = np.zeros(n_mobile)
+    before_si = np.zeros(n_mobile)  # written by first_half_step, not read here
+    # the spin term (d_i/2 domega_i)^2 of each disk's squared norm after the step (rotation and
+    # tangent; else empty, and second_half_step adds no term)
+    spin_sq = np.zeros(n_mobile if rotation and tangent_on else 0)
     branch_count = np.zeros(3, dtype=np.int64)
     n_rebuilds = 0
     rot_cs, rot_sc = wall_rotation_lanes(wall_phase)
@@ -259,15 +262,27 @@ def run_steps_frictional(disks, tangent, spins, hist, dhist, rings, n_mobile, se
     pos_at_near = pos.copy()
     p = pos.reshape(pos.size)
     v = vel.reshape(vel.size)
+    f = force.reshape(force.size)
+    dp = dpos.reshape(dpos.size)
+    dv = dvel.reshape(dvel.size)
+    df = dforce.reshape(dforce.size)
     pb = pos_at_build.reshape(pos_at_build.size)
     pn = pos_at_near.reshape(pos_at_near.size)
+    # kick[2 i] = kick[2 i + 1] = half * inv_mass[i], as in run_steps
+    kick = np.empty(2 * n_mobile)
+    for ii in range(n_mobile):
+        kick[2 * ii] = half * inv_mass[ii]
+        kick[2 * ii + 1] = half * inv_mass[ii]
     limit = 0.25 * skin * skin  # the Verlet list's displacement test (needs_rebuild)
     scale = 1.0  # the renormalisation of the disks' tangent rows, pending until the next pass
     for k in range(nsteps):
-        moved, near_moved = first_pass_frictional(
-            pos, vel, force, omg, torque, dpos, dvel, dforce, domg, dtorque, diam, inv_mass,
-            inv_inertia, n_mobile, half, dt, g, rotation, tangent_on, scale, before,
-            pos_at_build, limit, pos_at_near, limit_near)
+        # the per-disk passes of run_steps (SIMD lanes), forces and dF from the (M, 2) arrays
+        moved, near_moved = first_half_step(p, v, f, pb, pn, dp, dv, no_pack, df, kick,
+                                            n_mobile, half, g, dt, limit, limit_near, scale,
+                                            before, before_si, 0.0, 0.0, tangent_on, False)
+        if rotation:
+            spin_first_half(omg, torque, domg, dtorque, diam, inv_inertia, n_mobile, half,
+                            scale, before, tangent_on)
         scale = 1.0
         if k == 0 or turning:  # walls at rest stay where the first step put them
             walls, walls_near = place_rings(p, v, pb, pn, no_pack, n_mobile, wall_radius,
@@ -312,43 +327,15 @@ def run_steps_frictional(disks, tangent, spins, hist, dhist, rings, n_mobile, se
             worst, wi, wj, contacts = accumulate_frictional(
                 pos, vel, omg, dpos, dvel, domg, diam, pairs, npairs, hist, dhist, prm, force,
                 torque, dforce, dtorque, ncontact, branch_count, True, tangent_on)
-        v2 = 0.0
-        v2_drum = 0.0
-        rattlers = 0
-        num = 0.0
-        den = 0.0
-        total = 0.0
-        total2 = 0.0
-        den_all = 0.0
-        for i in range(n_mobile):
-            w = half * inv_mass[i]
-            vel[i, 0] += w * force[i, 0]
-            vel[i, 1] += w * force[i, 1] - half * g
-            if rotation:
-                omg[i] += half * inv_inertia[i] * torque[i]
-            v2 += vel[i, 0] ** 2 + vel[i, 1] ** 2
-            if frame_turning:
-                v2_drum += drum_frame_term(vel[i, 0], vel[i, 1], pos[i, 0], pos[i, 1],
-                                           omega_frame, center[0], center[1])
-            if ncontact[i] <= 1:
-                rattlers += 1
-            if tangent_on:
-                dvel[i, 0] += w * dforce[i, 0]
-                dvel[i, 1] += w * dforce[i, 1]
-                sq = dpos[i, 0] ** 2 + dpos[i, 1] ** 2 + dvel[i, 0] ** 2 + dvel[i, 1] ** 2
-                if rotation:
-                    domg[i] += half * inv_inertia[i] * dtorque[i]
-                    sq += (0.5 * diam[i] * domg[i]) ** 2
-                total += sq
-                total2 += sq * sq
-                den_all += before[i]
-                if ncontact[i] > 1:
-                    num += sq
-                    den += before[i]
+        if rotation:
+            spin_second_half(omg, torque, domg, dtorque, diam, inv_inertia, n_mobile, half,
+                             spin_sq, tangent_on)
+        v2, rattlers, num, den, total, total2, den_all, _, _, v2_drum = second_half_step(
+            v, f, df, dp, dv, inv_mass, ncontact, n_mobile, half, g, before, before_si, 0.0,
+            0.0, tangent_on, False, spin_sq, p, center, omega_frame)
         out_speed[k] = math.sqrt(v2)
-        out_speed_drum[k] = math.sqrt(v2_drum if frame_turning else v2)
-        tq0, tq1 = ring_torques(p, force.reshape(force.size), no_pack, False, n_mobile,
-                                wall_group, center)
+        out_speed_drum[k] = math.sqrt(v2_drum)
+        tq0, tq1 = ring_torques(p, f, no_pack, False, n_mobile, wall_group, center)
         tq0, tq1 = with_wall_spin_torques(torque, n_mobile, wall_group, tq0, tq1)
         out_torque_0[k] = tq0
         out_torque_1[k] = math.nan if one_ring else tq1
@@ -388,53 +375,36 @@ def with_wall_spin_torques(torque, n_mobile, wall_group, t0, t1):
 
 
 @njit(cache=True, error_model="numpy")
-def first_pass_frictional(pos, vel, force, omg, torque, dpos, dvel, dforce, domg, dtorque, diam,
-                          inv_mass, inv_inertia, n_mobile, half, dt, g, rotation, tangent_on,
-                          scale, before, pos_at_build, limit, pos_at_near, limit_near):
-    """The first per-disk pass of :func:`run_steps_frictional` over the mobile disks: half kick
-    and drift (v += (dt/2) F/m - (dt/2) g e_y, r += dt v; omega += (dt/2) T/I with rotation);
-    with the tangent, first the pending renormalisation of the disk's rows (dr, dv, dF, domega,
-    dT times scale, skipped when scale is 1: x * 1 is x), the squared norm before the step into
-    before[i] and the tangent's kick and drift.  Fused with the two displacement tests of the
-    mobile disks: returns (moved, near_moved), a disk having moved more than sqrt(limit) from
-    pos_at_build (the Verlet list's test, kernels/neighbors.py :func:`needs_rebuild`) resp.
-    sqrt(limit_near) from pos_at_near (the near list's selection).  The tests are the
-    comparisons dx^2 + dy^2 > limit of those passes, and every other number is computed in the
-    order of operations of the step written as separate passes (reduced units)."""
-    moved = False
-    near_moved = False
+def spin_first_half(omg, torque, domg, dtorque, diam, inv_inertia, n_mobile, half, scale,
+                    before, tangent_on):
+    """The spin part of :func:`run_steps_frictional`'s first per-disk pass, after
+    :func:`~granchaos.kernels.integrate.first_half_step` (which kicks and drifts r, v and dr,
+    dv): omega_i += (dt/2) T_i/I_i for the mobile disks; with the tangent, first the pending
+    renormalisation of domega_i and dT_i by scale (skipped when scale is 1: x * 1 is x), then
+    before[i] += ((d_i/2) domega_i)^2 (completing the squared norm before the step) and
+    domega_i += (dt/2) dT_i/I_i.  Arrays (M,), reduced units; updated in place."""
     for i in range(n_mobile):
-        w = half * inv_mass[i]
-        vel[i, 0] += w * force[i, 0]
-        vel[i, 1] += w * force[i, 1] - half * g
-        pos[i, 0] += dt * vel[i, 0]
-        pos[i, 1] += dt * vel[i, 1]
-        if rotation:
-            omg[i] += half * inv_inertia[i] * torque[i]
+        omg[i] += half * inv_inertia[i] * torque[i]
         if tangent_on:
             if scale != 1.0:
-                scale_row_frictional(dpos, dvel, dforce, domg, dtorque, i, scale)
-            sq = dpos[i, 0] ** 2 + dpos[i, 1] ** 2 + dvel[i, 0] ** 2 + dvel[i, 1] ** 2
-            if rotation:
-                sq += (0.5 * diam[i] * domg[i]) ** 2
-            before[i] = sq
-            dvel[i, 0] += w * dforce[i, 0]
-            dvel[i, 1] += w * dforce[i, 1]
-            dpos[i, 0] += dt * dvel[i, 0]
-            dpos[i, 1] += dt * dvel[i, 1]
-            if rotation:
-                domg[i] += half * inv_inertia[i] * dtorque[i]
-        moved = moved or beyond(pos, pos_at_build, i, limit)
-        near_moved = near_moved or beyond(pos, pos_at_near, i, limit_near)
-    return moved, near_moved
+                domg[i] *= scale
+                dtorque[i] *= scale
+            before[i] += (0.5 * diam[i] * domg[i]) ** 2
+            domg[i] += half * inv_inertia[i] * dtorque[i]
 
 
-@njit(cache=True, inline="always")
-def beyond(pos, ref, i, limit) -> bool:
-    """Whether disk i has moved more than sqrt(limit) from its reference position ref[i]."""
-    dx = pos[i, 0] - ref[i, 0]
-    dy = pos[i, 1] - ref[i, 1]
-    return dx * dx + dy * dy > limit
+@njit(cache=True, error_model="numpy")
+def spin_second_half(omg, torque, domg, dtorque, diam, inv_inertia, n_mobile, half, spin_sq,
+                     tangent_on):
+    """The spin part of the second per-disk pass, before
+    :func:`~granchaos.kernels.integrate.second_half_step`: omega_i += (dt/2) T_i/I_i; with the
+    tangent domega_i += (dt/2) dT_i/I_i and spin_sq[i] = ((d_i/2) domega_i)^2, the spin term
+    second_half_step adds to disk i's squared norm (the perturbation of the rim speed)."""
+    for i in range(n_mobile):
+        omg[i] += half * inv_inertia[i] * torque[i]
+        if tangent_on:
+            domg[i] += half * inv_inertia[i] * dtorque[i]
+            spin_sq[i] = (0.5 * diam[i] * domg[i]) ** 2
 
 
 @njit(cache=True, inline="always")

@@ -288,7 +288,8 @@ def compute_forces(pos, vel, diam, force, q, cd, md, pairs, npairs, prm, fdf, nc
 
 @njit(cache=True, inline="always", error_model="numpy")
 def first_half_disks(p, v, f, pb, pn, dp, dv, q, fdf, kick, i0, n_groups, half_g, dt, limit,
-                     limit_near, rescale, scale, before, before_si, w_r, w_v, tangent_on, token):
+                     limit_near, rescale, scale, before, before_si, w_r, w_v, tangent_on, packed,
+                     token):
     """The body of :func:`first_half_step`: its pass over n_groups groups of len(token) // 2
     consecutive disks (len(token) = 4: two disks on Vec4 lanes (x_i, y_i, x_i+1, y_i+1); 2: one
     disk on Vec2 lanes (x_i, y_i); kernels/simd.py :func:`lanes_token`) from disk i0 on, half_g
@@ -316,7 +317,7 @@ def first_half_disks(p, v, f, pb, pn, dp, dv, q, fdf, kick, i0, n_groups, half_g
         y = np.uint64(8) * i  # disk record of i; i + d's at y + 8 d
         z = np.uint64(4) * i  # force record of i; i + d's at z + 4 d
         w = vload(kick, x, token)
-        if tangent_on:
+        if tangent_on and packed:
             fv = vsplat(0.0, token)
             dfv = vsplat(0.0, token)
             for d in range(nd):
@@ -325,7 +326,7 @@ def first_half_disks(p, v, f, pb, pn, dp, dv, q, fdf, kick, i0, n_groups, half_g
                 dfv = vinsert(vinsert(dfv, 2 * d, vlane(g, 2)), 2 * d + 1, vlane(g, 3))
         else:
             fv = vload(f, x, token)
-            dfv = fv  # not read without the tangent
+            dfv = vload(fdf, x, token) if tangent_on else fv  # fv: not read without the tangent
         vv = vload(v, x, token) + (w * fv - half_g)
         vstore(v, x, vv)
         pp = vload(p, x, token) + dt * vv
@@ -357,7 +358,7 @@ def first_half_disks(p, v, f, pb, pn, dp, dv, q, fdf, kick, i0, n_groups, half_g
             vstore(dv, x, dvv)
             dpv = dpv + dt * dvv
             vstore(dp, x, dpv)
-            for d in range(nd):
+            for d in range(nd if packed else 0):
                 r = y + np.uint64(8 * d)
                 vstore(q, r, vquad(vlane(pp, 2 * d), vlane(pp, 2 * d + 1), vlane(vv, 2 * d),
                                    vlane(vv, 2 * d + 1)))
@@ -373,7 +374,7 @@ def first_half_disks(p, v, f, pb, pn, dp, dv, q, fdf, kick, i0, n_groups, half_g
 
 @njit(cache=True, error_model="numpy")
 def first_half_step(p, v, f, pb, pn, dp, dv, q, fdf, kick, n_mobile, half, g, dt, limit,
-                    limit_near, scale, before, before_si, w_r, w_v, tangent_on):
+                    limit_near, scale, before, before_si, w_r, w_v, tangent_on, packed):
     """The first per-disk pass of :func:`run_steps` on flat views: half kick and drift of the
     mobile disks and their two displacement tests (returned: (moved, near_moved) of
     :func:`first_half_disks`, from the positions pb at the Verlet list's build and pn at the
@@ -381,11 +382,13 @@ def first_half_step(p, v, f, pb, pn, dp, dv, q, fdf, kick, n_mobile, half, g, dt
     norms before the step (before, before_si) and the tangent's half kick and drift.
 
     p, v, f, pb, dp, dv are flat (2M,) views of (M, 2) arrays (updated: p, v, dp, dv).  With the
-    tangent the forces come from the packed records of kernels/contact.py instead of f: fdf, the
-    flat (4M,) view of the force records (M, 4) = (fx, fy, dfx, dfy) of the last pair loop (read
-    only: the renormalised dF is not stored back, the pair loop overwrites it), and each mobile
-    disk's new (x, y, vx, vy, dx, dy, dvx, dvy) is stored into q, the flat (8M,) view of the disk
-    records (M, 8), for the pair loop.
+    tangent and packed, the forces come from the packed records of kernels/contact.py instead of
+    f: fdf, the flat (4M,) view of the force records (M, 4) = (fx, fy, dfx, dfy) of the last pair
+    loop, and each mobile disk's new (x, y, vx, vy, dx, dy, dvx, dvy) is stored into q, the flat
+    (8M,) view of the disk records (M, 8), for the pair loop (:func:`run_steps`); with the
+    tangent and not packed, from f and fdf the flat (2M,) view of dF (M, 2), q not written
+    (kernels/frictional.py :func:`~granchaos.kernels.frictional.run_steps_frictional`).  fdf is
+    read only: the renormalised dF is not stored back, the pair loop overwrites it.
 
     One body, :func:`first_half_disks`, for two disks a block on Vec4 lanes
     (x_i, y_i, x_i+1, y_i+1) and for an odd last disk on Vec2 lanes; each lane is the scalar IEEE
@@ -398,12 +401,13 @@ def first_half_step(p, v, f, pb, pn, dp, dv, q, fdf, kick, n_mobile, half, g, dt
     rescale = scale != 1.0
     moved, near_moved = first_half_disks(p, v, f, pb, pn, dp, dv, q, fdf, kick, np.uint64(0),
                                          n_mobile // 2, half_g4, dt, limit, limit_near, rescale,
-                                         scale, before, before_si, w_r, w_v, tangent_on, xyxy)
+                                         scale, before, before_si, w_r, w_v, tangent_on,
+                                         packed, xyxy)
     if n_mobile % 2 == 1:
         last, last_near = first_half_disks(p, v, f, pb, pn, dp, dv, q, fdf, kick,
                                            np.uint64(n_mobile - 1), 1, half_g, dt, limit,
                                            limit_near, rescale, scale, before, before_si, w_r,
-                                           w_v, tangent_on, xy)
+                                           w_v, tangent_on, packed, xy)
         moved = moved or last
         near_moved = near_moved or last_near
     return moved, near_moved
@@ -411,12 +415,16 @@ def first_half_step(p, v, f, pb, pn, dp, dv, q, fdf, kick, n_mobile, half, g, dt
 
 @njit(cache=True, error_model="numpy")
 def second_half_step(v, f, fdf, dp, dv, inv_mass, ncontact, n_mobile, half, g, before,
-                     before_si, w_r, w_v, tangent_on, p, center, omega):
+                     before_si, w_r, w_v, tangent_on, packed, spin_sq, p, center, omega):
     """The second per-disk pass of :func:`run_steps`, on Vec2 (x, y) lanes: the half kick of v
     (and dv; flat (2M,) views, updated; dp read) and the reductions of the step, each summed disk
     by disk in disk order: returns (V^2, rattlers, num, den, total, total2, den_all, num_si,
-    den_si, V_drum^2).  The forces come from f (flat (2M,)), with the tangent from the force
-    records fdf (flat (4M,) view of (M, 4) = (fx, fy, dfx, dfy), :func:`first_half_step`).
+    den_si, V_drum^2).  The forces come from f (flat (2M,)), with the tangent and packed from
+    the force records fdf (flat (4M,) view of (M, 4) = (fx, fy, dfx, dfy),
+    :func:`first_half_step`), with the tangent and not packed from f and fdf the flat (2M,) dF.
+    With spin_sq of length M (else length 0), disk i's squared norm is
+    |dr_i|^2 + |dv_i|^2 + spin_sq[i], the last term added after the others (the spin term of
+    the frictional norm, kernels/frictional.py :func:`spin_second_half`).
     V_drum^2 = sum_i |v_i - omega z x (r_i - c)|^2 (p the flat positions, center c), bitwise
     :func:`drum_frame_speed` squared; V^2 itself with the drum at rest (omega = 0)."""
     xy = (0.0, 0.0)
@@ -431,6 +439,7 @@ def second_half_step(v, f, fdf, dp, dv, inv_mass, ncontact, n_mobile, half, g, b
     num_si = 0.0
     den_si = 0.0
     turning = omega != 0.0
+    spin = spin_sq.shape[0] > 0
     cx = center[0]
     cy = center[1]
     v2_drum = 0.0
@@ -439,7 +448,7 @@ def second_half_step(v, f, fdf, dp, dv, inv_mass, ncontact, n_mobile, half, g, b
         x = 2 * i
         z = np.uint64(4) * i
         w = half * inv_mass[i]
-        fv = vload(fdf, z, xy) if tangent_on else vload(f, x, xy)
+        fv = vload(fdf, z, xy) if tangent_on and packed else vload(f, x, xy)
         vv = vload(v, x, xy) + (w * fv - half_g)
         vstore(v, x, vv)
         q = vv * vv
@@ -451,7 +460,8 @@ def second_half_step(v, f, fdf, dp, dv, inv_mass, ncontact, n_mobile, half, g, b
         if nc <= 1:
             rattlers += 1
         if tangent_on:
-            dvv = vload(dv, x, xy) + w * vload(fdf, z + np.uint64(2), xy)
+            dfv = vload(fdf, z + np.uint64(2), xy) if packed else vload(fdf, x, xy)
+            dvv = vload(dv, x, xy) + w * dfv
             vstore(dv, x, dvv)
             dpv = vload(dp, x, xy)
             a = dpv * dpv
@@ -460,6 +470,8 @@ def second_half_step(v, f, fdf, dp, dv, inv_mass, ncontact, n_mobile, half, g, b
             b1 = vlane(b, 1)
             sr = vlane(a, 0) + vlane(a, 1)
             sq = (sr + b0) + b1
+            if spin:
+                sq += spin_sq[i]
             bi = before[i]
             total += sq
             total2 += sq * sq
@@ -615,12 +627,13 @@ def run_steps(disks, tangent, rings, n_mobile, segment_step, prm, pairs, npairs,
     # Renormalisation is applied lazily, fused into the next step's first pass.
     scale = 1.0
     sel, project, before_sel, nwall = start_selection(growth, n_mobile, pos.shape[0], tangent_on)
+    no_spin = np.zeros(0)
     for k in range(nsteps):
         if sel != SEL_OFF:
             selected_norms_before(dp, dv, scale, n_mobile, growth[1], growth[2], before_sel)
         moved, near_moved = first_half_step(p, v, f, pb, pn, dp, dv, qf, ff, kick, n_mobile, half,
                                             g, dt, limit, limit_near, scale, before, before_si,
-                                            w_r, w_v, tangent_on)
+                                            w_r, w_v, tangent_on, True)
         scale = 1.0
         # With the drum at rest the walls are placed once a call: every later step would write
         # the same positions and velocities (theta is the same number each step), and their
@@ -645,8 +658,8 @@ def run_steps(disks, tangent, rings, n_mobile, segment_step, prm, pairs, npairs,
             count_wall_contacts(pos, cd, near, nnear, n_mobile, nwall)
         (v2, rattlers, num, den, total, total2, den_all, num_si, den_si,
          v2_drum) = second_half_step(v, f, ff, dp, dv, inv_mass, ncontact, n_mobile, half, g,
-                                     before, before_si, w_r, w_v, tangent_on, p, center,
-                                     omega_frame)
+                                     before, before_si, w_r, w_v, tangent_on, True, no_spin,
+                                     p, center, omega_frame)
         if sel != SEL_OFF:
             num_sel, den_sel = selected_sums(dp, dv, ncontact, nwall, n_mobile, growth[1],
                                              growth[2], sel, before_sel)
