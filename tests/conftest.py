@@ -233,11 +233,20 @@ SMALL_ENSEMBLE = {
 """A drum of 60 disks with 0.1 s records: a pair run takes ~0.1-0.3 s (ensemble tests)."""
 
 
+def _toml_value(v) -> str:
+    """A TOML literal of a str, int, float, bool or list of them (Python's repr, but true/false)."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    return repr(v)
+
+
 def write_toml(path, tables: dict):
     """Write a config dict {section: {key: value}} as TOML to path; returns path."""
     lines = []
     for section, values in tables.items():
         lines.append(f"[{section}]")
-        lines += [f"{k} = {v!r}" for k, v in values.items()]
+        lines += [f"{k} = {_toml_value(v)}" for k, v in values.items()]
     path.write_text("\n".join(lines) + "\n")
     return path

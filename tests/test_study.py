@@ -130,17 +130,22 @@ def test_cost_comes_from_the_sessions_attribute(study, files):
     assert s["cost"]["core_hours_per_100_runs"] == pytest.approx(100 * compute / runs / 3600, rel=1e-9)
 
 
-def _assert_paired_on_blocks(ref_path, variant_path, paired) -> None:
-    """The two files hold the same trajectories (V blocks bitwise equal), and the first paired
+def _assert_paired_on_blocks(ref_path, variant_path, paired, record="onset") -> None:
+    """The two files hold the same trajectories (V blocks bitwise equal), and every paired
     window difference is the mean over runs of each run's mean block difference of lambda."""
     with h5py.File(ref_path) as f, h5py.File(variant_path) as g:
-        bt = f["onset/blocks/t"][...]
-        diff = g["onset/blocks/lambda"][...] - f["onset/blocks/lambda"][...]
-        assert np.array_equal(g["onset/blocks/V"][...], f["onset/blocks/V"][...])
-    w = paired["windows"][0]
-    inside = (bt >= w["window_s"][0]) & (bt < w["window_s"][1])
-    if inside.any():
-        assert w["difference"] == pytest.approx(np.nanmean(np.nanmean(diff[:, inside], axis=1)), rel=1e-9)
+        n = g[f"{record}/blocks/lambda"].shape[0]
+        bt = f[f"{record}/blocks/t"][...]
+        diff = g[f"{record}/blocks/lambda"][...] - f[f"{record}/blocks/lambda"][:n]
+        assert np.array_equal(g[f"{record}/blocks/V"][...], f[f"{record}/blocks/V"][:n])
+    checked = 0
+    for w in paired["windows"]:
+        inside = (bt >= w["window_s"][0]) & (bt < w["window_s"][1])
+        if inside.any():
+            want = np.nanmean(np.nanmean(diff[:, inside], axis=1))
+            assert w["difference"] == pytest.approx(want, rel=1e-9, abs=1e-12)
+            checked += 1
+    assert checked > 0
 
 
 def test_the_tangent_only_variant_is_paired_and_the_other_is_not(study, files):
@@ -281,6 +286,39 @@ def test_growth_rate_variant_is_paired_and_named(files, tmp_path):
     assert "g: no rattler exclusion (observable lambda_all), in the reference file" in md
 
 
+def test_projected_rattlers_pair_variant_is_paired_at_onset_and_decay(files, tmp_path):
+    """Variant i (lyapunov.project_rattlers = true, issue 26 item 2) as a pair ensemble: the
+    trajectories are the reference's, so both records are paired run by run; each window
+    difference is the per-run block difference of lambda, the projection changes lambda (some
+    window differs from zero), and the page has a decay table for it."""
+    tables = {**SMALL_ENSEMBLE, "lyapunov": {"project_rattlers": True}}
+    toml = write_toml(tmp_path / "i.toml", tables)
+    i_path = tmp_path / "i.h5"
+    assert cli_main(["ensemble", "pair", "--runs", "3", "--seed", "0", "--bin", str(BIN), "--config",
+                     str(toml), "--out", str(i_path), "--scheduler", "serial", "--quiet"]) == 0
+    out = tmp_path / "rep"
+    assert cli_main(["study", "reproduction", "--reference", str(files["ref"]), "--out", str(out),
+                     "--variant", f"i={i_path}", *TINY]) == 0
+    s = json.loads((out / "study.json").read_text())
+    md = (tmp_path / "rep.md").read_text()
+    (v,) = s["variants"]
+    assert v["change"] == "lyapunov.project_rattlers = True" and v["paired"]["runs"] == 3
+    _assert_paired_on_blocks(files["ref"], i_path, v["paired"], "onset")
+    dec = v["paired"]["decay"]
+    assert dec["runs"] == 3 and len(dec["windows"]) == len(s_decay_windows(files["ref"]))
+    _assert_paired_on_blocks(files["ref"], i_path, dec, "decay")
+    assert any(w["difference"] not in (None, 0.0) for w in v["paired"]["windows"] + dec["windows"])
+    assert "**variant i (lyapunov.project_rattlers = True), decay record**, 3 runs" in md
+
+
+def s_decay_windows(path):
+    """The decay windows of the study for the file at path (those of the reproduce check)."""
+    from granchaos.report import read_ensemble
+    from granchaos.study import decay_windows
+
+    return decay_windows(read_ensemble(path))
+
+
 def test_session_cost_reports_the_latest_computing_session_alone(tmp_path):
     from granchaos.ensemble_file import session_cost
 
@@ -305,7 +343,7 @@ def test_planned_variant_without_its_file_is_not_yet_computed(study):
     lists it as not yet computed instead of failing.  The pair variant a carries its decay sign
     change (onset-only d none)."""
     _, s, md = study
-    assert [v["name"] for v in s["pending_variants"]] == ["h"]
+    assert [v["name"] for v in s["pending_variants"]] == ["h", "i"]
     assert ("- variant h (model.coulomb_cap = 'elastic', pair ensemble, "
             "`studies/reproduction/variants/h-elastic-cap.toml`): not yet computed") in md
     a, d = s["variants"]
@@ -328,7 +366,7 @@ def test_elastic_cap_pair_variant_is_a_trajectory_variant(files, tmp_path):
     s = json.loads((out / "study.json").read_text())
     (v,) = s["variants"]
     assert v["change"] == "model.coulomb_cap = 'elastic'" and v["paired"] is None
-    assert v["kind"] == "pair" and s["pending_variants"] == []
+    assert v["kind"] == "pair" and [p["name"] for p in s["pending_variants"]] == ["i"]
     with h5py.File(files["ref"]) as a, h5py.File(h_path) as b:
         assert not np.array_equal(a["onset/blocks/V"][:3], b["onset/blocks/V"][...])
         assert "decay" in b

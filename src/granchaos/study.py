@@ -60,7 +60,9 @@ PAIRED_OBSERVABLES = {"lambda_si": "f: metric in SI units, m and m/s (observable
 file stores their per-run blocks; otherwise as ensembles with lyapunov.growth_rate (below)."""
 
 PLANNED_VARIANTS = {"h": {"change": "model.coulomb_cap = 'elastic'", "kind": "pair",
-                          "config": "studies/reproduction/variants/h-elastic-cap.toml"}}
+                          "config": "studies/reproduction/variants/h-elastic-cap.toml"},
+                    "i": {"change": "lyapunov.project_rattlers = True", "kind": "pair",
+                          "config": "studies/reproduction/variants/i-project-rattlers.toml"}}
 """Variants whose configs and commands exist (studies/reproduction/README.md) but whose ensemble
 may not be computed yet: a planned variant not given as --variant is listed on the page as "not
 yet computed" (summary["pending_variants"]), not an error."""
@@ -246,17 +248,33 @@ def _variant(name: str, path: Path, ref, ref_path: Path, ref_summary: dict, p: S
 
 def _paired_variant(ens, ref, p: StudyParams) -> dict | None:
     """Paired differences of a variant against the reference on their common runs, if it has the
-    same seed and the V blocks of the common runs are bitwise equal (same trajectories)."""
-    if ens.seed != ref.seed or "onset" not in ref.records:
+    same seed and the V blocks of the common runs are bitwise equal (same trajectories): the
+    onset record's (windows, sign change over p.onset_fit) at the top level and, for a pair
+    variant whose decay runs are the reference's too, the decay record's under "decay"
+    (p.decay_fit; None when there is no such decay record)."""
+    if ens.seed != ref.seed:
         return None
-    a, b = ref.records["onset"], ens.records["onset"]
+    out = _paired_record(ref.records.get("onset"), ens.records.get("onset"),
+                         onset_windows(ref), p.onset_fit, p)
+    if out is not None:
+        out["decay"] = _paired_record(ref.records.get("decay"), ens.records.get("decay"),
+                                      decay_windows(ref), p.decay_fit, p)
+    return out
+
+
+def _paired_record(a, b, windows, fit_window, p: StudyParams) -> dict | None:
+    """study_blocks.paired_difference of record b's lambda blocks against record a's on their
+    common runs, or None if either record is missing, their block times differ or the V blocks
+    of the common runs are not bitwise equal (not the same trajectories)."""
+    if a is None or b is None:
+        return None
     if a.block_t.shape != b.block_t.shape or not np.array_equal(a.block_t, b.block_t):
         return None
     common, Va, Vb = _aligned(a.block_run_index, a.block_V, b.block_run_index, b.block_V)
     if common.size < 2 or not np.array_equal(Va, Vb, equal_nan=True):
         return None
     _, La, Lb = _aligned(a.block_run_index, a.block_lambda, b.block_run_index, b.block_lambda)
-    out = paired_difference(a.block_t, La, Lb, onset_windows(ref), p.onset_fit, p.n_boot, p.seed)
+    out = paired_difference(a.block_t, La, Lb, windows, fit_window, p.n_boot, p.seed)
     out["same_trajectories"] = "V blocks of the common runs bitwise equal"
     return out
 
@@ -264,10 +282,20 @@ def _paired_variant(ens, ref, p: StudyParams) -> dict | None:
 def onset_windows(ens) -> list[tuple[float, float]]:
     """The onset windows of the reproduce check (0-2.5, 2.5-5, 5-10, 10-15, 15-20, 20-25 s at the
     paper's 25 s record), scaled with the file's onset record."""
+    return _check_windows(ens)["onset"]
+
+
+def decay_windows(ens) -> list[tuple[float, float]]:
+    """The decay windows [s] of the reproduce check (from the record's start to the drum's stop,
+    then the stretches after it), from the file's decay record lengths."""
+    return _check_windows(ens)["decay"]
+
+
+def _check_windows(ens) -> dict[str, list[tuple[float, float]]]:
     from .reproduce import check_windows
 
     pr = ens.config_dict["protocol"]
-    return check_windows(pr["onset_duration"], pr["decay_total"], pr["decay_rotating"])["onset"]
+    return check_windows(pr["onset_duration"], pr["decay_total"], pr["decay_rotating"])
 
 
 def _observable_pairs(files: list[tuple[str, Path, object]], p: StudyParams) -> dict:

@@ -275,6 +275,25 @@ def _variant_lines(s: dict) -> list[str]:
     return L
 
 
+def _paired_record_lines(head: str, record: str, pr: dict) -> list[str]:
+    """One record's paired sign change and window table (study_blocks.paired_difference)."""
+    sc = pr["sign_change"]
+    outside = ""
+    if sc.get("in_fit_window") is False:
+        r0, r1 = sc["roots_s"]
+        outside = (f" — but the roots of the two fitted lines, {fmt(r0)} s (default) and "
+                   f"{fmt(r1)} s (variant) on these runs, are not both inside the "
+                   f"{sc['fit_window_s'][0]:g}–{sc['fit_window_s'][1]:g} s fit window: λ̄ does "
+                   "not cross zero there at this N, so read the window differences below")
+    L = [f"{head}: paired difference of the {record} sign change "
+         f"{fmt(sc['value'], sc['err'])} s" + (f" ({sc['reason']})" if sc.get("reason") else "")
+         + outside + ".", "",
+         "| window [s] | Δλ̄ [1/s] (variant − default) |", "|---|---|"]
+    L += [f"| {w['window_s'][0]:g}–{w['window_s'][1]:g} | {fmt(w['difference'], w['err'])} |"
+          for w in pr["windows"]]
+    return L + [""]
+
+
 def _paired_lines(s: dict) -> list[str]:
     """Paired variants and observables on the same trajectories."""
     L = []
@@ -283,21 +302,10 @@ def _paired_lines(s: dict) -> list[str]:
     paired += [(f"{o['description']}, in the {o['file_label']} file", o)
                for o in s["observables"].values() if o["present"]]
     for label, pr in paired:
-        sc = pr["sign_change"]
-        outside = ""
-        if sc.get("in_fit_window") is False:
-            r0, r1 = sc["roots_s"]
-            outside = (f" — but the roots of the two fitted lines, {fmt(r0)} s (default) and "
-                       f"{fmt(r1)} s (variant) on these runs, are not both inside the "
-                       f"{sc['fit_window_s'][0]:g}–{sc['fit_window_s'][1]:g} s fit window: λ̄ does "
-                       "not cross zero there at this N, so read the window differences below")
-        L += [f"**{label}**, {pr['runs']} runs: paired difference of the onset sign change "
-              f"{fmt(sc['value'], sc['err'])} s" + (f" ({sc['reason']})" if sc.get("reason") else "")
-              + outside + ".", "",
-              "| window [s] | Δλ̄ [1/s] (variant − default) |", "|---|---|"]
-        L += [f"| {w['window_s'][0]:g}–{w['window_s'][1]:g} | {fmt(w['difference'], w['err'])} |"
-              for w in pr["windows"]]
-        L.append("")
+        L += _paired_record_lines(f"**{label}**, {pr['runs']} runs", "onset", pr)
+        if pr.get("decay"):
+            L += _paired_record_lines(f"**{label}, decay record**, {pr['decay']['runs']} runs",
+                                      "decay", pr["decay"])
     for obs, o in s["observables"].items():
         if o["present"]:
             continue
