@@ -73,7 +73,10 @@ report)
         [[ $f == */onset-* && -f data/chunks/variants/pair-$x-seed0.h5 ]] && continue
         variants+=(--variant "$x=$f")
     done
-    granchaos study reproduction --out docs/reproduction/ "${variants[@]}"
+    finite=()                                            # the finite-perturbation study's files
+    for f in data/finite-perturbations/pair-seed0-runs*.h5; do [ -f "$f" ] && finite+=("$f"); done
+    [ "${#finite[@]}" -gt 0 ] && finite=(--finite "${finite[@]}")
+    granchaos study reproduction --out docs/reproduction/ "${variants[@]}" "${finite[@]}"
     python3 scripts/readme_results.py
     ;;
 variant)

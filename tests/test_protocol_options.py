@@ -124,7 +124,11 @@ def test_variant_configs_load_and_change_only_what_they_say():
                 "e-drop-rotating.toml": {("protocol", "start")},
                 "f-si-metric.toml": {("lyapunov", "growth_rate")},
                 "g-all-disks.toml": {("lyapunov", "growth_rate")},
-                "h-elastic-cap.toml": {("model", "coulomb_cap")}}
+                "h-elastic-cap.toml": {("model", "coulomb_cap")},
+                "i-project-rattlers.toml": {("lyapunov", "project_rattlers")},
+                "j-positions-metric.toml": {("lyapunov", "metric")},
+                "k-velocities-metric.toml": {("lyapunov", "metric")},
+                "l-no-wall-contacts.toml": {("lyapunov", "exclusion")}}
     assert sorted(p.name for p in VARIANTS.glob("*.toml")) == sorted(expected)
     for name, fields in expected.items():
         cfg = load_config(VARIANTS / name)

@@ -370,3 +370,71 @@ def test_elastic_cap_pair_variant_is_a_trajectory_variant(files, tmp_path):
     with h5py.File(files["ref"]) as a, h5py.File(h_path) as b:
         assert not np.array_equal(a["onset/blocks/V"][:3], b["onset/blocks/V"][...])
         assert "decay" in b
+
+
+def test_readings_put_variants_and_finite_perturbations_on_one_scale(files, study, tmp_path, capsys):
+    """The readings section: the paired variant a's fit-window difference of lambda is the mean
+    over runs of each run's window-mean block difference, the independent d's is the difference
+    of the two means; finite perturbations of the reference's runs join as rows (eps = 1e-8
+    within 1e-3 of |lambda| of the tangent, as the exact limit must be), and runs of another
+    ensemble seed are refused in one line."""
+    from conftest import SMALL_ENSEMBLE, write_toml
+    from granchaos.reproduce import run_window_means
+
+    _, s, md = study
+    rows = {r["reading"]: r for r in s["readings"]["rows"]}
+    a, d = rows["variant a"], rows["variant d"]
+    assert a["how"] == "paired" and d["how"] == "independent ensemble"
+    t0, t1 = s["params"]["onset_fit"]
+    with h5py.File(files["ref"]) as f, h5py.File(files["a"]) as g, h5py.File(files["d"]) as h:
+        bt = f["onset/blocks/t"][...]
+        la, lb = f["onset/blocks/lambda"][...], g["onset/blocks/lambda"][...]
+        ld = h["onset/blocks/lambda"][...]
+    want = np.nanmean(run_window_means(bt, lb, (t0, t1)) - run_window_means(bt, la, (t0, t1)))
+    assert a["onset"]["value"] == pytest.approx(want, rel=1e-9, abs=1e-12)
+    want_d = (np.nanmean(run_window_means(bt, ld, (t0, t1)))
+              - np.nanmean(run_window_means(bt, la, (t0, t1))))
+    assert d["onset"]["value"] == pytest.approx(want_d, rel=1e-9, abs=1e-12)
+    assert d["decay"] is None  # an onset ensemble has no decay record
+    assert "## What was tried, and the gap that remains" in md
+
+    toml = write_toml(tmp_path / "small.toml", SMALL_ENSEMBLE)
+    fin = tmp_path / "finite.h5"
+    assert cli_main(["finite", "--config", str(toml), "--protocol", "pair", "--into", str(fin),
+                     "--index", "0", "--runs", "4", "--epsilon", "1e-8", "1e-3", "--every", "10",
+                     "--bin", "0.01", "--quiet"]) == 0
+    out = tmp_path / "rep"
+    assert cli_main(["study", "reproduction", "--reference", str(files["ref"]), "--out", str(out),
+                     "--finite", str(fin), *TINY]) == 0
+    s2 = json.loads((out / "study.json").read_text())
+    rows = {r["reading"]: r for r in s2["readings"]["rows"]}
+    small, big = rows["finite ε = 1e-08, n = 10"], rows["finite ε = 1e-03, n = 10"]
+    assert small["runs"] == 4 and big["runs"] == 4
+    lam = abs(np.nanmean(run_window_means(bt, la, (t0, t1))))
+    for rec in ("onset", "decay"):
+        assert abs(small[rec]["value"]) <= 1e-3 * max(lam, 1.0), rec
+    assert s2["readings"]["finite_files"] == [str(fin)]
+    assert "finite ε = 1e-08, n = 10" in (tmp_path / "rep.md").read_text()
+
+    other = tmp_path / "other-seed.h5"
+    assert cli_main(["finite", "--config", str(toml), "--protocol", "pair", "--into", str(other),
+                     "--ensemble-seed", "1", "--index", "0", "--runs", "2", "--epsilon", "1e-8",
+                     "--every", "10", "--bin", "0.01", "--quiet"]) == 0
+    capsys.readouterr()
+    assert cli_main(["study", "reproduction", "--reference", str(files["ref"]), "--out",
+                     str(tmp_path / "bad"), "--finite", str(other), *TINY]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and "not the same trajectories" in err and "\n" not in err
+
+
+def test_compare_with_shift():
+    """z0 = value/err, z_shift = (shift - value)/hypot(err, shift_err); a reading moves at
+    |z0| >= 2 and reaches the shift at |z_shift| < 2."""
+    from granchaos.study_readings import compare_with_shift
+
+    c = compare_with_shift({"value": 0.1, "err": 0.05}, {"value": 0.3, "err": 0.02})
+    assert c["z_zero"] == pytest.approx(2.0) and c["moves"] is True
+    assert c["z_shift"] == pytest.approx(0.2 / np.hypot(0.05, 0.02)) and c["reaches"] is False
+    c = compare_with_shift({"value": 0.28, "err": 0.05}, {"value": 0.3, "err": 0.02})
+    assert c["reaches"] is True
+    assert compare_with_shift(None, {"value": 0.3, "err": 0.02})["z_zero"] is None

@@ -43,6 +43,8 @@ from .errors import GranchaosError
 from .study_blocks import (_aligned, _block_means, _spearman_of_blocks,  # noqa: F401
                            _subset, block_estimates, block_spearman, paired_difference,
                            speed_bins)
+from .finite_study import finite_summary
+from .study_readings import fit_window_difference, readings_section
 from .study_verdicts import (AGREE_SIGMAS, LAG_SIGMAS, OUTSIDE_WINDOW,  # noqa: F401
                              RESOLVED_FRACTION, _monotonic_verdict, _row, fmt, root_in_window,
                              verdict, verdict_paragraphs)
@@ -243,6 +245,12 @@ def _variant(name: str, path: Path, ref, ref_path: Path, ref_summary: dict, p: S
                                               "z": (a["value"] - r["t_s"]) / err if err else None,
                                               "comparable": comparable}
         v["paired"] = _paired_variant(ens, ref, p)
+    paired = v["paired"] is not None
+    v["fit_window_lambda"] = {
+        name: fit_window_difference(ref.records[name], ens.records[name], window,
+                                    paired and (name == "onset" or v["paired"]["decay"] is not None))
+        for name, window in (("onset", p.onset_fit), ("decay", p.decay_fit))
+        if name in ref.records and name in ens.records}
     return v
 
 
@@ -377,10 +385,13 @@ def _speed_bins_figure(ref, ref_summary: dict, vb: dict, var_results: list[dict]
 
 
 def run_study(reference, out_dir, *, variants: dict | None = None, markdown=None,
-              params: StudyParams | None = None, command: str = "") -> dict:
+              params: StudyParams | None = None, command: str = "", finite=None) -> dict:
     """The reproduction study of `reference` (a pair ensemble file) and `variants` {name: path}:
     figures and study.json into out_dir; ``summary["markdown"]`` names its page (`markdown`,
     default out_dir + '.md'), written by :func:`granchaos.study_page.write_study_page`.
+    `finite`: finite-perturbation runs files of one study (``granchaos finite --into``, on the
+    reference's runs), read together; their fit-window differences join the readings
+    (``summary["readings"]``, :mod:`granchaos.study_readings`).
     Returns the summary written to out_dir/study.json.  Raises StudyError / EnsembleFileError /
     AnalysisError (one line) before writing anything for bad input."""
     from . import __version__
@@ -389,6 +400,8 @@ def run_study(reference, out_dir, *, variants: dict | None = None, markdown=None
 
     p = params or StudyParams()
     ref_path, ref, variants = _open_inputs(reference, variants)
+    finite_paths = [str(f) for f in (finite or [])]
+    finite_sum = _finite_summary(finite_paths, ref, p) if finite_paths else None
     out_dir = Path(out_dir)
     md_path = Path(markdown) if markdown else out_dir.parent / (out_dir.name + ".md")
 
@@ -430,6 +443,8 @@ def run_study(reference, out_dir, *, variants: dict | None = None, markdown=None
                                     if k not in variants]}
     from .report import _jsonable
 
+    summary["readings"] = readings_section(summary, finite_sum)
+    summary["readings"]["finite_files"] = finite_paths
     summary = _jsonable(summary)
     summary["verdicts"] = verdict_paragraphs(summary)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -472,6 +487,22 @@ def offsets_section(ref, ref_summary: dict, p: StudyParams) -> dict:
                      "table_root_s": {"value": sc.get("t_s"), "err": sc.get("err_s")},
                      "crossings_s": cross}
     return out
+
+
+def _finite_summary(paths: list[str], ref, p: StudyParams) -> dict:
+    """finite_study.finite_summary of the runs files, on the study's fit windows; StudyError
+    (one line) when they are not runs of the reference's ensemble seed."""
+    from .formats.finite_runs import read_many
+
+    from .config import config_changes
+
+    attrs, _ = read_many(paths)
+    if (int(attrs["ensemble_seed"]) != int(ref.seed)
+            or config_changes(ref.config_dict, json.loads(attrs["config"]))):
+        raise StudyError(f"{paths[0]}: finite-perturbation runs of another ensemble seed or "
+                         "config than the reference's: not the same trajectories")
+    return finite_summary(paths, n_boot=p.n_boot, seed=p.seed,
+                          fits={"onset": p.onset_fit, "decay": p.decay_fit})
 
 
 def _is_shipped(path: Path) -> bool:

@@ -324,9 +324,62 @@ def _paired_lines(s: dict) -> list[str]:
     return L
 
 
+def readings_markdown(s: dict) -> list[str]:
+    """The section "What was tried, and the gap that remains" (:mod:`granchaos.study_readings`):
+    every reading on the scale of the fit-window change of λ̄, against the reconciling shift,
+    and the answer it adds up to."""
+    rd = s.get("readings")
+    if not rd or not rd["rows"]:
+        return []
+    k = rd["gap_sigmas"]
+    L = ["## What was tried, and the gap that remains", "",
+         "Every reading measured here on one scale: the change of λ̄ over each record's fit window "
+         "that it brings (variant − default, or λ_ε − tangent λ), beside the uniform shift of λ̄ "
+         "that would put our sign change on the paper's (the offsets above). Paired readings are "
+         "differences run by run on the same trajectories (standard error over runs); independent "
+         "ensembles, differences of the means (errors in quadrature). z₀ = Δ/σ; z_shift = "
+         f"(shift − Δ)/σ, errors combined; a reading moves λ̄ when |z₀| ≥ {k:g} and reaches the "
+         f"shift when |z_shift| < {k:g}.", ""]
+    sh = rd["answer"]
+    head = ("| reading | change | how | runs | onset Δλ̄ [1/s] | z₀ | z_shift "
+            "| decay Δλ̄ [1/s] | z₀ | z_shift |")
+    L += [head, "|---|---|---|---|---|---|---|---|---|---|"]
+
+    def cells(d):
+        if not d:
+            return "— | — | —"
+        z0 = "—" if d["z_zero"] is None else f"{d['z_zero']:.2g}"
+        zs = "—" if d["z_shift"] is None else f"{d['z_shift']:.2g}"
+        return f"{fmt(d['value'], d['err'], 3)} | {z0} | {zs}"
+
+    for r in rd["rows"]:
+        L.append(f"| {r['reading']} | {r['change']} | {r['how']} | {r['runs']} | "
+                 f"{cells(r['onset'])} | {cells(r['decay'])} |")
+    L.append("")
+    for rec in ("onset", "decay"):
+        a = sh[rec]
+        shift = a["shift"]
+        g = rd["gap"].get(f"{rec}_sign_change")
+        moved = ", ".join(a["moves"]) or "none"
+        reached = ", ".join(a["reaches"]) or "none"
+        text = (f"**{rec}**: {a['measured']} readings measured; the shift that would reconcile is "
+                f"{fmt(shift['value'], shift['err'], 3) if shift else '—'} 1/s. Readings that move "
+                f"λ̄ in the fit window: {moved}. Readings that reach the shift: {reached}.")
+        if g and g["ours"] is not None:
+            text += (f" The gap that remains: our sign change {fmt(g['ours'], g['err'])} s against "
+                     f"the paper's {fmt(g['paper'], g['paper_err'])} s ({g['z']:.2g} σ, "
+                     f"{g['verdict']}).")
+        L += [text, ""]
+    if rd.get("finite_files"):
+        L += [f"Finite perturbations: {rd['finite_runs']} runs of the reference, from "
+              + ", ".join(f"`{f}`" for f in rd["finite_files"])
+              + " (docs/finite-perturbations.md).", ""]
+    return L
+
+
 def study_markdown(s: dict, md_path: Path) -> str:
     """The markdown of `granchaos study reproduction` (docs/reproduction.md) from its study dict; figure links relative to md_path."""
     L = _header_lines(s) + _numbers_lines(s) + _figure_lines(s, md_path)
     L += _convergence_lines(s, md_path) + _cost_lines(s) + _variant_lines(s) + _paired_lines(s)
-    L += offsets_markdown(s)
+    L += offsets_markdown(s) + readings_markdown(s)
     return "\n".join(L) + "\n"

@@ -95,7 +95,7 @@ def cmd_study_reproduction(args) -> int:
     params = _study_params(args, vbar_bin_s=args.vbar_bin, vbar_until_s=args.vbar_until,
                            sizes=tuple(args.sizes) if args.sizes else None)
     summary = reproduction_study(ref, args.out, variants=variants, markdown=args.markdown, params=params,
-                        command=getattr(args, "command_line", ""))
+                                 command=getattr(args, "command_line", ""), finite=args.finite)
     for r in summary["table"]:
         ours = "n/a" if r["ours"] is None else f"{r['ours']:.4g}"
         if r["ours_err"] is not None:
@@ -273,6 +273,9 @@ def _add_study_parsers(sub) -> None:
     sr.add_argument("--variant", action="append", metavar="NAME=FILE",
                     help="a variant ensemble file (repeatable), e.g. b=onset-b.h5")
     sr.add_argument("--markdown", default=None, metavar="FILE", help="markdown to write (default OUT.md)")
+    sr.add_argument("--finite", nargs="+", default=None, metavar="FILE",
+                    help="finite-perturbation runs files of the reference's runs (granchaos finite "
+                         "--into), read together: their fit-window differences join the readings")
     sr.add_argument("--sizes", type=pos_int, nargs="+", default=None, metavar="N",
                     help="run counts of the convergence figure (default 25, 50, 100, ... and all)")
     sr.add_argument("--vbar-bin", type=pos_float, default=0.25, metavar="SECONDS",
