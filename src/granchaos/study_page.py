@@ -364,7 +364,8 @@ def readings_markdown(s: dict) -> list[str]:
         reached = ", ".join(a["reaches"]) or "none"
         text = (f"**{rec}**: {a['measured']} readings measured; the shift that would reconcile is "
                 f"{fmt(shift['value'], shift['err'], 3) if shift else '—'} 1/s. Readings that move "
-                f"λ̄ in the fit window: {moved}. Readings that reach the shift: {reached}.")
+                f"λ̄ in the fit window (|z₀| ≥ {k:g}): {moved}. Readings not excluded from the "
+                f"shift (|z_shift| < {k:g}, at their N): {reached}.")
         if g and g["ours"] is not None:
             text += (f" The gap that remains: our sign change {fmt(g['ours'], g['err'])} s against "
                      f"the paper's {fmt(g['paper'], g['paper_err'])} s ({g['z']:.2g} σ, "

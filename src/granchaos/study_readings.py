@@ -107,8 +107,8 @@ def readings_section(summary: dict, finite: dict | None) -> dict:
                      "runs": v["runs"], **_records(v.get("fit_window_lambda") or {}, shifts)})
     for f in (finite_readings(finite) if finite else []):
         rows.append({"reading": f"finite ε = {f['epsilon']:.0e}, n = {f['every']}",
-                     "change": "two trajectories, separation renormalised to ε every n steps",
-                     "how": "paired (λ_ε − tangent λ, all mobile disks)", "runs": f["runs"],
+                     "change": "λ_ε of two trajectories (Benettin)",
+                     "how": "paired, λ_ε − λ_all", "runs": f["runs"],
                      **_records({r: f.get(r) for r in ("onset", "decay")}, shifts)})
     gap = {r["key"]: {"ours": r["ours"], "err": r["ours_err"], "paper": r["paper"],
                       "paper_err": r["paper_err"], "z": r["z"], "verdict": r["verdict"]}
