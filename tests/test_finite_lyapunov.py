@@ -398,3 +398,39 @@ def test_cli_finite_usage_errors_are_one_line(args, needle, tmp_path, capsys, mo
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: ") and needle in err and "\n" not in err
     assert not (tmp_path / "x.h5").exists()
+
+
+def test_epsilon_law_recovers_a_known_offset_and_slope(tmp_path):
+    """finite_study.epsilon_law on a runs file whose lambda_eps - lambda_tangent_all is, in the
+    fit window, exactly a_r + b_r (log10 eps - mean) for each run r: the mean offset and slope
+    per decade over runs are recovered to rounding, with the standard errors of a_r and b_r;
+    outside the window the series differ and must not count."""
+    import json
+
+    from granchaos.finite_study import epsilon_law
+    from granchaos.formats.finite_records import FiniteRecord
+    from granchaos.formats.finite_runs import write_runs
+
+    rng = np.random.default_rng(5)
+    eps = np.array([1e-10, 1e-8, 1e-6, 1e-4])
+    x = np.log10(eps) - np.log10(eps).mean()
+    R, B = 6, 250
+    t = (np.arange(B) + 0.5) * 0.1  # 25 s of 0.1 s bins
+    a = rng.normal(0.3, 0.05, R)
+    b = rng.normal(-0.02, 0.01, R)
+    tangent = rng.normal(-1.0, 0.2, (R, B))
+    inside = (t >= 10.0) & (t < 20.0)
+    lam_eps = tangent[:, None, :] + rng.normal(0.0, 1.0, (R, eps.size, B))  # off-window noise
+    lam_eps[:, :, inside] = (tangent[:, None, inside]
+                             + (a[:, None] + b[:, None] * x[None, :])[:, :, None])
+    rec = FiniteRecord(10, 4.1e-5, eps, t, lam_eps, lam_eps.copy(), tangent, tangent.copy(),
+                       np.ones((R, B)))
+    identity = {"config": json.dumps({}), "protocol": "onset", "ensemble_seed": "0", "bin": 0.1}
+    path = tmp_path / "law.h5"
+    write_runs(path, identity, np.arange(R), {"onset": {10: rec}}, "synthetic")
+    law = epsilon_law(path, fits={"onset": (10.0, 20.0)})["onset"][10]
+    assert law["runs"] == R and law["fit_window_s"] == [10.0, 20.0]
+    assert law["offset"]["value"] == pytest.approx(a.mean(), abs=1e-12)
+    assert law["offset"]["err"] == pytest.approx(a.std(ddof=1) / np.sqrt(R), rel=1e-9)
+    assert law["per_decade"]["value"] == pytest.approx(b.mean(), abs=1e-12)
+    assert law["per_decade"]["err"] == pytest.approx(b.std(ddof=1) / np.sqrt(R), rel=1e-9)

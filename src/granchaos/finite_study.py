@@ -79,6 +79,48 @@ def finite_summary(paths, n_boot: int = 1000, seed: int = 0, window_s: float = W
     return out
 
 
+def epsilon_law(paths, fits: dict | None = None) -> dict:
+    """How λ_ε − λ_tangent over each record's fit window depends on ε, with errors over runs:
+    for each run r the fit-window means Δ_r(ε) = mean over the window of
+    (``lam_eps`` − ``lam_tangent_all``) at each ε, and the least-squares line
+    Δ_r(ε) = a_r + b_r (log10 ε − mean log10 ε) over the ε of the file; the mean over runs of
+    a_r (the ε-averaged offset [1/s]) and of b_r (the change per decade of ε [1/s]), each with
+    its standard error.  Fitting each run and averaging the fits keeps the errors honest: the
+    ε of one run share its trajectory, so their Δ are correlated.  Returns {record: {n:
+    {offset: {value, err}, per_decade: {value, err}, runs, fit_window_s}}}; the fit windows are
+    the protocol's unless fits {record: (t0, t1) [s]} sets them."""
+    from .reproduce import run_window_means
+
+    attrs, runs = read_many([paths] if isinstance(paths, (str, Path)) else paths)
+    protocol = get_protocol(str(attrs["protocol"]))
+    out = {}
+    for name in (r for r in protocol.record_names if r in runs):
+        spec = protocol.record(name)
+        fit = (fits or {}).get(name) or (spec.fit.default if spec.fit is not None else None)
+        if fit is None:
+            continue
+        out[name] = {}
+        for n, rec in sorted(runs[name].items()):
+            x = np.log10(np.asarray(rec.epsilons, dtype=float))
+            x = x - x.mean()
+            deltas = np.stack([run_window_means(rec.t, rec.lam_eps[:, q] - rec.lam_tangent_all, fit)
+                               for q in range(x.size)], axis=1)  # (R, E)
+            ok = np.all(np.isfinite(deltas), axis=1)
+            a = deltas[ok].mean(axis=1)
+            b = deltas[ok] @ x / (x @ x) if x.size > 1 else np.full(a.shape, np.nan)
+            out[name][int(n)] = {"offset": _mean_se(a), "per_decade": _mean_se(b),
+                                 "runs": int(ok.sum()), "fit_window_s": list(fit)}
+    return out
+
+
+def _mean_se(x: np.ndarray) -> dict:
+    """{value, err}: mean and standard error of a sample (None with fewer than 2 values)."""
+    x = x[np.isfinite(x)]
+    if x.size < 2:
+        return {"value": None, "err": None}
+    return {"value": float(x.mean()), "err": float(x.std(ddof=1) / np.sqrt(x.size))}
+
+
 def _window_mean(t, blocks, window) -> float:
     """Mean over runs of the run-averaged blocks with centres in [t0, t1) [1/s]."""
     from .reproduce import run_window_means

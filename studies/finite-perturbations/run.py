@@ -18,7 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from granchaos.finite_study import finite_summary
+from granchaos.finite_study import epsilon_law, finite_summary
 from granchaos.text_format import value_err
 
 EPSILONS = [10.0 ** -k for k in range(10, 2, -1)]
@@ -34,6 +34,23 @@ def _root(sc: dict) -> str:
         return "—"
     mark = "" if sc["in_fit_window"] else " (outside)"
     return f"{sc['roots_s'][1]:.2f}{mark}; {value_err(sc['value'], sc['err'], 2)}"
+
+
+def law_markdown(law: dict) -> str:
+    """The table of :func:`granchaos.finite_study.epsilon_law`: per record and n, the
+    eps-averaged offset of lambda_eps - lambda_tangent over the fit window and its change per
+    decade of eps."""
+    L = ["**The ε-law over the fit window** (each run's Δ(ε) = λ_ε − λ_tangent, all mobile "
+         "disks, fitted by a + b (log10 ε − mean); means over runs ± standard errors):", "",
+         "| record | fit window [s] | n | runs | offset a [1/s] | per decade b [1/s] |",
+         "|---|---|---|---|---|---|"]
+    for name, by_n in law.items():
+        for n, d in sorted(by_n.items(), key=lambda kv: int(kv[0])):
+            w = d["fit_window_s"]
+            L.append(f"| {name} | {w[0]:g}–{w[1]:g} | {n} | {d['runs']} | "
+                     f"{value_err(d['offset']['value'], d['offset']['err'], 2)} | "
+                     f"{value_err(d['per_decade']['value'], d['per_decade']['err'], 2)} |")
+    return "\n".join(L + [""])
 
 
 def markdown(s: dict) -> str:
@@ -75,4 +92,6 @@ if __name__ == "__main__":
     ap.add_argument("--json", action="store_true", help="the summary as JSON instead of tables")
     a = ap.parse_args()
     s = finite_summary(a.runs_files)
-    print(json.dumps(s, indent=1) if a.json else markdown(s))
+    law = epsilon_law(a.runs_files)
+    print(json.dumps({"summary": s, "epsilon_law": law}, indent=1) if a.json
+          else markdown(s) + "\n" + law_markdown(law))
