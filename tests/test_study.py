@@ -343,7 +343,7 @@ def test_planned_variant_without_its_file_is_not_yet_computed(study):
     lists it as not yet computed instead of failing.  The pair variant a carries its decay sign
     change (onset-only d none)."""
     _, s, md = study
-    assert [v["name"] for v in s["pending_variants"]] == ["h", "i"]
+    assert [v["name"] for v in s["pending_variants"]] == ["h", "i", "j", "k", "l"]
     assert ("- variant h (model.coulomb_cap = 'elastic', pair ensemble, "
             "`studies/reproduction/variants/h-elastic-cap.toml`): not yet computed") in md
     a, d = s["variants"]
@@ -366,7 +366,7 @@ def test_elastic_cap_pair_variant_is_a_trajectory_variant(files, tmp_path):
     s = json.loads((out / "study.json").read_text())
     (v,) = s["variants"]
     assert v["change"] == "model.coulomb_cap = 'elastic'" and v["paired"] is None
-    assert v["kind"] == "pair" and [p["name"] for p in s["pending_variants"]] == ["i"]
+    assert v["kind"] == "pair" and [p["name"] for p in s["pending_variants"]] == ["i", "j", "k", "l"]
     with h5py.File(files["ref"]) as a, h5py.File(h_path) as b:
         assert not np.array_equal(a["onset/blocks/V"][:3], b["onset/blocks/V"][...])
         assert "decay" in b

@@ -64,7 +64,13 @@ file stores their per-run blocks; otherwise as ensembles with lyapunov.growth_ra
 PLANNED_VARIANTS = {"h": {"change": "model.coulomb_cap = 'elastic'", "kind": "pair",
                           "config": "studies/reproduction/variants/h-elastic-cap.toml"},
                     "i": {"change": "lyapunov.project_rattlers = True", "kind": "pair",
-                          "config": "studies/reproduction/variants/i-project-rattlers.toml"}}
+                          "config": "studies/reproduction/variants/i-project-rattlers.toml"},
+                    "j": {"change": "lyapunov.metric = 'positions'", "kind": "onset",
+                          "config": "studies/reproduction/variants/j-positions-metric.toml"},
+                    "k": {"change": "lyapunov.metric = 'velocities'", "kind": "onset",
+                          "config": "studies/reproduction/variants/k-velocities-metric.toml"},
+                    "l": {"change": "lyapunov.exclusion = 'no_wall_contacts'", "kind": "onset",
+                          "config": "studies/reproduction/variants/l-no-wall-contacts.toml"}}
 """Variants whose configs and commands exist (studies/reproduction/README.md) but whose ensemble
 may not be computed yet: a planned variant not given as --variant is listed on the page as "not
 yet computed" (summary["pending_variants"]), not an error."""
