@@ -292,17 +292,9 @@ def run_steps_frictional(disks, tangent, spins, hist, dhist, rings, n_mobile, se
             moved = moved or walls
             near_moved = near_moved or walls_near
         if moved:
-            old_n = npairs
-            old_pairs = pairs[:old_n].copy()
-            old_hist = hist[:old_n].copy()
-            old_dhist = dhist[:old_n].copy() if tangent_on else np.zeros((0, 2))
-            pairs, npairs = build_pairs(pos, diam, is_wall, skin, pairs)
-            hist = grown(hist, pairs.shape[0])
-            remap_history(old_pairs, old_n, old_hist, pairs, npairs, hist, m)
-            if tangent_on:
-                dhist = grown(dhist, pairs.shape[0])
-                remap_history(old_pairs, old_n, old_dhist, pairs, npairs, dhist, m)
-            pos_at_build[:, :] = pos
+            pairs, npairs, hist, dhist = rebuild_with_history(pos, diam, is_wall, skin, pairs,
+                                                              npairs, hist, dhist, pos_at_build,
+                                                              tangent_on)
             n_rebuilds += 1
             if sel.shape[0] < pairs.shape[0]:
                 sel = np.empty(pairs.shape[0], dtype=np.int64)
@@ -357,6 +349,29 @@ def run_steps_frictional(disks, tangent, spins, hist, dhist, rings, n_mobile, se
             return STATUS_OVERLAP, k, wi, wj, pairs, npairs, n_rebuilds, hist, dhist
     scale_rows(dpos, dvel, dforce, domg, dtorque, n_mobile, scale)
     return STATUS_OK, nsteps, -1, -1, pairs, npairs, n_rebuilds, hist, dhist
+
+
+@njit(cache=True)
+def rebuild_with_history(pos, diam, is_wall, skin, pairs, npairs, hist, dhist, pos_at_build,
+                         tangent_on):
+    """Rebuild the Verlet list (kernels/neighbors.py :func:`build_pairs`) and carry each
+    contact's xi (and, with the tangent, dxi) onto it by pair key
+    (:func:`~granchaos.kernels.history.remap_history`; a new pair starts at zero); pos_at_build
+    (M, 2) becomes pos.  hist, dhist (P, 2) [d_s] grow when the list does.  Returns (pairs,
+    npairs, hist, dhist), the arrays that may be new."""
+    m = pos.shape[0]
+    old_n = npairs
+    old_pairs = pairs[:old_n].copy()
+    old_hist = hist[:old_n].copy()
+    old_dhist = dhist[:old_n].copy() if tangent_on else np.zeros((0, 2))
+    pairs, npairs = build_pairs(pos, diam, is_wall, skin, pairs)
+    hist = grown(hist, pairs.shape[0])
+    remap_history(old_pairs, old_n, old_hist, pairs, npairs, hist, m)
+    if tangent_on:
+        dhist = grown(dhist, pairs.shape[0])
+        remap_history(old_pairs, old_n, old_dhist, pairs, npairs, dhist, m)
+    pos_at_build[:, :] = pos
+    return pairs, npairs, hist, dhist
 
 
 @njit(cache=True, inline="always")
