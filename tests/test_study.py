@@ -264,20 +264,26 @@ def test_readme_results_table_is_the_study_table():
     assert out.returncode == 0, out.stderr
 
 
+def _pair_variant_study(files, tmp_path, name, tables, runs):
+    """A pair ensemble of `runs` runs with config `tables` (seed 0, as the reference), then the
+    study of the reference with it as variant `name`: (its path, study.json, the page)."""
+    toml = write_toml(tmp_path / f"{name}.toml", tables)
+    path = tmp_path / f"{name}.h5"
+    assert cli_main(["ensemble", "pair", "--runs", str(runs), "--seed", "0", "--bin", str(BIN),
+                     "--config", str(toml), "--out", str(path), "--scheduler", "serial",
+                     "--quiet"]) == 0
+    out = tmp_path / "rep"
+    assert cli_main(["study", "reproduction", "--reference", str(files["ref"]), "--out", str(out),
+                     "--variant", f"{name}={path}", *TINY]) == 0
+    return path, json.loads((out / "study.json").read_text()), (tmp_path / "rep.md").read_text()
+
+
 def test_growth_rate_variant_is_paired_and_named(files, tmp_path):
     """Variant f as an ensemble with lyapunov.growth_rate = 'si_metric' (the record lambda is
     lambda_si of the same runs): paired with the reference (same trajectories), its window
     differences are the per-run block differences, and the observable line points at it."""
-    tables = {**SMALL_ENSEMBLE, "lyapunov": {"growth_rate": "si_metric"}}
-    toml = write_toml(tmp_path / "f.toml", tables)
-    f_path = tmp_path / "f.h5"
-    assert cli_main(["ensemble", "pair", "--runs", "4", "--seed", "0", "--bin", str(BIN), "--config",
-                     str(toml), "--out", str(f_path), "--scheduler", "serial", "--quiet"]) == 0
-    out = tmp_path / "rep"
-    assert cli_main(["study", "reproduction", "--reference", str(files["ref"]), "--out", str(out),
-                     "--variant", f"f={f_path}", *TINY]) == 0
-    s = json.loads((out / "study.json").read_text())
-    md = (tmp_path / "rep.md").read_text()
+    f_path, s, md = _pair_variant_study(files, tmp_path, "f",
+                                        {**SMALL_ENSEMBLE, "lyapunov": {"growth_rate": "si_metric"}}, 4)
     (v,) = s["variants"]
     assert v["change"] == "lyapunov.growth_rate = 'si_metric'" and v["paired"]["runs"] == 4
     _assert_paired_on_blocks(files["ref"], f_path, v["paired"])
@@ -291,16 +297,8 @@ def test_projected_rattlers_pair_variant_is_paired_at_onset_and_decay(files, tmp
     trajectories are the reference's, so both records are paired run by run; each window
     difference is the per-run block difference of lambda, the projection changes lambda (some
     window differs from zero), and the page has a decay table for it."""
-    tables = {**SMALL_ENSEMBLE, "lyapunov": {"project_rattlers": True}}
-    toml = write_toml(tmp_path / "i.toml", tables)
-    i_path = tmp_path / "i.h5"
-    assert cli_main(["ensemble", "pair", "--runs", "3", "--seed", "0", "--bin", str(BIN), "--config",
-                     str(toml), "--out", str(i_path), "--scheduler", "serial", "--quiet"]) == 0
-    out = tmp_path / "rep"
-    assert cli_main(["study", "reproduction", "--reference", str(files["ref"]), "--out", str(out),
-                     "--variant", f"i={i_path}", *TINY]) == 0
-    s = json.loads((out / "study.json").read_text())
-    md = (tmp_path / "rep.md").read_text()
+    i_path, s, md = _pair_variant_study(files, tmp_path, "i",
+                                        {**SMALL_ENSEMBLE, "lyapunov": {"project_rattlers": True}}, 3)
     (v,) = s["variants"]
     assert v["change"] == "lyapunov.project_rattlers = True" and v["paired"]["runs"] == 3
     _assert_paired_on_blocks(files["ref"], i_path, v["paired"], "onset")
@@ -355,15 +353,9 @@ def test_planned_variant_without_its_file_is_not_yet_computed(study):
 def test_elastic_cap_pair_variant_is_a_trajectory_variant(files, tmp_path):
     """Variant h computed as a pair ensemble (onset and decay) on the reference's seeds: its
     trajectories differ (not paired), it is no longer pending, and its change is named."""
-    tables = {**SMALL_ENSEMBLE, "model": {**SMALL_ENSEMBLE["model"], "coulomb_cap": "elastic"}}
-    toml = write_toml(tmp_path / "h.toml", tables)
-    h_path = tmp_path / "h.h5"
-    assert cli_main(["ensemble", "pair", "--runs", "3", "--seed", "0", "--bin", str(BIN), "--config",
-                     str(toml), "--out", str(h_path), "--scheduler", "serial", "--quiet"]) == 0
-    out = tmp_path / "rep"
-    assert cli_main(["study", "reproduction", "--reference", str(files["ref"]), "--out", str(out),
-                     "--variant", f"h={h_path}", *TINY]) == 0
-    s = json.loads((out / "study.json").read_text())
+    h_path, s, _ = _pair_variant_study(
+        files, tmp_path, "h",
+        {**SMALL_ENSEMBLE, "model": {**SMALL_ENSEMBLE["model"], "coulomb_cap": "elastic"}}, 3)
     (v,) = s["variants"]
     assert v["change"] == "model.coulomb_cap = 'elastic'" and v["paired"] is None
     assert v["kind"] == "pair" and [p["name"] for p in s["pending_variants"]] == ["i", "j", "k", "l"]

@@ -43,8 +43,8 @@ from .contact import U1, U2, _flat, pair_indices
 from .history import grown, remap_history
 from .integrate import (NEAR_MOVE, P_DT, P_G, P_GN, P_GT, P_KN, P_MU, P_NEAR, P_OVERLAP,
                         P_RENORM, P_SKIN, STATUS_NAN, STATUS_OK, STATUS_OVERLAP, first_bad_disk,
-                        first_half_step, growth_outputs, place_rings, ring_motion, ring_torques,
-                        scale_row, second_half_step, wall_rotation_lanes)
+                        first_half_step, growth_outputs, ring_motion, ring_torques, scale_row,
+                        second_half_step, step_walls, wall_rotation_lanes)
 from .frictional_lanes import (accumulate_spring_jvp_lanes, accumulate_spring_lanes,
                                pair_radii, select_near_indices)
 from .neighbors import build_pairs
@@ -284,13 +284,10 @@ def run_steps_frictional(disks, tangent, spins, hist, dhist, rings, n_mobile, se
             spin_first_half(omg, torque, domg, dtorque, diam, inv_inertia, n_mobile, half,
                             scale, before, tangent_on)
         scale = 1.0
-        if k == 0 or turning:  # walls at rest stay where the first step put them
-            walls, walls_near = place_rings(p, v, pb, pn, no_pack, n_mobile, wall_radius,
-                                            rot_cs, rot_sc, wall_group, center, theta_start,
-                                            omega, dt, segment_step + k + 1, ring_ct, ring_st,
-                                            limit, limit_near, False)
-            moved = moved or walls
-            near_moved = near_moved or walls_near
+        moved, near_moved = step_walls(k, turning, moved, near_moved, p, v, pb, pn, no_pack,
+                                       n_mobile, wall_radius, rot_cs, rot_sc, wall_group,
+                                       center, theta_start, omega, dt, segment_step + k + 1,
+                                       ring_ct, ring_st, limit, limit_near, False)
         if moved:
             pairs, npairs, hist, dhist = rebuild_with_history(pos, diam, is_wall, skin, pairs,
                                                               npairs, hist, dhist, pos_at_build,

@@ -239,6 +239,24 @@ def place_rings(p, v, pb, pn, q, n_mobile, wall_radius, rot_cs, rot_sc, wall_gro
                             ring_ct, ring_st, omega, limit, limit_near, pack)
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def step_walls(k, turning, moved, near_moved, p, v, pb, pn, q, n_mobile, wall_radius, rot_cs,
+               rot_sc, wall_group, center, theta_start, omega, dt, step, ring_ct, ring_st, limit,
+               limit_near, pack):
+    """The walls' part of step k (0-based) of a run loop's call, whose global step is `step`:
+    :func:`place_rings` on the call's first step and on every step while a ring turns.  With
+    every ring at rest the walls stay where the first step put them: each later step would write
+    the same positions and velocities (theta is the same number each step), and their
+    displacement test is then false (a wall that tripped it was followed by a rebuild).
+    Returns the loop's (moved, near_moved), or-ed with the walls' two tests."""
+    if k == 0 or turning:
+        walls, walls_near = place_rings(p, v, pb, pn, q, n_mobile, wall_radius, rot_cs, rot_sc,
+                                        wall_group, center, theta_start, omega, dt, step,
+                                        ring_ct, ring_st, limit, limit_near, pack)
+        return moved or walls, near_moved or walls_near
+    return moved, near_moved
+
+
 @njit(cache=True)
 def place_walls_rings(pos, vel, n_mobile, wall_radius, wall_phase, wall_group, center, theta,
                       omega):
@@ -635,16 +653,10 @@ def run_steps(disks, tangent, rings, n_mobile, segment_step, prm, pairs, npairs,
                                             g, dt, limit, limit_near, scale, before, before_si,
                                             w_r, w_v, tangent_on, True)
         scale = 1.0
-        # With the drum at rest the walls are placed once a call: every later step would write
-        # the same positions and velocities (theta is the same number each step), and their
-        # displacement test is then false (a wall that tripped it was followed by a rebuild).
-        if k == 0 or turning:
-            walls, walls_near = place_rings(p, v, pb, pn, qf, n_mobile, wall_radius, rot_cs,
-                                            rot_sc, wall_group, center, theta_start, omega, dt,
-                                            segment_step + k + 1, ring_ct, ring_st, limit,
-                                            limit_near, tangent_on)
-            moved = moved or walls
-            near_moved = near_moved or walls_near
+        moved, near_moved = step_walls(k, turning, moved, near_moved, p, v, pb, pn, qf,
+                                       n_mobile, wall_radius, rot_cs, rot_sc, wall_group,
+                                       center, theta_start, omega, dt, segment_step + k + 1,
+                                       ring_ct, ring_st, limit, limit_near, tangent_on)
         if moved or near_moved:
             (pairs, npairs, near, cd, md, nnear, limit_near, wide,
              selected_at) = refresh_lists(pos, diam, is_wall, skin, reach, pairs, npairs,

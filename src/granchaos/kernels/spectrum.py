@@ -56,8 +56,8 @@ from .contact import (U1, U2, VISCOUS, frame_force, pair_frame, pair_indices,
                       tangent_force)
 from .integrate import (P_CAP, P_DT, P_G, P_GN, P_GT, P_KN, P_MU, P_NEAR, P_OVERLAP,
                         P_SKIN, STATUS_NAN, STATUS_OK, STATUS_OVERLAP, drum_frame_term,
-                        first_bad_disk, growth_rate, participation_ratio, place_rings,
-                        refresh_lists, ring_motion, start_near_list, wall_rotation_lanes)
+                        first_bad_disk, growth_rate, participation_ratio, refresh_lists,
+                        ring_motion, start_near_list, step_walls, wall_rotation_lanes)
 from .simd import lanes_token, vload, vstore
 
 
@@ -457,13 +457,10 @@ def run_steps_k(disks, tangents, nvec, token, rings, n_mobile, segment_step, prm
                 vstore(dp, by + o, vload(dp, by + o, token) + dt * uy)
         pending = False
         near_moved = far > limit_near
-        if k == 0 or turning:  # walls at rest stay where the first step put them
-            walls, walls_near = place_rings(p, v, pb, pn, no_pack, n_mobile, wall_radius, rot_cs,
-                                            rot_sc, wall_group, center, theta_start, omega, dt,
-                                            segment_step + k + 1, ring_ct, ring_st, limit,
-                                            limit_near, False)
-            moved = moved or walls
-            near_moved = near_moved or walls_near
+        moved, near_moved = step_walls(k, turning, moved, near_moved, p, v, pb, pn, no_pack,
+                                       n_mobile, wall_radius, rot_cs, rot_sc, wall_group,
+                                       center, theta_start, omega, dt, segment_step + k + 1,
+                                       ring_ct, ring_st, limit, limit_near, False)
         if moved or near_moved:
             (pairs, npairs, near, cd, md, nnear, limit_near, wide,
              selected_at) = refresh_lists(pos, diam, is_wall, skin, reach, pairs, npairs,
