@@ -43,8 +43,9 @@ from .contact import U1, U2, _flat, pair_indices
 from .history import grown, remap_history
 from .integrate import (NEAR_MOVE, P_DT, P_G, P_GN, P_GT, P_KN, P_MU, P_NEAR, P_OVERLAP,
                         P_RENORM, P_SKIN, STATUS_NAN, STATUS_OK, STATUS_OVERLAP, first_bad_disk,
-                        first_half_step, growth_outputs, ring_motion, ring_torques, scale_row,
-                        second_half_step, step_walls, wall_rotation_lanes)
+                        first_half_step, growth_outputs, kick_factors, ring_motion,
+                        ring_torques, scale_row, second_half_step, step_walls,
+                        wall_rotation_lanes)
 from .frictional_lanes import (accumulate_spring_jvp_lanes, accumulate_spring_lanes,
                                pair_radii, select_near_indices)
 from .neighbors import build_pairs
@@ -268,11 +269,7 @@ def run_steps_frictional(disks, tangent, spins, hist, dhist, rings, n_mobile, se
     df = dforce.reshape(dforce.size)
     pb = pos_at_build.reshape(pos_at_build.size)
     pn = pos_at_near.reshape(pos_at_near.size)
-    # kick[2 i] = kick[2 i + 1] = half * inv_mass[i], as in run_steps
-    kick = np.empty(2 * n_mobile)
-    for ii in range(n_mobile):
-        kick[2 * ii] = half * inv_mass[ii]
-        kick[2 * ii + 1] = half * inv_mass[ii]
+    kick = kick_factors(inv_mass, n_mobile, half)
     limit = 0.25 * skin * skin  # the Verlet list's displacement test (needs_rebuild)
     scale = 1.0  # the renormalisation of the disks' tangent rows, pending until the next pass
     for k in range(nsteps):

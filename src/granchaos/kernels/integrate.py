@@ -390,6 +390,17 @@ def first_half_disks(p, v, f, pb, pn, dp, dv, q, fdf, kick, i0, n_groups, half_g
     return moved, far_x + far_y > limit_near
 
 
+@njit(cache=True)
+def kick_factors(inv_mass, n_mobile, half):
+    """(2 n_mobile,): kick[2 i] = kick[2 i + 1] = half * inv_mass[i], the half-kick factor of
+    mobile disk i in both lanes of its (x, y), as :func:`first_half_step` loads it."""
+    kick = np.empty(2 * n_mobile)
+    for ii in range(n_mobile):
+        kick[2 * ii] = half * inv_mass[ii]
+        kick[2 * ii + 1] = half * inv_mass[ii]
+    return kick
+
+
 @njit(cache=True, error_model="numpy")
 def first_half_step(p, v, f, pb, pn, dp, dv, q, fdf, kick, n_mobile, half, g, dt, limit,
                     limit_near, scale, before, before_si, w_r, w_v, tangent_on, packed):
@@ -637,11 +648,7 @@ def run_steps(disks, tangent, rings, n_mobile, segment_step, prm, pairs, npairs,
         pack_forces(force, dforce, fdf)
     qf = q.reshape(q.size)
     ff = fdf.reshape(fdf.size)
-    # kick[2 i] = kick[2 i + 1] = half * inv_mass[i]: the half-kick factor in both lanes of disk i.
-    kick = np.empty(2 * n_mobile)
-    for ii in range(n_mobile):
-        kick[2 * ii] = half * inv_mass[ii]
-        kick[2 * ii + 1] = half * inv_mass[ii]
+    kick = kick_factors(inv_mass, n_mobile, half)
     # Renormalisation is applied lazily, fused into the next step's first pass.
     scale = 1.0
     sel, project, before_sel, nwall = start_selection(growth, n_mobile, pos.shape[0], tangent_on)
