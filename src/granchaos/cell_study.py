@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import GranchaosError
+from .study_blocks import mean_se as _mean_se
 from .sweep import Spec, SweepError
 
 RECORD = "shear"
@@ -161,15 +162,6 @@ def value_records(spec: Spec, label: str) -> CellRecords | None:
     return CellRecords(np.asarray(rec.block_t, float), series, np.asarray(rec.block_run_index),
                        bump_period(cfg), CouetteCell.from_config(cfg).n_mobile,
                        cost["compute_s"] / cost["runs_timed"] if cost["runs_timed"] else None)
-
-
-def _mean_se(x) -> dict:
-    x = np.asarray(x, float)
-    x = x[np.isfinite(x)]
-    if x.size == 0:
-        return {"value": None, "err": None, "n": 0}
-    err = float(np.std(x, ddof=1) / np.sqrt(x.size)) if x.size > 1 else None
-    return {"value": float(np.mean(x)), "err": err, "n": int(x.size)}
 
 
 def run_averages(rec: CellRecords) -> dict[str, np.ndarray]:

@@ -23,7 +23,7 @@ import numpy as np
 from .formats.finite_runs import read_many
 from .protocols import get_protocol
 from .report import PAPER
-from .study_blocks import paired_difference
+from .study_blocks import mean_se, paired_difference
 
 WINDOW_S = 5.0
 """Width [s] of the consecutive windows of the difference tables (plus the record's fit window)."""
@@ -40,6 +40,22 @@ def record_windows(duration_s: float, fit: tuple[float, float],
     return out + [tuple(float(x) for x in fit)]
 
 
+def _records_with_fits(paths, fits: dict | None):
+    """(root attrs, protocol, [(record name, {n: FiniteRecord}, fit window (t0, t1) [s], its
+    RecordSpec)]) of the runs files read together, in the protocol's record order; the fit
+    window is fits[name] if given, else the protocol's; a record without one is left out (it
+    has no sign change to compare)."""
+    attrs, runs = read_many([paths] if isinstance(paths, (str, Path)) else paths)
+    protocol = get_protocol(str(attrs["protocol"]))
+    records = []
+    for name in (r for r in protocol.record_names if r in runs):
+        spec = protocol.record(name)
+        fit = (fits or {}).get(name) or (spec.fit.default if spec.fit is not None else None)
+        if fit is not None:
+            records.append((name, runs[name], fit, spec))
+    return attrs, protocol, records
+
+
 def finite_summary(paths, n_boot: int = 1000, seed: int = 0, window_s: float = WINDOW_S,
                    fits: dict | None = None) -> dict:
     """The study's numbers from a runs file, or several of one study read together
@@ -50,15 +66,10 @@ def finite_summary(paths, n_boot: int = 1000, seed: int = 0, window_s: float = W
     other: lambda_eps), each with its ``epsilon``, and the means are the tangent's window means
     [1/s] (all mobile disks; the record lambda).  Windows of window_s [s] over each record, then
     its fit window: the protocol's (Section III) unless fits {record: (t0, t1) [s]} sets it."""
-    attrs, runs = read_many([paths] if isinstance(paths, (str, Path)) else paths)
-    protocol = get_protocol(str(attrs["protocol"]))
+    attrs, protocol, records = _records_with_fits(paths, fits)
     out = {"runs": int(attrs["runs"].size), "run_indices": attrs["runs"].tolist(),
            "bin_s": float(attrs["bin"]), "protocol": protocol.name, "records": {}}
-    for name in (r for r in protocol.record_names if r in runs):
-        by_n, spec = runs[name], protocol.record(name)
-        fit = (fits or {}).get(name) or (spec.fit.default if spec.fit is not None else None)
-        if fit is None:
-            continue  # a record without a fit window has no sign change to compare
+    for name, by_n, fit, spec in records:
         some = next(iter(by_n.values()))
         duration = float(some.t[-1] + 0.5 * out["bin_s"]) if some.t.size else 0.0
         windows = record_windows(duration, fit, window_s)
@@ -91,16 +102,11 @@ def epsilon_law(paths, fits: dict | None = None) -> dict:
     the protocol's unless fits {record: (t0, t1) [s]} sets them."""
     from .reproduce import run_window_means
 
-    attrs, runs = read_many([paths] if isinstance(paths, (str, Path)) else paths)
-    protocol = get_protocol(str(attrs["protocol"]))
+    _, _, records = _records_with_fits(paths, fits)
     out = {}
-    for name in (r for r in protocol.record_names if r in runs):
-        spec = protocol.record(name)
-        fit = (fits or {}).get(name) or (spec.fit.default if spec.fit is not None else None)
-        if fit is None:
-            continue
+    for name, by_n, fit, _ in records:
         out[name] = {}
-        for n, rec in sorted(runs[name].items()):
+        for n, rec in sorted(by_n.items()):
             x = np.log10(np.asarray(rec.epsilons, dtype=float))
             x = x - x.mean()
             deltas = np.stack([run_window_means(rec.t, rec.lam_eps[:, q] - rec.lam_tangent_all, fit)
@@ -108,17 +114,9 @@ def epsilon_law(paths, fits: dict | None = None) -> dict:
             ok = np.all(np.isfinite(deltas), axis=1)
             a = deltas[ok].mean(axis=1)
             b = deltas[ok] @ x / (x @ x) if x.size > 1 else np.full(a.shape, np.nan)
-            out[name][int(n)] = {"offset": _mean_se(a), "per_decade": _mean_se(b),
+            out[name][int(n)] = {"offset": mean_se(a), "per_decade": mean_se(b),
                                  "runs": int(ok.sum()), "fit_window_s": list(fit)}
     return out
-
-
-def _mean_se(x: np.ndarray) -> dict:
-    """{value, err}: mean and standard error of a sample (None with fewer than 2 values)."""
-    x = x[np.isfinite(x)]
-    if x.size < 2:
-        return {"value": None, "err": None}
-    return {"value": float(x.mean()), "err": float(x.std(ddof=1) / np.sqrt(x.size))}
 
 
 def _window_mean(t, blocks, window) -> float:

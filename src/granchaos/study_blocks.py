@@ -20,6 +20,17 @@ from . import analysis as A
 from .analysis import MIN_BOOTSTRAP_RUNS, AnalysisError
 
 
+def mean_se(x) -> dict:
+    """{value, err, n}: mean and standard error of the finite values of a sample (value None
+    without any; err None with fewer than 2)."""
+    x = np.asarray(x, float)
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return {"value": None, "err": None, "n": 0}
+    err = float(np.std(x, ddof=1) / np.sqrt(x.size)) if x.size > 1 else None
+    return {"value": float(np.mean(x)), "err": err, "n": int(x.size)}
+
+
 def _subset(rec, n: int):
     """The record's blocks (every quantity) restricted to its n lowest run indices (the bin
     statistics are those of all runs and are not used on a subset)."""

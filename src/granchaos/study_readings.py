@@ -17,8 +17,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 from .reproduce import run_window_means
 
 GAP_SIGMAS = 2.0
@@ -33,29 +31,21 @@ def fit_window_difference(base, other, window, paired: bool) -> dict:
     window-mean difference, with its standard error.  Not paired: difference of the two means
     over runs, standard errors in quadrature.  Returns {value, err, runs, paired} (None values
     with fewer than 2 runs)."""
-    from .study_blocks import _aligned
+    from .study_blocks import _aligned, mean_se
 
     if paired:
         _, a, b = _aligned(base.block_run_index, base.block_lambda, other.block_run_index,
                            other.block_lambda)
-        d = run_window_means(base.block_t, b, window) - run_window_means(base.block_t, a, window)
-        d = d[np.isfinite(d)]
-        value, err, runs = _mean_err(d)
-        return {"value": value, "err": err, "runs": runs, "paired": True}
-    ma = run_window_means(base.block_t, base.block_lambda, window)
-    mb = run_window_means(other.block_t, other.block_lambda, window)
-    va, ea, _ = _mean_err(ma[np.isfinite(ma)])
-    vb, eb, runs = _mean_err(mb[np.isfinite(mb)])
-    if va is None or vb is None:
-        return {"value": None, "err": None, "runs": runs, "paired": False}
-    return {"value": vb - va, "err": math.hypot(ea, eb), "runs": runs, "paired": False}
-
-
-def _mean_err(x: np.ndarray) -> tuple[float | None, float | None, int]:
-    """(mean, standard error, count) of a 1-D sample; None, None with fewer than 2 values."""
-    if x.size < 2:
-        return None, None, int(x.size)
-    return float(x.mean()), float(x.std(ddof=1) / math.sqrt(x.size)), int(x.size)
+        d = mean_se(run_window_means(base.block_t, b, window)
+                    - run_window_means(base.block_t, a, window))
+        return {"value": d["value"] if d["err"] is not None else None, "err": d["err"],
+                "runs": d["n"], "paired": True}
+    a = mean_se(run_window_means(base.block_t, base.block_lambda, window))
+    b = mean_se(run_window_means(other.block_t, other.block_lambda, window))
+    if a["err"] is None or b["err"] is None:
+        return {"value": None, "err": None, "runs": b["n"], "paired": False}
+    return {"value": b["value"] - a["value"], "err": math.hypot(a["err"], b["err"]),
+            "runs": b["n"], "paired": False}
 
 
 def compare_with_shift(diff: dict | None, shift: dict | None) -> dict:
